@@ -2,6 +2,7 @@
 ground truth, per-stage timing and throughput.
 
 Prints: KITTI drift (translation %, rotation deg/m, the segment lengths used), end-point error,
+the estimated disparity offset and the figures without it,
 per-stage milliseconds per pair, pairs/s (single process; the machine is shared, so the load
 average is printed before and after), and a ground-truth sanity check: the per-frame
 rotations of the ground truth against furrow's VO and against an independent monocular
@@ -119,6 +120,19 @@ def main() -> None:
         f"(target <= {TARGETS['end_point_m']})"
     )
     print(f"  path length ratio VO / ground truth {m['scale_ratio']:.4f}")
+    offs = np.array([q.disparity_offset_px for q in res.quality])
+    if cfg.estimate_disparity_offset:
+        print(
+            f"  estimated disparity offset: {offs[-1]:.3f} px at the end (frames 10-50: "
+            f"{offs[10:].min():.3f}..{offs[10:].max():.3f} px)"
+        )
+    off = run_vo(run.stereo, cfg.model_copy(update={"estimate_disparity_offset": False}))
+    mo = evaluate(off, gt)
+    print(
+        f"  without the disparity-offset estimate: translation {mo['t_err_pct']:.3f} %, rotation "
+        f"{mo['r_err_deg_per_m']:.5f} deg/m, end-point {mo['end_point_m']:.3f} m, path ratio "
+        f"{mo['scale_ratio']:.4f}"
+    )
     print(
         f"  NEES of the relative motions vs ground truth: mean {m['nees_mean']:.0f}, "
         f"median {m['nees_median']:.0f} (6 if covariances and ground truth were exact)"

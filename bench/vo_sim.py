@@ -9,12 +9,13 @@ issue target: within a factor 2 of 6); per-axis error vs predicted standard devi
 per pair (rendering excluded) and the machine load.
 
 Run: ``.venv/bin/python bench/vo_sim.py [--route train-dirt-road] [--seed 0]
-[--duration S] [--resolution 640x480]``
+[--duration S] [--resolution 640x480] [--vo FIELD=VALUE ...]``
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 
@@ -62,7 +63,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--resolution", default="640x480")
+    ap.add_argument(
+        "--vo",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a VOConfig field (JSON value), e.g. --vo estimate_disparity_offset=true",
+    )
     args = ap.parse_args()
+    cfg = VOConfig(**{k: json.loads(v) for k, v in (a.split("=", 1) for a in args.vo)})
     from furrow.sim.simulate import build_run, parse_resolution
 
     sim = build_run(args.route, args.seed, args.duration, parse_resolution(args.resolution))
@@ -73,9 +82,11 @@ def main() -> None:
         f"simulated {args.route} (seed {args.seed}): {len(st)} pairs at {rate:.1f} Hz, "
         f"{args.resolution}, cruise {speed:.2f} m/s"
     )
+    if args.vo:
+        print(f"VOConfig overrides: {', '.join(args.vo)}")
     print(f"load average before (1, 5, 15 min): {os.getloadavg()}")
     t0 = time.perf_counter()
-    res = run_vo(st, VOConfig(), prefetch=False)
+    res = run_vo(st, cfg, prefetch=False)
     wall = time.perf_counter() - t0
     print(f"load average after: {os.getloadavg()}")
     m = evaluate(sim, res)
@@ -95,6 +106,10 @@ def main() -> None:
         f"NEES of the relative motions: mean {n.mean:.2f}, median {n.median:.2f}, "
         f"{100 * n.fraction_in_95:.0f} % inside the 95 % bound (target: mean within 3..12)"
     )
+    if cfg.estimate_disparity_offset:
+        print(
+            f"estimated disparity offset at the end: {res.quality[-1].disparity_offset_px:.3f} px"
+        )
     axes = ("rot x", "rot y", "rot z", "trans x", "trans y", "trans z")
     print("per axis (camera frame): error std / predicted std")
     for a, es, ps in zip(axes, m["err_std"], m["pred_std"], strict=True):

@@ -217,6 +217,19 @@ class VOConfig(_Model):
         ),
     )
     model_rot_sigma_deg: float = Field(0.0, ge=0, description="added rotation noise per axis")
+    estimate_disparity_offset: bool = Field(
+        True,
+        description=(
+            "estimate a stereo disparity offset (true = measured + offset) jointly with each "
+            "motion, carried from frame to frame as a random walk (self-calibration: a wrong "
+            "offset makes near and far points disagree under the motion)"
+        ),
+    )
+    disparity_offset_px: float = Field(0.0, description="known offset, or the estimate's start")
+    disparity_offset_prior_sigma_px: float = Field(0.5, gt=0, description="sigma of the start")
+    disparity_offset_walk_px: float = Field(
+        0.01, ge=0, description="random walk of the offset per frame (sigma)"
+    )
     min_inliers: int = Field(30, ge=6, description="fewer: the frame is flagged as failed")
     max_speed_m_s: float = Field(40.0, gt=0, description="faster steps are flagged as failed")
     max_rotation_rate_deg_s: float = Field(120.0, gt=0)

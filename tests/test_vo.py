@@ -98,7 +98,7 @@ def test_measurement_and_pose_jacobians_match_numerical_derivatives():
     m_cur = np.column_stack([z_cur[:, 0], z_cur[:, 0] - z_cur[:, 1], z_cur[:, 2]])
     pb = _Problem(m_ref, m_cur, np.ones((40, 3), bool), K, 1.0)
     P, _, _ = pb.residuals(T, X)
-    _, J_X, J_xi = pb.jacobians(T, X, P, np.ones(40, bool))
+    _, J_X, J_xi, _ = pb.jacobians(T, X, P, np.ones(40, bool))
     for k in range(6):
         d = np.zeros(6)
         d[k] = eps
@@ -109,6 +109,53 @@ def test_measurement_and_pose_jacobians_match_numerical_derivatives():
         d[k] = eps
         num = (pb.residuals(T, X + d)[2] - pb.residuals(T, X - d)[2]) / (2 * eps)
         assert np.allclose(J_X[:, :, k], num, rtol=1e-5, atol=1e-5)
+
+
+def test_disparity_offset_jacobians_match_numerical_derivatives():
+    rng = np.random.default_rng(11)
+    X = _scene(rng, 40)
+    T = se3_exp(np.array([0.02, -0.01, 0.03, 0.1, -0.05, 0.8]))
+    z_ref, z_cur = _observe(rng, X, T, 0.2, mono_every=3)
+    m_ref = np.column_stack([z_ref[:, 0], z_ref[:, 0] - z_ref[:, 1], z_ref[:, 2]])
+    m_cur = np.column_stack([z_cur[:, 0], z_cur[:, 0] - z_cur[:, 1], z_cur[:, 2]])
+    valid = np.ones((40, 3), bool)
+    valid[:, 1] = np.isfinite(m_cur[:, 1])
+    pb = _Problem(m_ref, m_cur, valid, K, 1.0, delta=0.2, estimate_offset=True)
+    P, _, _ = pb.residuals(T, X)
+    _, _, J_cur_p, J_ref_p = pb.jacobians(T, X, P, np.ones(40, bool))
+    eps = 1e-6
+    _, r_ref_p, r_cur_p = pb.residuals(T, X, 0.2 + eps)
+    _, r_ref_m, r_cur_m = pb.residuals(T, X, 0.2 - eps)
+    assert np.allclose(J_ref_p[:, :, 6], (r_ref_p - r_ref_m) / (2 * eps), atol=1e-6)
+    assert np.allclose(J_cur_p[:, :, 6], (r_cur_p - r_cur_m) / (2 * eps), atol=1e-6)
+
+
+def test_refinement_estimates_a_disparity_offset():
+    """Disparities measured 0.3 px short (a stereo calibration error) bias the step's length;
+    estimating the offset with the pose removes the bias and recovers the offset."""
+    rng = np.random.default_rng(5)
+    X = _scene(rng, 600)
+    T_true = se3_exp(np.array([0.002, -0.004, 0.001, 0.05, -0.02, 1.2]))
+    z_ref, z_cur = _observe(rng, X, T_true, 0.1, mono_every=10**9)
+    z_ref[:, 1] += 0.3  # u_right too large: disparity too small
+    z_cur[:, 1] += 0.3
+    X0 = triangulate(z_ref[:, 0], z_ref[:, 1], z_ref[:, 2], K)
+    T0 = se3_exp(np.r_[0, 0, 0, 0, 0, 1.0])
+    plain = refine_two_view(z_ref, z_cur, X0, T0, K)
+    est = refine_two_view(
+        z_ref, z_cur, X0, T0, K, estimate_disparity_offset=True, disparity_offset_prior_sigma_px=1.0
+    )
+    step = np.linalg.norm(T_true[:3, 3])
+    print(
+        f"\nstep {step:.4f} m: plain {np.linalg.norm(plain.T_ref_cur[:3, 3]):.4f}, with the "
+        f"offset {np.linalg.norm(est.T_ref_cur[:3, 3]):.4f}; offset "
+        f"{est.disparity_offset_px:.3f} +- {est.disparity_offset_sigma_px:.3f} px (true 0.3)"
+    )
+    assert abs(np.linalg.norm(plain.T_ref_cur[:3, 3]) - step) > 0.01  # biased without
+    assert abs(np.linalg.norm(est.T_ref_cur[:3, 3]) - step) < 0.003
+    assert abs(est.disparity_offset_px - 0.3) < 3 * est.disparity_offset_sigma_px + 0.02
+    assert 0 < est.disparity_offset_sigma_px < 0.1
+    assert np.isnan(plain.disparity_offset_sigma_px) and plain.disparity_offset_px == 0.0
 
 
 def test_refinement_pose_and_covariance_equal_gtsam_stereo_bundle_adjustment():

@@ -13,7 +13,10 @@ run's length):
    check, gated by the predicted disparity);
 5. refine pose and points on the stereo reprojection error of both frames (two-view stereo
    bundle adjustment in ``(u, disparity, v)``, points eliminated by the Schur complement,
-   :func:`furrow.estimation.vo_refine.refine_two_view`); the pixel noise of each kind of
+   :func:`furrow.estimation.vo_refine.refine_two_view`), by default with a disparity offset
+   of the stereo rig estimated jointly and carried from frame to frame (self-calibration: on
+   the KITTI excerpt the measured disparities are ~0.2-0.3 px short, which made far points
+   give 1.8 % longer steps than near ones); the pixel noise of each kind of
    observation is estimated from the frame's residuals (variance components), observations
    beyond ``refine_gate_sigma`` of it are dropped, and the pose covariance is the inverse
    Schur-reduced information of the weighted problem;
@@ -85,8 +88,9 @@ class FrameQuality:
     ``tracked``: keyframe features tracked into this frame; ``stereo``: of the PnP inliers,
     those matched left-right; ``inliers``: points kept by the refinement; ``mean_reproj_px``:
     mean left-image reprojection error of the inliers over both frames; ``motion_m``: distance
-    from the reference keyframe (NaN when failed). ``failed`` frames carry a ``reason`` and
-    contribute no motion.
+    from the reference keyframe (NaN when failed); ``disparity_offset_px`` the stereo
+    disparity offset in use after the frame (``VOConfig.estimate_disparity_offset``).
+    ``failed`` frames carry a ``reason`` and contribute no motion.
     """
 
     index: int
@@ -101,6 +105,7 @@ class FrameQuality:
     mean_reproj_px: float
     motion_m: float
     segment: int
+    disparity_offset_px: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -198,6 +203,9 @@ class StereoVO:
         self._lost = 0
         self._segment = 0
         self._sigmas: tuple[float, ...] | None = None  # last noise estimate (warm start)
+        # disparity offset (true = measured + offset) and its variance, px
+        self._delta = float(self.cfg.disparity_offset_px)
+        self._delta_var = float(self.cfg.disparity_offset_prior_sigma_px) ** 2
         self._T_world_kf = np.eye(4)  # rectified frame
         self._n = 0
         self._kf_t: list[int] = []
@@ -232,7 +240,13 @@ class StereoVO:
             motion_m=float("nan"),
         )
         base.update(kw)
-        q = FrameQuality(index=index, t_ns=int(t_ns), segment=self._segment, **base)
+        q = FrameQuality(
+            index=index,
+            t_ns=int(t_ns),
+            segment=self._segment,
+            disparity_offset_px=self._delta,
+            **base,
+        )
         self._quality.append(q)
         if q.failed:
             log.debug("frame %d (t=%d ns) failed: %s", index, t_ns, q.reason)
@@ -288,12 +302,16 @@ class StereoVO:
             min_disparity_px=c.min_disparity_px,
         )
         z = np.column_stack([uv[ok, 0], u_r[ok], uv[ok, 1]]).astype(float)
-        return z, triangulate(z[:, 0], z[:, 1], z[:, 2], self.K)
+        return z, self._triangulate(z)
+
+    def _triangulate(self, z: np.ndarray) -> np.ndarray:
+        """Points from raw stereo observations, with the current disparity offset."""
+        return triangulate(z[:, 0], z[:, 1] - self._delta, z[:, 2], self.K)
 
     def _make_keyframe(self, index, t_ns, left, right, z_keep: np.ndarray) -> int:
         """Set a new keyframe from kept stereo observations plus new corners; returns its size."""
         t0 = self._tic()
-        X_keep = triangulate(z_keep[:, 0], z_keep[:, 1], z_keep[:, 2], self.K)
+        X_keep = self._triangulate(z_keep)
         z_new, X_new = self._new_features(
             left, right, z_keep[:, [0, 2]], z_keep[:, 0] - z_keep[:, 1]
         )
@@ -400,6 +418,7 @@ class StereoVO:
         P = (X - T[:3, 3]) @ T[:3, :3]
         front = P[:, 2] > 0.3
         d_pred = np.where(front, self.K.fx * self.K.baseline_m / np.maximum(P[:, 2], 0.3), 0.0)
+        d_pred = d_pred - self._delta  # as measured
         u_r, ok_s = match_stereo(
             L,
             R,
@@ -439,6 +458,11 @@ class StereoVO:
             disparity_inflation=c.disparity_sigma_inflation,
             sigmas_init_px=self._sigmas,
             gate_sigma=c.refine_gate_sigma,
+            disparity_offset_px=self._delta,
+            estimate_disparity_offset=c.estimate_disparity_offset,
+            disparity_offset_prior_sigma_px=math.sqrt(
+                self._delta_var + c.disparity_offset_walk_px**2
+            ),
         )
         t0 = self._toc("refine", t0)
         n_in = int(res.inliers.sum())
@@ -465,6 +489,9 @@ class StereoVO:
             )
         # ---- accept the frame
         self._lost = 0
+        if c.estimate_disparity_offset and math.isfinite(res.disparity_offset_sigma_px):
+            self._delta = res.disparity_offset_px
+            self._delta_var = res.disparity_offset_sigma_px**2
         self._step, self._step_dt = step, dt
         self._T_kf_prev = T
         self._prev, self._prev_t_ns = L, int(t_ns)

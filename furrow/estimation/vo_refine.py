@@ -202,7 +202,8 @@ class TwoViewResult:
     ``rms_px`` the RMS of the inlier residuals (u, disparity, v); ``mean_reproj_px`` the mean
     left-image reprojection error; ``sigmas_px`` the estimated noise of the six observation
     groups ``(ref u, ref disparity, ref v, cur u, cur disparity, cur v)``; ``sigma_px`` the
-    RMS of the current frame's u and v noise.
+    RMS of the current frame's u and v noise; ``disparity_offset_px`` the disparity offset
+    used (estimated when asked: then ``disparity_offset_sigma_px`` is its standard deviation).
     """
 
     T_ref_cur: np.ndarray
@@ -215,20 +216,35 @@ class TwoViewResult:
     iterations: int
     converged: bool
     sigmas_px: tuple[float, ...] = (float("nan"),) * 6
+    disparity_offset_px: float = 0.0
+    disparity_offset_sigma_px: float = float("nan")
 
 
 class _Problem:
-    """Residuals, weights and normal equations of the two-view problem."""
+    """Residuals, weights and normal equations of the two-view problem.
 
-    def __init__(self, m_ref, m_cur, valid_cur, K, huber_px):
+    The "pose" block is ``xi`` (6) or, with ``estimate_offset``, ``[xi, delta]`` (7): delta
+    is a disparity offset added to every measured disparity (true = measured + delta), with
+    a Gaussian prior ``(delta0, 1 / prior_iv)``. The current offset is ``self.delta``.
+    """
+
+    def __init__(
+        self, m_ref, m_cur, valid_cur, K, huber_px, delta=0.0, estimate_offset=False, prior_iv=0.0
+    ):
         self.m_ref, self.m_cur, self.K, self.huber_px = m_ref, m_cur, K, huber_px
         self.valid_cur = valid_cur
         self.m_cur0 = np.nan_to_num(m_cur)
+        self.delta = self.delta0 = float(delta)
+        self.est = bool(estimate_offset)
+        self.prior_iv = float(prior_iv)
+        self.dim = 7 if self.est else 6
 
-    def residuals(self, T, X):
+    def residuals(self, T, X, delta=None):
+        d = self.delta if delta is None else delta
+        off = np.array([0.0, d, 0.0])
         P = (X - T[:3, 3]) @ T[:3, :3]  # R^T (X - t)
-        r_ref = _meas(X, self.K) - self.m_ref
-        r_cur = np.where(self.valid_cur, _meas(P, self.K) - self.m_cur0, 0.0)
+        r_ref = _meas(X, self.K) - (self.m_ref + off)
+        r_cur = np.where(self.valid_cur, _meas(P, self.K) - (self.m_cur0 + off), 0.0)
         return P, r_ref, r_cur
 
     def huber(self, r, mask):
@@ -247,10 +263,11 @@ class _Problem:
         w_cur = self.huber(r_cur, a_cur)[:, None] * a_cur * np.asarray(iv[3:])
         return w_ref, w_cur
 
-    def cost(self, T, X, active, iv):
-        _, r_ref, r_cur = self.residuals(T, X)
+    def cost(self, T, X, active, iv, delta=None):
+        d = self.delta if delta is None else delta
+        _, r_ref, r_cur = self.residuals(T, X, d)
         a_ref, a_cur = self.masks(active)
-        out = 0.0
+        out = 0.5 * self.prior_iv * (d - self.delta0) ** 2 if self.est else 0.0
         for r, mask, ivr in (
             (r_ref, a_ref, np.asarray(iv[:3])),
             (r_cur, a_cur, np.asarray(iv[3:])),
@@ -265,19 +282,27 @@ class _Problem:
         return out
 
     def jacobians(self, T, X, P, active):
-        _, a_cur = self.masks(active)
+        """J_ref_X, J_cur_X (N,3,3), J_cur_p (N,3,dim) and J_ref_p (N,3,dim) or None."""
+        a_ref, a_cur = self.masks(active)
         J_ref_X = _meas_jacobian(X, self.K)
         Jp = _meas_jacobian(P, self.K) * a_cur[:, :, None]
         J_cur_X = Jp @ T[:3, :3].T
         J_cur_xi = np.concatenate([Jp @ _skew(P), -Jp], axis=2)  # (N,3,6)
-        return J_ref_X, J_cur_X, J_cur_xi
+        if not self.est:
+            return J_ref_X, J_cur_X, J_cur_xi, None
+        n = X.shape[0]
+        d_cur = np.zeros((n, 3, 1))
+        d_cur[:, 1, 0] = -a_cur[:, 1].astype(float)
+        J_ref_p = np.zeros((n, 3, 7))
+        J_ref_p[:, 1, 6] = -a_ref[:, 1].astype(float)
+        return J_ref_X, J_cur_X, np.concatenate([J_cur_xi, d_cur], axis=2), J_ref_p
 
     def normal_equations(self, T, X, active, iv):
-        """H_pp (6,6), H_pX (N,6,3), H_XX (N,3,3), g_p (6,), g_X (N,3); inactive points
-        get zero rows and identity H_XX blocks."""
+        """H_pp (dim,dim), H_pX (N,dim,3), H_XX (N,3,3), g_p (dim,), g_X (N,3); inactive
+        points get zero rows and identity H_XX blocks."""
         P, r_ref, r_cur = self.residuals(T, X)
         w_ref, w_cur = self.weights(r_ref, r_cur, active, iv)
-        J_ref_X, J_cur_X, J_cur_xi = self.jacobians(T, X, P, active)
+        J_ref_X, J_cur_X, J_cur_xi, J_ref_p = self.jacobians(T, X, P, active)
         Wr = J_ref_X.transpose(0, 2, 1) * w_ref[:, None, :]
         Wc_X = J_cur_X.transpose(0, 2, 1) * w_cur[:, None, :]
         Wc_p = J_cur_xi.transpose(0, 2, 1) * w_cur[:, None, :]
@@ -287,10 +312,17 @@ class _Problem:
         H_pp = (Wc_p @ J_cur_xi).sum(axis=0)
         g_X = (Wr @ r_ref[:, :, None] + Wc_X @ r_cur[:, :, None])[:, :, 0]
         g_p = (Wc_p @ r_cur[:, :, None]).sum(axis=0)[:, 0]
+        if J_ref_p is not None:  # the reference disparities depend on the offset too
+            Wr_p = J_ref_p.transpose(0, 2, 1) * w_ref[:, None, :]
+            H_pX = H_pX + Wr_p @ J_ref_X
+            H_pp = H_pp + (Wr_p @ J_ref_p).sum(axis=0)
+            g_p = g_p + (Wr_p @ r_ref[:, :, None]).sum(axis=0)[:, 0]
+            H_pp[6, 6] += self.prior_iv
+            g_p[6] += self.prior_iv * (self.delta - self.delta0)
         return H_pp, H_pX, H_XX, g_p, g_X
 
     def information(self, T, X, active, iv):
-        """The undamped Schur-reduced information of the pose (6, 6)."""
+        """The undamped Schur-reduced information of the pose block (dim, dim)."""
         H_pp, H_pX, H_XX, _, _ = self.normal_equations(T, X, active, iv)
         S = _schur(H_pp, H_pX, _inv3(H_XX))
         return 0.5 * (S + S.T)
@@ -307,11 +339,18 @@ class _Problem:
         H_pp, H_pX, H_XX, _, _ = self.normal_equations(T, X, active, iv)
         Hi = _inv3(H_XX)
         S_inv = np.linalg.inv(_schur(H_pp, H_pX, Hi))
-        B = H_pX @ Hi  # (N,6,3)
+        B = H_pX @ Hi  # (N,dim,3)
         S_pX = -S_inv @ B  # joint covariance blocks of (pose, point)
         S_XX = Hi + B.transpose(0, 2, 1) @ S_inv @ B
-        J_ref_X, J_cur_X, J_cur_xi = self.jacobians(T, X, P, active)
-        lev_ref = np.einsum("nij,njk,nik->ni", J_ref_X, S_XX, J_ref_X) * w_ref
+        J_ref_X, J_cur_X, J_cur_xi, J_ref_p = self.jacobians(T, X, P, active)
+        if J_ref_p is None:
+            lev_ref = np.einsum("nij,njk,nik->ni", J_ref_X, S_XX, J_ref_X) * w_ref
+        else:
+            JSr = J_ref_p @ S_inv + J_ref_X @ S_pX.transpose(0, 2, 1)
+            JXr = J_ref_p @ S_pX + J_ref_X @ S_XX
+            lev_ref = (
+                np.einsum("nij,nij->ni", JSr, J_ref_p) + np.einsum("nij,nij->ni", JXr, J_ref_X)
+            ) * w_ref
         JS = J_cur_xi @ S_inv + J_cur_X @ S_pX.transpose(0, 2, 1)  # (N,3,6)
         JX = J_cur_xi @ S_pX + J_cur_X @ S_XX  # (N,3,3)
         lev_cur = (
@@ -341,6 +380,9 @@ def refine_two_view(
     sigmas_px: tuple[float, ...] | None = None,
     sigmas_init_px: tuple[float, ...] | None = None,
     gate_sigma: float = 0.0,
+    disparity_offset_px: float = 0.0,
+    estimate_disparity_offset: bool = False,
+    disparity_offset_prior_sigma_px: float = 1.0,
 ) -> TwoViewResult:
     """Refine ``T_ref_cur`` and the points on the stereo reprojection error of both frames.
 
@@ -379,6 +421,13 @@ def refine_two_view(
             ``sigmas_px``); with them one estimation round is done and the covariance is
             taken at the solution of the warm-started weights (re-solving with the updated
             weights changed the KITTI drift by under 0.01 % and the simulated NEES by 1 %).
+        disparity_offset_px: offset added to every measured disparity of both frames (true
+            disparity = measured + offset: a stereo calibration error that makes far points
+            look farther). With ``estimate_disparity_offset`` it is the prior mean of an
+            offset estimated jointly with the pose (7th unknown, prior standard deviation
+            ``disparity_offset_prior_sigma_px``; observable because a wrong offset distorts
+            near and far points differently under the motion); the pose covariance is then
+            marginal over the offset.
 
     Returns:
         TwoViewResult (the covariance is NaN when fewer than 6 points remain).
@@ -392,7 +441,16 @@ def refine_two_view(
     n = X.shape[0]
     valid_cur = np.ones((n, 3), bool)
     valid_cur[:, 1] = np.isfinite(m_cur[:, 1])
-    pb = _Problem(m_ref, m_cur, valid_cur, K, huber_px)
+    pb = _Problem(
+        m_ref,
+        m_cur,
+        valid_cur,
+        K,
+        huber_px,
+        delta=disparity_offset_px,
+        estimate_offset=estimate_disparity_offset,
+        prior_iv=1.0 / max(disparity_offset_prior_sigma_px, 1e-6) ** 2,
+    )
     active = np.ones(n, bool)
     total_iter = 0
     converged = False
@@ -444,10 +502,11 @@ def refine_two_view(
             if sigmas_px is None:
                 iv = variances(T, X, active, iv)
     try:
-        cov = np.linalg.inv(pb.information(T, X, active, iv))
+        cov_p = np.linalg.inv(pb.information(T, X, active, iv))
     except np.linalg.LinAlgError:
-        cov = np.full((6, 6), nan)
-    cov = 0.5 * (cov + cov.T)
+        cov_p = np.full((pb.dim, pb.dim), nan)
+    cov = 0.5 * (cov_p[:6, :6] + cov_p[:6, :6].T)
+    d_sigma = float(np.sqrt(cov_p[6, 6])) if pb.est and cov_p[6, 6] >= 0 else nan
     a = active
     _, r_ref, r_cur = pb.residuals(T, X)
     sq = np.concatenate([(r_ref[a] ** 2).ravel(), (r_cur[a][valid_cur[a]] ** 2).ravel()])
@@ -466,15 +525,17 @@ def refine_two_view(
         iterations=total_iter,
         converged=converged,
         sigmas_px=sig,  # type: ignore[arg-type]
+        disparity_offset_px=float(pb.delta),
+        disparity_offset_sigma_px=d_sigma,
     )
 
 
 def _schur(H_pp, H_pX, H_XX_inv):
     """S = H_pp - sum_n H_pX_n H_XX_n^-1 H_pX_n^T as one matrix product."""
-    M = H_pX @ H_XX_inv  # (N,6,3)
-    n = H_pX.shape[0]
+    M = H_pX @ H_XX_inv  # (N,dim,3)
+    n, p = H_pX.shape[0], H_pX.shape[1]
     return (
-        H_pp - M.transpose(1, 0, 2).reshape(6, 3 * n) @ H_pX.transpose(1, 0, 2).reshape(6, 3 * n).T
+        H_pp - M.transpose(1, 0, 2).reshape(p, 3 * n) @ H_pX.transpose(1, 0, 2).reshape(p, 3 * n).T
     )
 
 
@@ -505,12 +566,14 @@ def _lm(pb: _Problem, T, X, active, max_iterations, iv):
             rhs = g_X + (H_pX.transpose(0, 2, 1) @ dp)
             dX = -(Hd_inv @ rhs[:, :, None])[:, :, 0]
             dX[~active] = 0.0
-            T_new = T @ se3_exp(dp)
+            T_new = T @ se3_exp(dp[:6])
             X_new = X + dX
-            c_new = pb.cost(T_new, X_new, active, iv)
+            d_new = pb.delta + dp[6] if pb.est else pb.delta
+            c_new = pb.cost(T_new, X_new, active, iv, d_new)
             if np.isfinite(c_new) and c_new <= c:
                 rel = (c - c_new) / max(c, 1e-12)
                 T, X, c = T_new, X_new, c_new
+                pb.delta = d_new
                 lam = max(lam / 10.0, 1e-7)
                 improved = True
                 if rel < REL_TOL or np.abs(dp).max() < 1e-7:
