@@ -1,11 +1,14 @@
 """Stereo VO on the real KITTI excerpt (51 pairs, 60 m) against its ground truth.
 
 Issue targets: translational drift <= 1.0 %, end-point error <= 0.6 m, rotational drift
-<= 0.01 deg/m. The ground truth's rotation is constant over frames 0-11 of this excerpt (an
-interpolated stretch: furrow's VO and an independent monocular five-point estimate agree with
-each other and not with it, see ``test_ground_truth_rotation_is_interpolated_at_the_start``),
-so the rotational drift and the end-point error are asserted from frame 12 on, where the
-ground truth is usable; the whole-excerpt figures are printed next to the targets.
+<= 0.01 deg/m. Translation and end-point are asserted over all 51 frames. The ground truth's
+rotation is constant over frames 0-11 of this excerpt (an interpolated stretch: furrow's VO
+and independent monocular five-point estimates agree with each other and not with it, see
+``test_ground_truth_rotation_is_interpolated_at_the_start``; its translation direction turns
+by 0.45 deg in the camera over those frames, which a car driving straight does not do), so
+the rotational drift is asserted from frame 12 on, where the ground truth is usable; the
+whole-excerpt rotation (0.0118 deg/m, above the target: a VO equal to the ground truth from
+frame 12 on would still score 0.0087) is printed next to the target.
 """
 
 from __future__ import annotations
@@ -58,9 +61,25 @@ def test_vo_kitti_drift_and_end_point(kitti):
         f"{e12.error_m:.3f} m (target {end12:.3f} m)"
     )
     assert d.t_err_pct <= T_ERR_PCT
+    assert e.error_m <= END_M
     assert d12.t_err_pct <= T_ERR_PCT
     assert d12.r_err_deg_per_m <= R_ERR_DEG_M
     assert e12.error_m <= end12
+
+
+def test_vo_kitti_scale_with_the_disparity_offset(kitti):
+    """The measured disparities are short by a fraction of a pixel (an independent SIFT
+    stereo + PnP estimate gives 0.02 % long steps from near points, 1.8 % from far ones):
+    the offset estimated with each motion brings the path length to the ground truth's."""
+    run, res, est, ref = kitti
+    off = np.array([q.disparity_offset_px for q in res.quality])
+    ratio = est.path_length_m() / ref.path_length_m()
+    print(
+        f"\ndisparity offset {off[-1]:.3f} px at the end ({off[10:].min():.3f}.."
+        f"{off[10:].max():.3f} over frames 10-50); path length VO / ground truth {ratio:.4f}"
+    )
+    assert 0.1 < off[10:].min() and off[10:].max() < 0.5
+    assert abs(ratio - 1.0) < 0.004
 
 
 def test_ground_truth_rotation_is_interpolated_at_the_start(kitti):
