@@ -62,15 +62,16 @@ def evaluate(res, gt: Trajectory, first: int = 0) -> dict[str, float]:
     }
 
 
-def five_point_rotations(stereo, pairs) -> dict[tuple[int, int], np.ndarray]:
-    """Rotation vectors (deg) of left-camera motions a->b from SIFT matches and the essential
-    matrix (monocular: independent of the stereo calibration's baseline and of furrow's VO)."""
+def five_point_rotations(stereo, pairs, camera: int = 0) -> dict[tuple[int, int], np.ndarray]:
+    """Rotation vectors (deg) of camera motions a->b from SIFT matches and the essential
+    matrix of one camera (``camera`` 0 left, 1 right: monocular, independent of the stereo
+    calibration's baseline and of furrow's VO; the rectified cameras share their rotation)."""
     sift = cv2.SIFT_create(4000)
     bf = cv2.BFMatcher()
     K = stereo.calibration.K
     out = {}
     for a, b in pairs:
-        (la, _), (lb, _) = stereo.pair(a), stereo.pair(b)
+        la, lb = stereo.pair(a)[camera], stereo.pair(b)[camera]
         ka, da = sift.detectAndCompute(la, None)
         kb, db = sift.detectAndCompute(lb, None)
         good = [m for m, n in bf.knnMatch(da, db, k=2) if m.distance < 0.75 * n.distance]
@@ -80,6 +81,53 @@ def five_point_rotations(stereo, pairs) -> dict[tuple[int, int], np.ndarray]:
         _, R, _, _ = cv2.recoverPose(E, pa, pb, K, mask=mask)
         out[(a, b)] = np.degrees(so3_log(R.T))
     return out
+
+
+def near_far_scale(stereo, gt: Trajectory, bands=((35, 1e9), (15, 35), (0, 15))) -> list:
+    """Step length / ground-truth step length per disparity band, median over the pairs, from
+    SIFT left-right matches triangulated with the calibration and pycolmap's LO-RANSAC PnP
+    into the next left image (shares only the calibration with furrow's VO). A disparity
+    offset shows as a ratio growing from near (large disparity) to far points."""
+    import pycolmap
+
+    c = stereo.calibration
+    fx, cx, cy, base = c.K[0, 0], c.K[0, 2], c.K[1, 2], c.baseline_m
+    cam = pycolmap.Camera(
+        model="PINHOLE", width=c.width, height=c.height, params=[fx, c.K[1, 1], cx, cy]
+    )
+    sift, bf = cv2.SIFT_create(5000), cv2.BFMatcher()
+    feats = [
+        tuple(sift.detectAndCompute(im, None) for im in stereo.pair(i)) for i in range(len(stereo))
+    ]
+    Tg = gt.T_world_body
+    ratios: list[list[float]] = [[] for _ in bands]
+    for i in range(len(stereo) - 1):
+        (kl, dl), (kr, dr) = feats[i]
+        z, des = [], []
+        for m, n in bf.knnMatch(dl, dr, k=2):
+            (ul, vl), (ur, vr) = kl[m.queryIdx].pt, kr[m.trainIdx].pt
+            if m.distance < 0.7 * n.distance and abs(vl - vr) <= 1.0 and ul - ur >= 3:
+                z.append((ul, ul - ur, vl))
+                des.append(dl[m.queryIdx])
+        z = np.array(z)
+        Z = fx * base / z[:, 1]
+        X = np.column_stack([(z[:, 0] - cx) * Z / fx, (z[:, 2] - cy) * Z / c.K[1, 1], Z])
+        kn, dn = feats[i + 1][0]
+        good = [m for m, n in bf.knnMatch(np.array(des), dn, k=2) if m.distance < 0.7 * n.distance]
+        q = np.array([m.queryIdx for m in good])
+        uv = np.float64([kn[m.trainIdx].pt for m in good])
+        step_gt = np.linalg.norm((se3_inverse(Tg[i]) @ Tg[i + 1])[:3, 3])
+        for k, (lo, hi) in enumerate(bands):
+            sel = (z[q, 1] > lo) & (z[q, 1] <= hi)
+            opts = pycolmap.AbsolutePoseEstimationOptions()
+            opts.ransac.max_error = 1.0
+            out = pycolmap.estimate_and_refine_absolute_pose(uv[sel], X[q][sel], cam, opts)
+            if out is not None:
+                t = out["cam_from_world"].matrix()[:3, 3]
+                ratios[k].append(float(np.linalg.norm(t)) / step_gt)
+    return [
+        (lo, hi, float(np.median(r)), len(r)) for (lo, hi), r in zip(bands, ratios, strict=True)
+    ]
 
 
 def main() -> None:
@@ -162,15 +210,35 @@ def main() -> None:
     )
     spans = [(0, 5), (0, 10), (15, 20), (20, 25), (40, 45), (45, 50)]
     fp = five_point_rotations(run.stereo, spans)
+    fpr = five_point_rotations(run.stereo, spans, camera=1)
     Tv = res.T_world_cam
-    print(f"  {'frames':>7} {'ground truth':>26} {'5-point (mono)':>26} {'furrow VO':>26}")
+    print(
+        f"  {'frames':>7} {'ground truth':>24} {'5-point left':>24} {'5-point right':>24} "
+        f"{'furrow VO':>24}"
+    )
     for a, b in spans:
         g = np.degrees(so3_log((se3_inverse(Tg[a]) @ Tg[b])[:3, :3]))
         v = np.degrees(so3_log((se3_inverse(Tv[a]) @ Tv[b])[:3, :3]))
+        cols = [g, fp[(a, b)], fpr[(a, b)], v]
         print(
-            f"  {a:>3}-{b:<3} {np.array2string(g, precision=3):>26} "
-            f"{np.array2string(fp[(a, b)], precision=3):>26} {np.array2string(v, precision=3):>26}"
+            f"  {a:>3}-{b:<3} " + " ".join(f"{np.array2string(x, precision=3):>24}" for x in cols)
         )
+
+    def heading(T):  # direction of each step in the camera, deg (+ = to the right)
+        t = np.array([(se3_inverse(T[i]) @ T[i + 1])[:3, 3] for i in range(len(T) - 1)])
+        return np.degrees(np.arctan2(t[:, 0], t[:, 2]))
+
+    hg, hv = heading(Tg), heading(Tv)
+    print(
+        f"  step direction in the camera (yaw, deg): ground truth frames 0-11 {hg[0]:+.2f} -> "
+        f"{hg[11]:+.2f} (turns with its constant rotation), 12-50 {hg[12:].mean():+.2f} +- "
+        f"{hg[12:].std():.2f}; VO 0-11 {hv[:12].mean():+.2f} +- {hv[:12].std():.2f}, 12-50 "
+        f"{hv[12:].mean():+.2f} +- {hv[12:].std():.2f}"
+    )
+    print("  step length / ground truth by disparity band (SIFT stereo + pycolmap PnP, median):")
+    for lo, hi, r, k in near_far_scale(run.stereo, gt):
+        band = f"> {lo:g} px" if hi > 1e8 else f"{lo:g}-{hi:g} px"
+        print(f"    disparity {band:<10} {r:.4f} ({k} pairs)")
     m12 = evaluate(res, gt, first=12)
     print(
         f"  from frame 12 on ({m12['path_m']:.1f} m, segments "
