@@ -6,7 +6,9 @@ For each N, in the same process:
 
 - fused: furrow's batch optimiser (Python-driven Gauss-Newton, wheel-slip Jacobians in numpy
   appended as JacobianFactors, sequential elimination in time order) on the prebuilt graph;
-  also the whole ``batch_smooth`` (graph assembly, optimisation, slip marginals);
+  also the whole ``batch_smooth`` (graph assembly, optimisation, slip marginals), and
+  ``smooth`` as ``furrow smooth`` runs it by default (``graph.slip_process =
+  "level_adaptive"``: a first pass, then the warm-started pass with the adapted slip walk);
 - baseline: the same graph without the wheel-slip factors (VO, attitude, priors, random walks;
   all native), optimised (a) by GTSAM's C++ Levenberg-Marquardt and (b) by the same Python
   Gauss-Newton loop.
@@ -26,7 +28,7 @@ import numpy as np
 from furrow.config import FurrowConfig
 from furrow.graph import batch_smooth, build_problem
 from furrow.graph.factors import WheelSlipBlock, WheelSlipMeasurements, extract_state
-from furrow.graph.smoothers import gauss_newton
+from furrow.graph.smoothers import gauss_newton, smooth
 from furrow.graph.synthetic import synthetic_run
 
 
@@ -85,8 +87,21 @@ def bench(n_kf: int, cfg: FurrowConfig) -> dict[str, float]:
     t0 = time.perf_counter()
     res_s = batch_smooth(problem, cfg_slip)
     t_full = time.perf_counter() - t0
+    # what furrow smooth runs by default: graph.slip_process = "level_adaptive", i.e. a first
+    # pass (no covariances), then the warm-started second pass with the adapted slip walk
+    cfg_opt = cfg.model_copy(deep=True)
+    cfg_opt.graph.covariances = "none"
+    t0 = time.perf_counter()
+    smooth(problem, cfg_opt)
+    t_smooth_opt = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res_a = smooth(problem, cfg_slip)
+    t_smooth = time.perf_counter() - t0
     slip_rmse = float(np.sqrt(np.mean((slip - syn.slip_true) ** 2)))
     return {
+        "smooth_s": t_smooth,
+        "smooth_opt_s": t_smooth_opt,
+        "smooth_slip_rmse": float(np.sqrt(np.mean((res_a.slip - syn.slip_true) ** 2))),
         "N": n,
         "synth_s": t_syn,
         "build_s": t_build,
@@ -123,6 +138,14 @@ def main() -> None:
             f"{r['fused_s'] / r['native_lm_s']:8.2f} {r['fused_s'] / r['native_gn_s']:8.2f} "
             f"{1e6 * r['fused_s'] / r['N'] / r['fused_iters']:8.1f} {r['build_s']:7.2f} "
             f"{r['slip_rmse']:9.4f}"
+        )
+    print("\ndefault smoother (level-adaptive slip walk: two passes):")
+    for r in rows:
+        print(
+            f"{r['N']:7d} optimisation (both passes) {r['smooth_opt_s']:6.2f} s = "
+            f"{r['smooth_opt_s'] / r['native_lm_s']:.2f} x native LM; with the slip marginals "
+            f"{r['smooth_s']:6.2f} s ({1e6 * r['smooth_s'] / r['N']:.0f} us/kf); slip rmse "
+            f"{r['smooth_slip_rmse']:.4f} (run-wide walk {r['slip_rmse']:.4f})"
         )
     print(f"load average after: {os.getloadavg()}")
 

@@ -5,7 +5,9 @@ IMU, encoders, ground truth), furrow.estimation.vo runs on the images, and the b
 fuses VO, encoders and IMU (no GNSS). Figures, all against the simulator's ground truth:
 
 - per-patch slip RMSE (0.7 m patches of true distance) of the smoothed slip and of the naive
-  1 - d_vo / d_wheel (VO displacement over wheel travel per patch), on patches VO covers;
+  1 - d_vo / d_wheel (VO displacement over wheel travel per patch, VO positions at the patch
+  ends interpolated between VO frames by wheel travel), on patches VO covers; the same with
+  the run-wide slip random walk alone (``graph.slip_process = "random_walk"``) beside it;
 - boundary lag: patches after each terrain boundary until the per-patch estimate is within a
   quarter of the step of the new level (and stays so for 3 patches);
 - calibration: fraction of keyframe intervals whose true slip is within +-2 sigma;
@@ -117,6 +119,18 @@ def evaluate(route: str, seed: int, cache: Path, base: FurrowConfig) -> dict[str
     fig = slip_figures(res, run, vo, cfg)
     arrays = ("patch_truth", "patch_fused", "patch_naive")
     out.update({k: v for k, v in fig.items() if k not in arrays})
+    # the same with the run-wide random walk alone (graph.slip_process = "random_walk")
+    rw_cfg = cfg.model_copy(deep=True)
+    rw_cfg.graph.slip_process = "random_walk"
+    rw = smooth(build_problem(run, rw_cfg, vo), rw_cfg)
+    f_rw = slip_figures(rw, run, vo, rw_cfg)
+    out["rw"] = {
+        "patch_ratio": f_rw["patch_ratio"],
+        "slip_rmse_keyframe": f_rw["slip_rmse_keyframe"],
+        "within_2sigma": f_rw["within_2sigma"],
+        "median_sigma": float(np.median(rw.slip_std)),
+    }
+    out["median_sigma"] = float(np.median(res.slip_std))
 
     # 30 % of the camera frames dropped in 2-s blocks: a VO step spanning one is lost
     vo_gap, lost = drop_frames_in_blocks(vo)
@@ -161,8 +175,15 @@ def main() -> None:
                 f"naive {w['naive']:.4f}"
             )
             print(
-                f"keyframe slip RMSE {r['slip_rmse_keyframe']:.4f}; true slip within "
-                f"+-2 sigma: {100 * r['within_2sigma']:.1f} %"
+                f"keyframe slip RMSE {r['slip_rmse_keyframe']:.4f}, median sigma "
+                f"{r['median_sigma']:.4f}; true slip within +-2 sigma: "
+                f"{100 * r['within_2sigma']:.1f} %"
+            )
+            rw = r["rw"]
+            print(
+                f"  run-wide random walk alone: per-patch ratio {rw['patch_ratio']:.3f}, "
+                f"keyframe RMSE {rw['slip_rmse_keyframe']:.4f}, median sigma "
+                f"{rw['median_sigma']:.4f}, within +-2 sigma {100 * rw['within_2sigma']:.1f} %"
             )
             for b in r["boundaries"]:
                 print(

@@ -129,6 +129,14 @@ class SensorConfig(_Model):
     gnss_lever_arm_m: tuple[float, float, float] = Field(
         (0.0, 0.0, 0.0), description="GNSS antenna position in the body frame"
     )
+    wheel_rate_samples: Literal["interval_mean", "instant"] = Field(
+        "interval_mean",
+        description=(
+            "what a wheel-rate (or odometry-twist) sample is: the mean over the sample period "
+            "that ends at its stamp (count differences, as encoder firmware and ROS wheel "
+            "controllers report it) or the rate at the stamp"
+        ),
+    )
 
     def T_body_cam(self) -> np.ndarray:  # noqa: N802 (frame naming convention)
         """4x4 pose of the left camera's optical frame (x right, y down, z forward) in the body."""
@@ -246,7 +254,42 @@ class GraphConfig(_Model):
 
     smoother: Literal["batch", "fixed_lag"] = "batch"
     slip_random_walk_sigma_per_sqrt_m: float = Field(
-        0.05, gt=0, description="slip random-walk noise per sqrt(m) of wheel travel"
+        0.05,
+        gt=0,
+        description=(
+            "slip random-walk noise per sqrt(m) of wheel travel (random_walk; with "
+            "level_adaptive, the first pass and the ceiling)"
+        ),
+    )
+    slip_process: Literal["random_walk", "level_adaptive"] = Field(
+        "level_adaptive",
+        description=(
+            "random_walk: one process noise (slip_random_walk_sigma_per_sqrt_m) for the whole "
+            "run; level_adaptive: a second pass whose noise follows the slip's local level "
+            "(slip_level_* fields), so that slip pools on firm ground and still moves on soft"
+        ),
+    )
+    slip_level_relative_sigma_per_sqrt_m: float = Field(
+        0.4,
+        gt=0,
+        description=(
+            "level_adaptive: random-walk noise per sqrt(m) as a fraction of the local slip "
+            "level (soil strength, hence slip, varies by tens of percent over metres)"
+        ),
+    )
+    slip_level_sigma_min_per_sqrt_m: float = Field(
+        0.001, gt=0, description="level_adaptive: floor of the random-walk noise per sqrt(m)"
+    )
+    slip_level_window_m: float = Field(
+        1.0, gt=0, description="level_adaptive: half-width (m of travel) of the level's mean"
+    )
+    slip_level_jump_gain: float = Field(
+        1.0,
+        ge=0,
+        description=(
+            "level_adaptive: weight of the first pass's local slip change (a terrain boundary) "
+            "in the random-walk noise; 0 follows the level alone"
+        ),
     )
     slip_random_walk_kernel: Literal["none", "huber", "cauchy"] = Field(
         "none",

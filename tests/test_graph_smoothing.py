@@ -211,3 +211,54 @@ def test_selected_inverse_matches_gtsam_marginals():
     for k in (0, 7, len(kf) // 2, len(kf) - 1):
         assert std[k] == pytest.approx(np.sqrt(m.marginalCovariance(slip_key(k))[0, 0]), rel=1e-7)
         np.testing.assert_allclose(cov[k], m.marginalCovariance(pose_key(k)), rtol=1e-6, atol=1e-15)
+
+
+class _Steps:
+    """The two things level_adaptive_slip_sigmas reads from a GraphProblem."""
+
+    def __init__(self, travel_m: np.ndarray):
+        self.slip_walk_travel_m = travel_m
+
+    def __len__(self) -> int:
+        return self.slip_walk_travel_m.size + 1
+
+
+def test_level_adaptive_sigmas_follow_the_level_and_open_at_a_boundary():
+    from furrow.graph.smoothers import level_adaptive_slip_sigmas
+
+    cfg = FurrowConfig()
+    g = cfg.graph  # rel 0.4, floor 0.001, window 1 m, jump gain 1, ceiling 0.05 per sqrt(m)
+    d = np.full(400, 0.05)  # 20 m in 5 cm steps
+    steps = _Steps(d)
+    flat = level_adaptive_slip_sigmas(steps, np.full(401, 0.004), cfg)
+    np.testing.assert_allclose(flat, g.slip_level_relative_sigma_per_sqrt_m * 0.004 * np.sqrt(d))
+    firm = level_adaptive_slip_sigmas(steps, np.full(401, 0.0005), cfg)  # 0.4 * 0.05 % < floor
+    np.testing.assert_allclose(firm, g.slip_level_sigma_min_per_sqrt_m * np.sqrt(d))
+    # firm ground (0.5 %) then soft soil (8 %) at 10 m
+    slip = np.where(np.arange(401) < 200, 0.005, 0.08)
+    sig = level_adaptive_slip_sigmas(steps, slip, cfg) / np.sqrt(d)
+    assert sig[199] == pytest.approx(g.slip_random_walk_sigma_per_sqrt_m)  # the jump: ceiling
+    np.testing.assert_allclose(sig[:170], 0.4 * 0.005)  # > 1 m before it: the level's walk
+    np.testing.assert_allclose(sig[230:], 0.4 * 0.08)
+    assert np.all(np.diff(sig[170:200]) >= -1e-12)  # opens towards the boundary
+    assert sig[185] > 5 * sig[100]
+    with pytest.raises(Exception, match="slips for"):
+        level_adaptive_slip_sigmas(steps, slip[:-1], cfg)
+
+
+def test_with_slip_walk_replaces_only_the_walk(mixed):
+    from furrow.errors import EstimationError
+
+    _, cfg, problem, _ = mixed
+    n = len(problem)
+    p2 = problem.with_slip_walk(np.full(n - 1, 1e-3))
+    assert len(p2.factors) == len(problem.factors)
+    assert np.array_equal(np.sort(p2.kinds), np.sort(problem.kinds))
+    keep = problem.kinds != "slip_rw"
+    assert [id(f) for f, k in zip(problem.factors, keep, strict=True) if k] == [
+        id(f) for f, k in zip(p2.factors, p2.kinds != "slip_rw", strict=True) if k
+    ]
+    with pytest.raises(EstimationError, match="slip random-walk sigmas"):
+        problem.with_slip_walk(np.full(n - 2, 1e-3))
+    with pytest.raises(EstimationError, match="finite positive"):
+        problem.with_slip_walk(np.zeros(n - 1))

@@ -67,3 +67,41 @@ def test_theoretical_speed_source_encoders_or_odometry():
     assert theoretical_speed(only_odom, 0.165, 0.54).source == "odometry"
     with pytest.raises(DataError, match="no wheel encoders"):
         theoretical_speed(Run("i", imu=imu), 0.165, 0.54)
+
+
+def test_interval_mean_samples_integrate_to_the_counted_angle_under_acceleration():
+    # an encoder that reports count differences over its 20 Hz period, stamped at the end
+    # (furrow.sim's model and the usual firmware/ROS controller convention), while the
+    # vehicle accelerates from rest at 0.5 m/s^2
+    dt = 0.05
+    stamps = np.arange(1, 41) * dt
+
+    def travel(t):
+        return 0.25 * np.asarray(t) ** 2  # x = a t^2 / 2
+
+    rates = np.diff(travel(np.concatenate([[0.0], stamps]))) / dt
+    a, b = _ns([0.05, 0.5, 1.0]), _ns([0.5, 1.0, 2.0])
+    want = travel(b / 1e9) - travel(a / 1e9)
+    held = interval_integrals(_ns(stamps), rates, a, b, samples="interval_mean")
+    np.testing.assert_allclose(held, want, rtol=1e-12)
+    # read as instants, each step is short by dt / 2 times its change of speed (0.0125 m
+    # over [0.5, 1.0] s: 5 % of a 0.19 m step, which the graph would read as 5 % slip)
+    inst = interval_integrals(_ns(stamps), rates, a, b, samples="instant")
+    np.testing.assert_allclose(want - inst, 0.5 * dt * 0.5 * (b - a) / 1e9, rtol=1e-9)
+    # between stamps the held integral is linear in time
+    mid = interval_integrals(_ns(stamps), rates, _ns([0.5]), _ns([0.525]), "interval_mean")
+    np.testing.assert_allclose(mid, [rates[10] * 0.025])
+    with pytest.raises(DataError, match="samples="):
+        interval_integrals(_ns(stamps), rates, a, b, samples="centre")
+
+
+def test_theoretical_speed_reads_samples_as_configured():
+    t = _ns(np.arange(1, 21) * 0.1)
+    om = np.repeat(np.arange(1.0, 21.0)[:, None], 4, axis=1)
+    run = Run("r", wheels=WheelData(t, om))
+    held = theoretical_speed(run, 0.2, 0.5)
+    assert held.samples == "interval_mean"
+    # over (0.1, 0.2] s the held rate is the second sample's, 2 rad/s * 0.2 m
+    np.testing.assert_allclose(held.travel_m(_ns([0.1]), _ns([0.2])), [0.04])
+    inst = theoretical_speed(run, 0.2, 0.5, samples="instant")
+    np.testing.assert_allclose(inst.travel_m(_ns([0.1]), _ns([0.2])), [0.03])

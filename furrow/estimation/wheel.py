@@ -11,6 +11,7 @@ Everything here is vectorised numpy; no GTSAM.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -34,21 +35,23 @@ class TheoreticalSpeed:
     ``source`` is ``"encoders"`` (mean wheel rate times the radius) or ``"odometry"``
     (the controller's forward speed). ``yaw_rate_rad_s`` is the yaw rate the wheels imply
     (skid-steer kinematics or the controller's twist); it is poor on skid-steer vehicles and
-    only used when the log has no gyro.
+    only used when the log has no gyro. ``samples`` says how the integrals read the samples
+    (:func:`interval_integrals`).
     """
 
     t_ns: np.ndarray
     v_m_s: np.ndarray
     yaw_rate_rad_s: np.ndarray
     source: str
+    samples: Literal["interval_mean", "instant"] = "interval_mean"
 
     def travel_m(self, t0_ns: np.ndarray, t1_ns: np.ndarray) -> np.ndarray:
         """Integral of V_t over each interval [t0, t1] in m (keyframe wheel travel)."""
-        return interval_integrals(self.t_ns, self.v_m_s, t0_ns, t1_ns)
+        return interval_integrals(self.t_ns, self.v_m_s, t0_ns, t1_ns, self.samples)
 
     def yaw_change_rad(self, t0_ns: np.ndarray, t1_ns: np.ndarray) -> np.ndarray:
         """Integral of the wheel yaw rate over each interval in rad."""
-        return interval_integrals(self.t_ns, self.yaw_rate_rad_s, t0_ns, t1_ns)
+        return interval_integrals(self.t_ns, self.yaw_rate_rad_s, t0_ns, t1_ns, self.samples)
 
     def at(self, t_ns: np.ndarray) -> np.ndarray:
         """V_t linearly interpolated at ``t_ns`` (held constant outside the samples), m/s."""
@@ -76,11 +79,16 @@ def yaw_rate_from_wheels_rad_s(wheels: WheelData, radius_m: float, track_m: floa
 
 
 def theoretical_speed(
-    run: Run, radius_m: float, track_m: float, prefer: str = "encoders"
+    run: Run,
+    radius_m: float,
+    track_m: float,
+    prefer: str = "encoders",
+    samples: Literal["interval_mean", "instant"] = "interval_mean",
 ) -> TheoreticalSpeed:
     """The run's theoretical speed: encoders when the log has them, else the odometry twist.
 
-    ``prefer`` = ``"encoders"`` or ``"odometry"`` chooses when the log has both.
+    ``prefer`` = ``"encoders"`` or ``"odometry"`` chooses when the log has both;
+    ``samples`` is ``sensors.wheel_rate_samples`` (see :func:`interval_integrals`).
 
     Raises:
         DataError: the run has neither wheel encoders nor wheel odometry.
@@ -93,6 +101,7 @@ def theoretical_speed(
             v_m_s=theoretical_speed_m_s(wheels, radius_m),
             yaw_rate_rad_s=yaw_rate_from_wheels_rad_s(wheels, radius_m, track_m),
             source="encoders",
+            samples=samples,
         )
     if odom is not None:
         return TheoreticalSpeed(
@@ -100,6 +109,7 @@ def theoretical_speed(
             v_m_s=np.asarray(odom.v_forward_m_s, np.float64),
             yaw_rate_rad_s=np.asarray(odom.yaw_rate_rad_s, np.float64),
             source="odometry",
+            samples=samples,
         )
     raise DataError(
         f"run {run.name!r}: no wheel encoders (wheels) and no wheel odometry (wheel_odom); "
@@ -108,13 +118,25 @@ def theoretical_speed(
 
 
 def interval_integrals(
-    t_ns: np.ndarray, values: np.ndarray, t0_ns: np.ndarray, t1_ns: np.ndarray
+    t_ns: np.ndarray,
+    values: np.ndarray,
+    t0_ns: np.ndarray,
+    t1_ns: np.ndarray,
+    samples: Literal["interval_mean", "instant"] = "instant",
 ) -> np.ndarray:
     """Integral of a sampled signal over each interval [t0_ns[i], t1_ns[i]] (unit * s).
 
-    The signal is taken as piecewise linear between samples (trapezoid rule) and constant
-    beyond the first and last samples. ``values`` may be (N,) or (N, D); the result is (M,)
-    or (M, D). Exact for piecewise-linear signals; cost O(N + M).
+    ``samples="instant"``: each sample is the signal at its stamp; the signal is taken as
+    piecewise linear between samples (trapezoid rule), exact for piecewise-linear signals.
+    ``samples="interval_mean"``: each sample is the signal's mean over the period that ends at
+    its stamp (a rate from count differences, as wheel encoders and ROS wheel controllers
+    report it), so the signal is held at y[i] over (t[i-1], t[i]]; the integral between two
+    stamps is then exact (the counted angle). Reading such samples as instants delays the
+    integral by half a sample period: under acceleration the wheel travel of a keyframe step
+    comes out short by dt/2 times the change of speed, which reads as slip.
+
+    The first sample's value extends before it and the last one's after it. ``values`` may be
+    (N,) or (N, D); the result is (M,) or (M, D). Cost O(N + M).
     """
     t = np.asarray(t_ns, np.int64)
     y = np.asarray(values, np.float64)
@@ -122,11 +144,15 @@ def interval_integrals(
     b = np.asarray(t1_ns, np.int64)
     if y.shape[0] != t.size:
         raise DataError(f"interval_integrals: {y.shape[0]} values for {t.size} timestamps")
+    if samples not in ("instant", "interval_mean"):
+        raise DataError(f"interval_integrals: samples={samples!r} (instant or interval_mean)")
     ts = (t - t[0]).astype(np.float64) * 1e-9
     y2 = y.reshape(t.size, -1)
     cum = np.zeros_like(y2)
+    held = samples == "interval_mean"
     if t.size > 1:
-        cum[1:] = np.cumsum(0.5 * (y2[1:] + y2[:-1]) * np.diff(ts)[:, None], axis=0)
+        seg = y2[1:] if held else 0.5 * (y2[1:] + y2[:-1])
+        cum[1:] = np.cumsum(seg * np.diff(ts)[:, None], axis=0)
 
     def cumulative(q_ns: np.ndarray) -> np.ndarray:
         q = (q_ns - t[0]).astype(np.float64) * 1e-9
@@ -134,8 +160,11 @@ def interval_integrals(
             return q[:, None] * y2[0]
         i = np.clip(np.searchsorted(ts, q, side="right") - 1, 0, ts.size - 2)
         tau = (q - ts[i])[:, None]
-        slope = (y2[i + 1] - y2[i]) / (ts[i + 1] - ts[i])[:, None]
-        out = cum[i] + y2[i] * tau + 0.5 * slope * tau**2
+        if held:
+            out = cum[i] + y2[i + 1] * tau
+        else:
+            slope = (y2[i + 1] - y2[i]) / (ts[i + 1] - ts[i])[:, None]
+            out = cum[i] + y2[i] * tau + 0.5 * slope * tau**2
         # constant extrapolation outside the samples
         before = q < 0.0
         out[before] = q[before, None] * y2[0]

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import gtsam
@@ -69,6 +69,9 @@ class GraphProblem:
     gnss_index: np.ndarray
     gnss_position_enu_m: np.ndarray
     vo_index: np.ndarray
+    slip_walk_travel_m: np.ndarray
+    slip_walk_dt_s: np.ndarray
+    bias_walk_sigma: np.ndarray
     info: dict[str, Any] = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -105,6 +108,39 @@ class GraphProblem:
             v.insert(pose_key(k), gtsam.Pose3(P[k]))
             v.insert(slip_key(k), np.array(Z[k], np.float64))
         return v
+
+    def with_slip_walk(self, slip_sigma: np.ndarray, kernel: str = "none") -> GraphProblem:
+        """A copy whose slip random-walk factors have the per-step ``slip_sigma`` (N - 1,);
+        the gyro-bias walk is kept. The other factors are shared, not copied."""
+        n = len(self)
+        slip_sigma = np.asarray(slip_sigma, np.float64)
+        if slip_sigma.shape != (n - 1,) or not np.all(np.isfinite(slip_sigma) & (slip_sigma > 0)):
+            raise EstimationError(
+                f"graph: {slip_sigma.shape} slip random-walk sigmas for {n} keyframes "
+                "(need N - 1 finite positive values)"
+            )
+        keep = self.kinds != "slip_rw"
+        factors = [f for f, k in zip(self.factors, keep, strict=True) if k]
+        kinds = list(self.kinds[keep])
+        spans = [self.span[keep]]
+        for k in range(n - 1):
+            for f in slip_random_walk_factor(
+                k, k + 1, float(slip_sigma[k]), float(self.bias_walk_sigma[k]), kernel
+            ):
+                factors.append(f)
+                kinds.append("slip_rw")
+                spans.append(np.array([[k, k + 1]], np.int64))
+        return replace(
+            self,
+            factors=factors,
+            kinds=np.array(kinds),
+            span=np.concatenate(spans).reshape(-1, 2),
+            info={**self.info},
+        )
+
+    def warm_started(self, poses: np.ndarray, z: np.ndarray) -> GraphProblem:
+        """A copy whose initial guess is ``poses`` (N, 4, 4) and ``z`` (N, 4)."""
+        return replace(self, initial_poses=np.array(poses), initial_z=np.array(z))
 
     def wheel_mask(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
         """Wheel intervals wholly inside keyframes [lo, hi)."""
@@ -250,7 +286,9 @@ def build_problem(
     cfg = config or FurrowConfig()
     gc = cfg.graph
     veh = cfg.vehicle
-    speed = theoretical_speed(run, veh.wheel_radius_m, veh.track_m)
+    speed = theoretical_speed(
+        run, veh.wheel_radius_m, veh.track_m, samples=cfg.sensors.wheel_rate_samples
+    )
     t_lo, t_hi = _span_of(run, speed)
     if gnss == "run":
         gnss = run.gnss if gc.use_gnss else None
@@ -378,13 +416,13 @@ def build_problem(
     d_mid[: n - 2] = 0.5 * (aw[:-1] + aw[1:])
     d_mid[n - 2] = aw[-1]
     q = gc.slip_random_walk_sigma_per_sqrt_m
-    qb = gc.gyro_bias_rw_rad_s_sqrt_s
+    bias_walk = gc.gyro_bias_rw_rad_s_sqrt_s * np.sqrt(dt)
     for k in range(n - 1):
         for f in slip_random_walk_factor(
             k,
             k + 1,
             q * math.sqrt(max(d_mid[k], 1e-4)),
-            qb * math.sqrt(dt[k]),
+            float(bias_walk[k]),
             gc.slip_random_walk_kernel,
         ):
             add(f, "slip_rw", k, k + 1)
@@ -474,5 +512,8 @@ def build_problem(
         gnss_index=g_idx,
         gnss_position_enu_m=g_p,
         vo_index=vo_idx,
+        slip_walk_travel_m=d_mid[: n - 1].copy(),
+        slip_walk_dt_s=dt.copy(),
+        bias_walk_sigma=bias_walk,
         info=info,
     )

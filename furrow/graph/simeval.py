@@ -58,6 +58,28 @@ def _covered(vo: RelativeMotions, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return ok
 
 
+def _vo_positions_by_travel(
+    res: SmoothedRun, vo: RelativeMotions, speed: Any, *queries: np.ndarray
+) -> list[np.ndarray]:
+    """VO-only positions at the query times, interpolated between VO frames in proportion to
+    the wheel travel (not to time): a vehicle that stops or speeds up inside a VO step moves
+    with its wheels, so the naive estimate is not charged for a time-interpolation error."""
+    nodes = np.unique(vo.subset(vo.valid).times_ns())
+    nodes = nodes[(nodes >= res.t_ns[0]) & (nodes <= res.t_ns[-1])]
+    P = interpolate_poses(res.t_ns, res.vo_only, nodes)[:, :3, 3]
+    w_nodes = speed.travel_m(np.full(nodes.size, nodes[0]), nodes)
+    out = []
+    for q in queries:
+        j = np.clip(np.searchsorted(nodes, q, side="right") - 1, 0, max(nodes.size - 2, 0))
+        w_q = speed.travel_m(np.full(q.size, nodes[0]), q)
+        span = w_nodes[j + 1] - w_nodes[j]
+        t_frac = (q - nodes[j]) / np.maximum(nodes[j + 1] - nodes[j], 1)
+        frac = np.where(span > 1e-6, (w_q - w_nodes[j]) / np.where(span > 1e-6, span, 1.0), t_frac)
+        frac = np.clip(frac, 0.0, 1.0)
+        out.append(P[j] + frac[:, None] * (P[j + 1] - P[j]))
+    return out
+
+
 def slip_figures(
     res: SmoothedRun, run: Run, vo: RelativeMotions, config: FurrowConfig | None = None
 ) -> dict[str, Any]:
@@ -66,7 +88,8 @@ def slip_figures(
     - ``slip_rmse_keyframe`` and ``within_2sigma``: per keyframe interval (moving ones);
     - per patch (``patches.travel_m`` of true distance, covered by valid VO):
       ``patch_rmse_fused`` (travel-weighted smoothed slip), ``patch_rmse_naive``
-      (1 - d_vo / d_wheel: VO-only displacement over measured wheel travel), their ratio and
+      (1 - d_vo / d_wheel: VO-only displacement over measured wheel travel, the VO positions
+      at the patch ends interpolated between VO frames by wheel travel), their ratio and
       the ratio of median absolute errors;
     - ``boundaries``: per terrain-label change, the step and the lag in patches until the
       per-patch estimate is within a quarter of the step of the new level for 3 patches.
@@ -87,7 +110,12 @@ def slip_figures(
 
     win = patch_windows(t_gt, dist, cfg.patches.travel_m)
     n = len(win)
-    speed = theoretical_speed(run, cfg.vehicle.wheel_radius_m, cfg.vehicle.track_m)
+    speed = theoretical_speed(
+        run,
+        cfg.vehicle.wheel_radius_m,
+        cfg.vehicle.track_m,
+        samples=cfg.sensors.wheel_rate_samples,
+    )
     W_meas = speed.travel_m(win.t0_ns, win.t1_ns)
     a, b = win.t0_ns.astype(float), win.t1_ns.astype(float)
     d_true = np.interp(b, tf, dist) - np.interp(a, tf, dist)
@@ -95,8 +123,8 @@ def slip_figures(
     est = smoothed_patch_slip(win, res.t_ns, res.slip, res.wheel_travel_m)
     naive = np.full(n, np.nan)
     if res.vo_only is not None:
-        Pv = interpolate_poses(res.t_ns, res.vo_only, np.concatenate([win.t0_ns, win.t1_ns]))
-        naive = 1.0 - np.linalg.norm(Pv[n:, :3, 3] - Pv[:n, :3, 3], axis=1) / W_meas
+        p0, p1 = _vo_positions_by_travel(res, vo, speed, win.t0_ns, win.t1_ns)
+        naive = 1.0 - np.linalg.norm(p1 - p0, axis=1) / W_meas
     ok = _covered(vo, win.t0_ns, win.t1_ns) & np.isfinite(est) & np.isfinite(naive)
     ok &= W_meas > 0.5 * win.patch_m
     out["patches"] = int(ok.sum())

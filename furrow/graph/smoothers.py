@@ -416,9 +416,82 @@ def _marginalise(
     return out
 
 
+def level_adaptive_slip_sigmas(
+    problem: GraphProblem, slip: np.ndarray, config: FurrowConfig | None = None
+) -> np.ndarray:
+    """(N - 1,) slip random-walk sigmas that follow the slip's local level.
+
+    The slip's variability scales with its level: soil strength varies by tens of percent
+    within a field, and travel reduction with it, so firm ground at 0.2 % slip wanders by
+    hundredths of a percent where soft tilled soil at 8 % wanders by a percent. And at a
+    terrain boundary it jumps. From a first pass's slip, per keyframe:
+
+    - level L_k: travel-weighted mean of |slip| within w = ``slip_level_window_m`` of travel
+      on each side;
+    - jump J_k: |mean slip over the w after k - mean slip over the w before k|;
+    - q_k = sqrt((rel L_k)^2 + (gain J_k)^2 / w) per sqrt(m), clipped to
+      [``slip_level_sigma_min_per_sqrt_m``, ``slip_random_walk_sigma_per_sqrt_m``];
+
+    and sigma_k = q_k sqrt(travel_k) per step (q averaged over the step's two keyframes). The
+    jump term is the walk that would make the observed change within one window likely, so a
+    boundary is followed as fast as with the run-wide walk while firm ground pools.
+    """
+    gc = (config or FurrowConfig()).graph
+    n = len(problem)
+    d = np.abs(np.asarray(problem.slip_walk_travel_m, np.float64))
+    s = np.abs(np.asarray(slip, np.float64))
+    if s.shape != (n,):
+        raise EstimationError(f"graph: {s.shape} slips for {n} keyframes")
+    pos = np.concatenate([[0.0], np.cumsum(d)])  # travel at each keyframe
+    w = np.concatenate([d, [0.0]])  # each keyframe's slip holds over its step
+    cw = np.concatenate([[0.0], np.cumsum(w)])
+    cs = np.concatenate([[0.0], np.cumsum(w * s)])
+    lo = np.searchsorted(pos, pos - gc.slip_level_window_m, side="left")
+    hi = np.searchsorted(pos, pos + gc.slip_level_window_m, side="right")
+
+    def mean(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        span = cw[b] - cw[a]
+        return np.where(span > 1e-9, (cs[b] - cs[a]) / np.maximum(span, 1e-12), s)
+
+    level = mean(lo, hi)
+    q_level = gc.slip_level_relative_sigma_per_sqrt_m * level
+    mid = np.arange(n)
+    # a terrain boundary: the slip after a point differs from the slip before it
+    jump = np.abs(mean(mid, hi) - mean(lo, mid))
+    q_jump = gc.slip_level_jump_gain * jump / math.sqrt(gc.slip_level_window_m)
+    qk = np.sqrt(q_level**2 + q_jump**2)
+    q = np.clip(
+        0.5 * (qk[:-1] + qk[1:]),
+        gc.slip_level_sigma_min_per_sqrt_m,
+        max(gc.slip_random_walk_sigma_per_sqrt_m, gc.slip_level_sigma_min_per_sqrt_m),
+    )
+    return q * np.sqrt(np.maximum(d, 1e-4))
+
+
 def smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> SmoothedRun:
-    """Run the smoother the config names (``graph.smoother``: batch or fixed_lag)."""
+    """Run the smoother the config names (``graph.smoother``: batch or fixed_lag).
+
+    With ``graph.slip_process = "level_adaptive"`` (the default) it runs twice: a first pass
+    with the run-wide random walk (two iterations, no covariances) gives the slip's local
+    level, then the reported pass, warm-started from the first, uses
+    :func:`level_adaptive_slip_sigmas`.
+    """
     cfg = config or FurrowConfig()
-    if cfg.graph.smoother == "fixed_lag":
-        return fixed_lag_smooth(problem, cfg)
-    return batch_smooth(problem, cfg)
+    once = fixed_lag_smooth if cfg.graph.smoother == "fixed_lag" else batch_smooth
+    if cfg.graph.slip_process == "random_walk":
+        return once(problem, cfg)
+    t0 = time.perf_counter()
+    first_cfg = cfg.model_copy(deep=True)
+    first_cfg.graph.covariances = "none"
+    # the level needs no converged optimum: on the simulated runs two iterations give the same
+    # second-pass slip as thirty; the second pass then iterates to convergence
+    first_cfg.graph.max_iterations = min(cfg.graph.max_iterations, 2)
+    first = once(problem, first_cfg)
+    sig = level_adaptive_slip_sigmas(problem, first.slip, cfg)
+    z = np.column_stack([first.slip, first.gyro_bias_rad_s])
+    second = problem.with_slip_walk(sig, cfg.graph.slip_random_walk_kernel)
+    res = once(second.warm_started(first.T_world_body, z), cfg)
+    res.stats["first_pass_s"] = float(first.stats.get("optimise_s", 0.0))
+    res.stats["first_pass_iterations"] = first.stats.get("iterations")
+    res.stats["smooth_s"] = time.perf_counter() - t0
+    return res
