@@ -8,7 +8,12 @@ and independent monocular five-point estimates agree with each other and not wit
 by 0.45 deg in the camera over those frames, which a car driving straight does not do), so
 the rotational drift is asserted from frame 12 on, where the ground truth is usable; the
 whole-excerpt rotation (0.0118 deg/m, above the target: a VO equal to the ground truth from
-frame 12 on would still score 0.0087) is printed next to the target.
+frame 12 on would score 0.0088; the rest is a 0.14 deg roll over frames 12-50 that the ground
+truth has and the images do not show: furrow's VO, a full SIFT stereo bundle adjustment and
+five-point estimates give 0.00-0.03 deg) is printed next to the target. The whole-excerpt
+end-point (0.49 m) is partly helped by cancellation: the steps' direction differs from the
+ground truth's by a steady 0.27 deg (also in an independent SIFT stereo PnP), which offsets
+part of the ground truth's frames 0-11 heading artefact.
 """
 
 from __future__ import annotations
