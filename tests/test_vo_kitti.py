@@ -9,8 +9,9 @@ by 0.45 deg in the camera over those frames, which a car driving straight does n
 the rotational drift is asserted from frame 12 on, where the ground truth is usable; the
 whole-excerpt rotation (0.0118 deg/m, above the target: a VO equal to the ground truth from
 frame 12 on would score 0.0088; the rest is a 0.14 deg roll over frames 12-50 that the ground
-truth has and the images do not show: furrow's VO, a full SIFT stereo bundle adjustment and
-five-point estimates give 0.00-0.03 deg) is printed next to the target. The whole-excerpt
+truth has and the images mostly do not show: furrow's VO -0.00, a full SIFT stereo bundle
+adjustment +0.00, chained five-point estimates -0.16 to 0.00 deg, three of four within
+0.03 of zero) is printed next to the target. The whole-excerpt
 end-point (0.49 m) is partly helped by cancellation: the steps' direction differs from the
 ground truth's by a steady 0.27 deg (also in an independent SIFT stereo PnP), which offsets
 part of the ground truth's frames 0-11 heading artefact.
