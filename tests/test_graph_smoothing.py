@@ -262,3 +262,23 @@ def test_with_slip_walk_replaces_only_the_walk(mixed):
         problem.with_slip_walk(np.full(n - 2, 1e-3))
     with pytest.raises(EstimationError, match="finite positive"):
         problem.with_slip_walk(np.zeros(n - 1))
+
+
+def test_level_adaptive_two_passes_batch_and_fixed_lag_agree(mixed):
+    from furrow.graph import smooth
+
+    syn, cfg, problem, res_rw = mixed  # the fixture's result: batch, one pass
+    batch = smooth(problem, cfg)  # default: level_adaptive, two passes
+    cfg_fl = cfg.model_copy(deep=True)
+    cfg_fl.graph.smoother = "fixed_lag"
+    cfg_fl.graph.fixed_lag_s = 15.0
+    fl = smooth(problem, cfg_fl)
+    assert batch.smoother == "batch" and fl.smoother == "fixed_lag"
+    assert batch.stats["first_pass_iterations"] <= 2
+    rms = {
+        k: float(np.sqrt(np.mean((r.slip - syn.slip_true) ** 2)))
+        for k, r in (("rw", res_rw), ("batch", batch), ("fl", fl))
+    }
+    assert rms["batch"] <= 1.05 * rms["rw"]
+    assert rms["fl"] < 1.3 * rms["batch"]
+    assert np.all(np.isfinite(fl.slip_std)) and np.all(np.isfinite(batch.slip_std))
