@@ -8,7 +8,8 @@ currents, GNSS) with its ground truth; ``furrow.io.read_run`` reads it back; ste
 - f_r: the patch's ``fr`` (the default compensation) vs the time mean of the simulator's
   vehicle f_r (load-weighted over the four wheels) over the patch's time span; target: within
   5 % (relative) for >= 90 % of the patches;
-- slip: ``slip_mean`` vs the time mean of the true slip; target: within 2 ``slip_sigma_mean``
+- slip: ``slip_mean`` vs the time mean of the true slip; target: within 2 ``slip_sigma`` (the
+  graph's sigma of the patch mean; the mean keyframe sigma ``slip_sigma_mean`` beside it)
   (the graph's marginal sigma, averaged over the patch) for >= 90 %;
 - colour: ``c1_mean``, ``c2_mean``, ``c3_mean`` vs the true c1c2c3 means of the footprint
   (chassis rectangle at the *true* pose at the patch's mid time), sampled on a 1 cm grid from
@@ -389,7 +390,10 @@ def agreement(
     tr = patch_truth(run, tab)
     df = pd.concat([tab, tr], axis=1)
     df["fr_rel_err"] = df["fr"] / df["fr_true"] - 1.0
-    df["slip_z"] = (df["slip_mean"] - df["slip_true"]) / df["slip_sigma_mean"]
+    sig_col = "slip_sigma" if "slip_sigma" in df else "slip_sigma_mean"
+    df["slip_sigma_used"] = df[sig_col]
+    df["slip_z"] = (df["slip_mean"] - df["slip_true"]) / df[sig_col]
+    df["slip_z_kf"] = (df["slip_mean"] - df["slip_true"]) / df["slip_sigma_mean"]
     mid = (df["t_start_ns"].to_numpy(np.int64) + df["t_end_ns"].to_numpy(np.int64)) // 2
     xy, yaw = true_pose_at(run, mid)
     L, W = cfg.patches.length_m, cfg.patches.width_m
@@ -450,9 +454,15 @@ def main() -> None:
     )
     ap.add_argument("--no-timing", action="store_true", help="skip the 10-minute timing run")
     ap.add_argument("--cache", type=Path, default=CACHE)
+    ap.add_argument(
+        "--joint-slip-sigma",
+        action="store_true",
+        help="features.joint_patch_slip_sigma: judge slip against the patch mean's own sigma",
+    )
     args = ap.parse_args()
     res = parse_resolution(args.resolution)
     cfg = FurrowConfig()
+    cfg.features.joint_patch_slip_sigma = args.joint_slip_sigma
     print(f"load average at start (1, 5, 15 min): {os.getloadavg()}")
     for route in [r for r in args.routes.split(",") if r]:
         folder = cached_bag(route, args.seed, res, cache=args.cache, haze_m=args.haze_m)
@@ -482,8 +492,11 @@ def _print_agreement(route, args, ag, chain, cfg, haze_m) -> None:
         f"{100 * _pct(df['fr_rel_err'][pv], 90):.2f} %"
     )
     print(
-        f"  slip: {100 * ag.slip_within:.1f} % within 2 sigma (target >= 90 %); median sigma "
-        f"{df['slip_sigma_mean'][pv].median():.4f}, |z| p90 {_pct(df['slip_z'][pv], 90):.2f}"
+        f"  slip: {100 * ag.slip_within:.1f} % within 2 sigma of the patch mean (target >= "
+        f"90 %); median sigma {df['slip_sigma_used'][pv].median():.4f}, |z| p90 "
+        f"{_pct(df['slip_z'][pv], 90):.2f}; with the mean keyframe sigma "
+        f"{df['slip_sigma_mean'][pv].median():.4f}: "
+        f"{100 * np.mean(np.abs(df['slip_z_kf'][pv]) <= 2):.1f} %"
     )
     for ch in ("c1", "c2", "c3"):
         print(

@@ -393,6 +393,15 @@ class FeatureConfig(_Model):
             "drivetrain vibration above it"
         ),
     )
+    joint_patch_slip_sigma: bool = Field(
+        False,
+        description=(
+            "add slip_sigma, the sigma of each patch's mean slip from the graph's joint "
+            "posterior (batch smoother; one more elimination, ~1 s per 10 minutes of run); "
+            "slip_sigma_mean, the mean keyframe sigma, is its upper bound and within a few "
+            "percent of it on furrow.sim's runs"
+        ),
+    )
 
 
 class ClassifierConfig(_Model):

@@ -39,8 +39,10 @@ def fs():
 def undulating():
     """olive-grove (unploughed, 3.5 deg RMS ground slope, turns, a stop), no images, smoothed."""
     sim = build_run("olive-grove", seed=1, images=False)
-    smoothed = smooth_run(sim.run, sim.config)
-    table = proprio_feature_table(sim.run, sim.config, VehicleStates.from_smoothed(smoothed))
+    cfg = sim.config.model_copy(deep=True)
+    cfg.features.joint_patch_slip_sigma = True
+    smoothed = smooth_run(sim.run, cfg)
+    table = proprio_feature_table(sim.run, cfg, VehicleStates.from_smoothed(smoothed))
     return sim, smoothed, table
 
 
@@ -64,8 +66,10 @@ def test_patch_fr_and_slip_agree_with_the_truth(undulating, fs):
     ok = table["valid_proprio"].to_numpy(bool)
     rel = (table["fr"] / tr["fr_true"] - 1.0).to_numpy()[ok]
     assert np.mean(np.abs(rel) <= 0.05) >= 0.9
-    z = ((table["slip_mean"] - tr["slip_true"]) / table["slip_sigma_mean"]).to_numpy()[ok]
+    z = ((table["slip_mean"] - tr["slip_true"]) / table["slip_sigma"]).to_numpy()[ok]
     assert np.mean(np.abs(z) <= 2.0) >= 0.9
+    # the patch mean's sigma from the joint posterior: below the mean keyframe sigma
+    assert np.all(table["slip_sigma"].to_numpy()[ok] <= table["slip_sigma_mean"].to_numpy()[ok])
 
 
 @pytest.mark.slow

@@ -282,3 +282,47 @@ def test_level_adaptive_two_passes_batch_and_fixed_lag_agree(mixed):
     assert rms["batch"] <= 1.05 * rms["rw"]
     assert rms["fl"] < 1.3 * rms["batch"]
     assert np.all(np.isfinite(fl.slip_std)) and np.all(np.isfinite(batch.slip_std))
+
+
+def test_slip_weighted_sum_std_matches_the_joint_marginal():
+    import gtsam
+
+    from furrow.graph.factors import WheelSlipBlock
+    from furrow.graph.keys import slip_key
+    from furrow.graph.smoothers import SlipPosterior, _linear_system
+
+    syn = synthetic_run(15.0, seed=2, gnss_hz=1.0)
+    problem = build_problem(syn.run, FurrowConfig(), syn.vo)
+    kf = np.arange(len(problem))
+    v = problem.values()
+    gfg = _linear_system(problem.graph(), WheelSlipBlock(problem.wheel), v, kf)
+    combos = [
+        (np.arange(10, 30), np.full(20, 1 / 20)),
+        (np.array([40, 41, 43]), np.array([0.2, 0.5, 0.3])),
+        (np.array([5]), np.array([1.0])),
+        (np.zeros(0, np.int64), np.zeros(0)),
+    ]
+    got = SlipPosterior(gfg, kf).weighted_sum_std(combos)
+    m = gtsam.Marginals(gfg, v)
+    for (idx, w), s in zip(combos[:3], got[:3], strict=True):
+        keys = gtsam.KeyVector([slip_key(int(k)) for k in idx])
+        J = m.jointMarginalCovariance(keys).fullMatrix()
+        sel = np.arange(len(idx)) * 4  # the slip is the first of each Z's 4 components
+        want = float(np.sqrt(w @ J[np.ix_(sel, sel)] @ w))
+        assert s == pytest.approx(want, rel=1e-6)
+    assert np.isnan(got[3])
+    # a mean of correlated slips is more certain than one, less than if they were independent
+    std1 = SlipPosterior(gfg, kf).weighted_sum_std([(np.array([20]), np.array([1.0]))])[0]
+    assert got[0] < std1
+
+
+def test_batch_result_answers_patch_slip_sigma(mixed):
+    syn, cfg, problem, res = mixed
+    assert res.slip_posterior is not None
+    idx = np.arange(100, 130)
+    s = res.slip_weighted_sum_std([(idx, np.full(idx.size, 1 / idx.size))])[0]
+    # never above the mean of the keyframe sigmas (Cauchy-Schwarz), here well below
+    assert 0 < s < np.mean(res.slip_std[idx])
+    fl_cfg = cfg.model_copy(deep=True)
+    fl_cfg.graph.fixed_lag_s = 15.0
+    assert fixed_lag_smooth(problem, fl_cfg).slip_weighted_sum_std([(idx, idx * 0.0)]) is None

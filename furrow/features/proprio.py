@@ -50,7 +50,10 @@ The paper's vector (:data:`PROPRIO_FEATURES`) ``[fr, slip_mean, az_rms_m_s2, az_
 Beside them, always: ``fr_uncomp`` (F_z = W/4), ``fr_paper``, ``fr_extended``,
 ``fr_left``/``fr_right`` and their uncompensated twins (per side: the side's motor torque over
 the sum of that side's two wheel loads; a side's pitch terms cancel, so per side only roll
-moves the load), ``slip_std`` (and ``slip_sigma_mean``) with slip, sample counts and
+moves the load), ``slip_std`` (the slip's spread within the patch), ``slip_sigma`` (with
+``features.joint_patch_slip_sigma``: the graph's sigma of the patch's mean slip from the
+joint posterior, when the batch smoother kept it) and ``slip_sigma_mean`` (the mean of the
+keyframe sigmas over the patch: an upper bound of ``slip_sigma``), sample counts and
 ``valid_proprio``. IMU samples are rotated into the body frame with
 ``SensorConfig.imu_rpy_deg`` first.
 
@@ -147,6 +150,7 @@ class VehicleStates:
     roll_pitch_rad: np.ndarray | None = None
     slip: np.ndarray | None = None
     slip_sigma: np.ndarray | None = None
+    slip_sum_std: Any = None  # (keyframe indices, weights) list -> sigma of each sum, or None
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t_ns)
@@ -178,6 +182,11 @@ class VehicleStates:
             roll_pitch_rad=np.asarray(smoothed.rpy_rad, dtype=np.float64)[:, :2],
             slip=np.asarray(smoothed.slip, dtype=np.float64),
             slip_sigma=np.asarray(smoothed.slip_std, dtype=np.float64),
+            slip_sum_std=(
+                smoothed.slip_weighted_sum_std
+                if getattr(smoothed, "slip_posterior", None) is not None
+                else None
+            ),
         )
 
 
@@ -334,7 +343,7 @@ def proprio_feature_table(
 
     feats: dict[str, np.ndarray] = {}
     feats.update(_motion_resistance_features(run, veh, fcfg, tilt_wheel, accel_lp, gw, n_p))
-    feats.update(_slip_features(imu.t_ns, states, gi, n_p))
+    feats.update(_slip_features(imu.t_ns, states, gi, n_p, fcfg.joint_patch_slip_sigma))
 
     # vibration: vertical acceleration with gravity removed through the attitude
     az = vertical_acceleration(accel, tilt_imu)
@@ -417,7 +426,11 @@ def _motion_resistance_features(
 
 
 def _slip_features(
-    imu_t_ns: np.ndarray, states: VehicleStates | None, gi: np.ndarray, n_p: int
+    imu_t_ns: np.ndarray,
+    states: VehicleStates | None,
+    gi: np.ndarray,
+    n_p: int,
+    joint_sigma: bool = False,
 ) -> dict[str, np.ndarray]:
     """Patch mean and std of the estimated slip (Eq. 22), time-weighted on the IMU clock."""
     if states is None or states.slip is None:
@@ -427,6 +440,39 @@ def _slip_features(
     if states.slip_sigma is not None:
         sig = _interp(imu_t_ns, states.t_ns, states.slip_sigma)
         out["slip_sigma_mean"] = grouped_stats(sig, gi, n_p)["mean"]
+    if joint_sigma and states.slip_sum_std is not None:
+        s = states.slip_sum_std(patch_mean_weights(imu_t_ns, states.t_ns, gi, n_p))
+        if s is not None:
+            out["slip_sigma"] = np.asarray(s, np.float64)
+    return out
+
+
+def patch_mean_weights(
+    t_ns: np.ndarray, t_kf_ns: np.ndarray, gi: np.ndarray, n_p: int
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per patch, the keyframes and weights w_k with patch mean = sum_k w_k x_k, where the
+    patch mean is the mean over the samples at ``t_ns`` in the patch (``gi``, -1 outside) of
+    x linearly interpolated between keyframes (held beyond the ends), as slip_mean is."""
+    t0 = t_kf_ns[0]
+    q = (np.asarray(t_ns) - t0).astype(np.float64)
+    tk = (np.asarray(t_kf_ns) - t0).astype(np.float64)
+    n = tk.size
+    j = np.clip(np.searchsorted(tk, q, side="right") - 1, 0, max(n - 2, 0))
+    tau = np.clip((q - tk[j]) / np.maximum(tk[np.minimum(j + 1, n - 1)] - tk[j], 1e-9), 0, 1)
+    inside = gi >= 0
+    g = np.concatenate([gi[inside], gi[inside]])
+    k = np.concatenate([j[inside], np.minimum(j[inside] + 1, n - 1)])
+    w = np.concatenate([1.0 - tau[inside], tau[inside]])
+    key = g.astype(np.int64) * n + k
+    uk, inv = np.unique(key, return_inverse=True)
+    sums = np.bincount(inv, weights=w)
+    counts = np.bincount(gi[inside], minlength=n_p).astype(np.float64)
+    pg, pk = uk // n, uk % n
+    out: list[tuple[np.ndarray, np.ndarray]] = []
+    starts = np.searchsorted(pg, np.arange(n_p + 1))
+    for p in range(n_p):
+        a, b = starts[p], starts[p + 1]
+        out.append((pk[a:b], sums[a:b] / counts[p] if counts[p] > 0 else sums[a:b]))
     return out
 
 

@@ -62,6 +62,8 @@ class SmoothedRun:
     or None. ``travel_reduction`` is the run's overall S (wheel-travel-weighted mean slip)
     with ``travel_reduction_std``. ``wheel_only`` and ``vo_only`` are (N, 4, 4)
     dead-reckoned comparison trajectories on the same timestamps (None when absent).
+    ``slip_posterior`` (batch smoother, in memory only) answers joint slip questions
+    (:meth:`slip_weighted_sum_std`).
     """
 
     t_ns: np.ndarray
@@ -78,9 +80,20 @@ class SmoothedRun:
     vo_only: np.ndarray | None = None
     smoother: str = "batch"
     stats: dict[str, Any] = field(default_factory=dict)
+    slip_posterior: Any = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.t_ns.size)
+
+    def slip_weighted_sum_std(
+        self, combos: list[tuple[np.ndarray, np.ndarray]]
+    ) -> np.ndarray | None:
+        """Standard deviation of sum_k w_k slip_k for each ``(keyframe indices, weights)``
+        (e.g. a patch's mean slip), from the joint posterior; None when the smoother kept
+        none (fixed-lag, ``graph.covariances = "none"``, or a run read back from disk)."""
+        if self.slip_posterior is None:
+            return None
+        return self.slip_posterior.weighted_sum_std(combos)
 
     @property
     def rpy_rad(self) -> np.ndarray:

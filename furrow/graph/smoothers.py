@@ -201,6 +201,79 @@ def _posterior(
     return std, cov, var
 
 
+class SlipPosterior:
+    """The linearised system at a batch optimum, kept to answer how uncertain a weighted sum
+    of slips is (a patch's mean slip), which the per-keyframe sigmas cannot tell: neighbouring
+    keyframes' slips are correlated through the VO steps and the random walk.
+    """
+
+    def __init__(self, gfg: gtsam.GaussianFactorGraph, kf: np.ndarray):
+        self._gfg = gfg
+        self._kf = np.asarray(kf, np.int64)
+
+    def weighted_sum_std(self, combos: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """Standard deviation of sum_k w_k S_k for each ``(keyframe indices, weights)``.
+
+        Exact: each sum becomes a chain of 1-d variables C_k = C_(k-1) + w_k S_k + e_k
+        (linear factors, e_k ~ N(0, s^2) with s far below the slip's sigma) ordered right after
+        its keyframe; one sequential elimination in time order for all of them, and the
+        selected inverse gives Var(C_last) = Var(sum w S) + m s^2, from which the m links'
+        s^2 is taken off. An empty combination gives NaN.
+        """
+        g = gtsam.GaussianFactorGraph()
+        g.push_back(self._gfg)
+        # each link adds its own variance, taken off at the end; a sigma far below the slip's
+        # but not so small that the elimination's QR mixes scales 1e9 apart
+        s_link = 1e-5
+        tight = gtsam.noiseModel.Isotropic.Sigma(1, s_link)
+        after: dict[int, list[int]] = {}
+        last: list[tuple[int, int] | None] = []
+        counter = 0
+        e_slip = np.array([[1.0, 0.0, 0.0, 0.0]])
+        for idx, w in combos:
+            idx = np.asarray(idx, np.int64)
+            w = np.asarray(w, np.float64)
+            if idx.size == 0:
+                last.append(None)
+                continue
+            order = np.argsort(idx)
+            prev = None
+            for k, wk in zip(idx[order], w[order], strict=True):
+                c = gtsam.Symbol("c", counter).key()
+                counter += 1
+                if prev is None:
+                    f = gtsam.JacobianFactor(
+                        c, np.eye(1), slip_key(int(k)), -wk * e_slip, np.zeros(1), tight
+                    )
+                else:
+                    f = gtsam.JacobianFactor(
+                        c,
+                        np.eye(1),
+                        prev,
+                        -np.eye(1),
+                        slip_key(int(k)),
+                        -wk * e_slip,
+                        np.zeros(1),
+                        tight,
+                    )
+                g.push_back(f)
+                after.setdefault(int(k), []).append(c)
+                prev = c
+            last.append((prev, idx.size))
+        order = gtsam.Ordering()
+        for k in self._kf:
+            order.push_back(slip_key(int(k)))
+            order.push_back(pose_key(int(k)))
+            for c in after.get(int(k), ()):
+                order.push_back(c)
+        sig = _selected_inverse(g.eliminateSequential(order))
+        out = np.full(len(last), np.nan)
+        for i, cm in enumerate(last):
+            if cm is not None:
+                out[i] = math.sqrt(max(sig[(cm[0], cm[0])][0, 0] - cm[1] * s_link**2, 0.0))
+        return out
+
+
 def _weighted_slip_variance(
     gfg: gtsam.GaussianFactorGraph, kf: np.ndarray, weights: np.ndarray
 ) -> float:
@@ -271,6 +344,7 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     tr_std = None
     w, wsum = _travel_weights(problem, kf)
     tr = float(w @ slip / wsum) if wsum > 0 else float("nan")
+    posterior = None
     if gc.covariances != "none":
         gfg = _linear_system(graph, block, values, kf)
         std, cov, var = _posterior(
@@ -278,6 +352,7 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
         )
         if var is not None:
             tr_std = math.sqrt(max(var, 0.0))
+        posterior = SlipPosterior(gfg, kf)
     stats = {
         "iterations": st.iterations,
         "initial_error": st.initial_error,
@@ -293,7 +368,9 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
         st.final_error,
         st.seconds,
     )
-    return _result(problem, poses, z, std, cov, tr, tr_std, "batch", stats)
+    res = _result(problem, poses, z, std, cov, tr, tr_std, "batch", stats)
+    res.slip_posterior = posterior
+    return res
 
 
 def fixed_lag_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> SmoothedRun:
