@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -101,10 +102,22 @@ def _is_done(out_dir: Path, cfg_hash: str, checksum: str) -> bool:
 
 
 def _run_one(
-    task: Task, inp: Path, out_dir: Path, config: FurrowConfig, model_dir: Path | None
+    task: Task,
+    inp: Path,
+    out_dir: Path,
+    config: FurrowConfig,
+    model_dir: Path | None,
+    cv_threads: int | None = None,
 ) -> BatchItem:
-    """Run one task; any error becomes a failed item with a one-line message."""
+    """Run one task; any error becomes a failed item with a one-line message.
+
+    ``cv_threads`` caps OpenCV's thread pool in this worker (a local cluster splits the cores
+    between its workers instead of letting each worker's OpenCV take them all)."""
     t0 = time.perf_counter()
+    if cv_threads is not None:
+        import cv2
+
+        cv2.setNumThreads(cv_threads)
     try:
         figures = task(inp, out_dir, config, model_dir) or {}
         return BatchItem(
@@ -117,6 +130,19 @@ def _run_one(
     return BatchItem(
         inp.name, str(inp), str(out_dir), "failed", time.perf_counter() - t0, error=msg
     )
+
+
+def _cores_per_worker(client: Any) -> int | None:
+    """The cores of each worker's machine shared out among the workers on it (the smallest
+    share over the machines), or None when the cluster cannot tell."""
+    try:
+        cores = client.run(os.cpu_count)  # {worker address: cores of its machine}
+        hosts: dict[str, list[int]] = {}
+        for addr, n in cores.items():
+            hosts.setdefault(addr.rsplit(":", 1)[0], []).append(int(n or 1))
+        return max(1, min(v[0] // len(v) for v in hosts.values()))
+    except Exception:  # an old or locked-down cluster: leave the workers' OpenCV alone
+        return None
 
 
 def process_run(
@@ -211,8 +237,11 @@ def run_batch(
                 f"batch: cannot reach the dask scheduler {scheduler!r} ({err})"
             ) from None
         try:
+            cv_threads = _cores_per_worker(client)
             futures = {
-                client.submit(_run_one, task, paths[i], out / names[i], cfg, mdir, pure=False): i
+                client.submit(
+                    _run_one, task, paths[i], out / names[i], cfg, mdir, cv_threads, pure=False
+                ): i
                 for i in todo
             }
             for fut in as_completed(futures):
