@@ -194,18 +194,26 @@ def test_travel_reduction_sigma_matches_joint_marginal():
     assert _weighted_slip_variance(gfg, kf, w) == pytest.approx(w @ C @ w, rel=1e-9)
 
 
-def test_selected_inverse_matches_gtsam_marginals():
-    import gtsam
-
+@pytest.fixture(scope="module")
+def linearised():
+    """A short synthetic run's linear system at its initial guess: (gfg, keyframes, values)."""
     from furrow.graph.factors import WheelSlipBlock
-    from furrow.graph.keys import pose_key, slip_key
-    from furrow.graph.smoothers import _linear_system, _posterior
+    from furrow.graph.smoothers import _linear_system
 
     syn = synthetic_run(15.0, seed=2, gnss_hz=1.0)
     problem = build_problem(syn.run, FurrowConfig(), syn.vo)
     kf = np.arange(len(problem))
     v = problem.values()
-    gfg = _linear_system(problem.graph(), WheelSlipBlock(problem.wheel), v, kf)
+    return _linear_system(problem.graph(), WheelSlipBlock(problem.wheel), v, kf), kf, v
+
+
+def test_selected_inverse_matches_gtsam_marginals(linearised):
+    import gtsam
+
+    from furrow.graph.keys import pose_key, slip_key
+    from furrow.graph.smoothers import _posterior
+
+    gfg, kf, v = linearised
     std, cov, _ = _posterior(gfg, kf, kf, True)
     m = gtsam.Marginals(gfg, v)
     for k in (0, 7, len(kf) // 2, len(kf) - 1):
@@ -284,18 +292,13 @@ def test_level_adaptive_two_passes_batch_and_fixed_lag_agree(mixed):
     assert np.all(np.isfinite(fl.slip_std)) and np.all(np.isfinite(batch.slip_std))
 
 
-def test_slip_weighted_sum_std_matches_the_joint_marginal():
+def test_slip_weighted_sum_std_matches_the_joint_marginal(linearised):
     import gtsam
 
-    from furrow.graph.factors import WheelSlipBlock
     from furrow.graph.keys import slip_key
-    from furrow.graph.smoothers import SlipPosterior, _linear_system
+    from furrow.graph.smoothers import SlipPosterior
 
-    syn = synthetic_run(15.0, seed=2, gnss_hz=1.0)
-    problem = build_problem(syn.run, FurrowConfig(), syn.vo)
-    kf = np.arange(len(problem))
-    v = problem.values()
-    gfg = _linear_system(problem.graph(), WheelSlipBlock(problem.wheel), v, kf)
+    gfg, kf, v = linearised
     combos = [
         (np.arange(10, 30), np.full(20, 1 / 20)),
         (np.array([40, 41, 43]), np.array([0.2, 0.5, 0.3])),
