@@ -236,7 +236,13 @@ class VOConfig(_Model):
     disparity_offset_px: float = Field(0.0, description="known offset, or the estimate's start")
     disparity_offset_prior_sigma_px: float = Field(0.5, gt=0, description="sigma of the start")
     disparity_offset_walk_px: float = Field(
-        0.01, ge=0, description="random walk of the offset per frame (sigma)"
+        0.0,
+        ge=0,
+        description=(
+            "random walk of the offset per frame (sigma); 0 = a constant of the rig, estimated "
+            "ever more tightly (KITTI: drift 0.656 % vs 0.682 % with 0.01; furrow.sim mixed "
+            "route: VO ATE 0.022 m vs 0.027 m)"
+        ),
     )
     min_inliers: int = Field(30, ge=6, description="fewer: the frame is flagged as failed")
     max_speed_m_s: float = Field(40.0, gt=0, description="faster steps are flagged as failed")

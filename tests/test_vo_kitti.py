@@ -7,7 +7,7 @@ and independent monocular five-point estimates agree with each other and not wit
 ``test_ground_truth_rotation_is_interpolated_at_the_start``; its translation direction turns
 by 0.45 deg in the camera over those frames, which a car driving straight does not do), so
 the rotational drift is asserted from frame 12 on, where the ground truth is usable; the
-whole-excerpt rotation (0.0118 deg/m, above the target: a VO equal to the ground truth from
+whole-excerpt rotation (0.0116 deg/m, above the target: a VO equal to the ground truth from
 frame 12 on would score 0.0088; the rest is a 0.14 deg roll over frames 12-50 that the ground
 truth has and the images mostly do not show: furrow's VO -0.00, a full SIFT stereo bundle
 adjustment +0.00, chained five-point estimates -0.16 to 0.00 deg, three of four within
