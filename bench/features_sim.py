@@ -391,6 +391,9 @@ def agreement(
     df = pd.concat([tab, tr], axis=1)
     df["fr_rel_err"] = df["fr"] / df["fr_true"] - 1.0
     sig_col = "slip_sigma" if "slip_sigma" in df else "slip_sigma_mean"
+    df.attrs["slip_sigma_name"] = (
+        "the patch mean's own" if sig_col == "slip_sigma" else "the mean keyframe sigma"
+    )
     df["slip_sigma_used"] = df[sig_col]
     df["slip_z"] = (df["slip_mean"] - df["slip_true"]) / df[sig_col]
     df["slip_z_kf"] = (df["slip_mean"] - df["slip_true"]) / df["slip_sigma_mean"]
@@ -479,6 +482,7 @@ def main() -> None:
 def _print_agreement(route, args, ag, chain, cfg, haze_m) -> None:
     df = ag.table
     pv, cv = df["valid_proprio"], df["valid_colour"]
+    sig_name = df.attrs.get("slip_sigma_name", "the mean keyframe sigma")
     print(
         f"\n{route} (seed {args.seed}, {args.resolution}, haze {haze_m:g} m): {len(df)} "
         f"patches, {int(pv.sum())} with proprio, {int(cv.sum())} with colour; labels "
@@ -492,7 +496,7 @@ def _print_agreement(route, args, ag, chain, cfg, haze_m) -> None:
         f"{100 * _pct(df['fr_rel_err'][pv], 90):.2f} %"
     )
     print(
-        f"  slip: {100 * ag.slip_within:.1f} % within 2 sigma of the patch mean (target >= "
+        f"  slip: {100 * ag.slip_within:.1f} % within 2 sigma ({sig_name}; target >= "
         f"90 %); median sigma {df['slip_sigma_used'][pv].median():.4f}, |z| p90 "
         f"{_pct(df['slip_z'][pv], 90):.2f}; with the mean keyframe sigma "
         f"{df['slip_sigma_mean'][pv].median():.4f}: "
