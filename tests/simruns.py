@@ -14,6 +14,20 @@ from pathlib import Path
 
 from furrow.demo import DemoResult, DemoSettings, run_demo
 
+CONTRACT = (
+    "config.yaml",
+    "trajectory_tum.txt",
+    "vo_tum.txt",
+    "wheel_tum.txt",
+    "states.csv",
+    "patches.csv",
+    "terrain_map.ply",
+    "terrain_map.geojson",
+    "metrics.json",
+    "report.html",
+)
+"""The files DESIGN.md's output contract promises in every ``furrow run`` folder (with VO)."""
+
 TEST_DEMO = DemoSettings(train_duration_s=16.0, test_segments_m=(8.0, 7.0))
 """The demo, smaller: about 6 m (9 patches) per training run, 15 m (21 patches) of test route."""
 

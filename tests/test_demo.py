@@ -12,19 +12,6 @@ from furrow.batch import input_checksum
 from furrow.config import FurrowConfig, config_hash
 from furrow.demo import SIM_STAMP, DemoSettings, _sim_cached, demo_route
 
-CONTRACT = (
-    "config.yaml",
-    "trajectory_tum.txt",
-    "vo_tum.txt",
-    "wheel_tum.txt",
-    "states.csv",
-    "patches.csv",
-    "terrain_map.ply",
-    "terrain_map.geojson",
-    "metrics.json",
-    "report.html",
-)
-
 
 @pytest.fixture(scope="session")
 def demo(tmp_path_factory):
@@ -40,7 +27,7 @@ def test_demo_route_is_the_mixed_preset_shortened():
 
 @pytest.mark.slow
 def test_demo_writes_the_contract_and_sensible_figures(demo):
-    missing = [f for f in CONTRACT if not (demo.test.out_dir / f).is_file()]
+    missing = [f for f in simruns.CONTRACT if not (demo.test.out_dir / f).is_file()]
     assert not missing
     assert demo.report == demo.out_dir / "test" / "report.html"
     assert demo.accuracy is not None and demo.accuracy >= 0.8

@@ -26,18 +26,6 @@ from furrow.io.ground_truth import read_ground_truth
 
 pytestmark = pytest.mark.slow
 
-CONTRACT = (
-    "config.yaml",
-    "trajectory_tum.txt",
-    "vo_tum.txt",
-    "wheel_tum.txt",
-    "states.csv",
-    "patches.csv",
-    "terrain_map.ply",
-    "terrain_map.geojson",
-    "metrics.json",
-    "report.html",
-)
 SIM_ORIGIN_LLA = (40.059833, 18.347494, 80.0)  # SimSettings.gnss_origin_lla
 
 
@@ -64,7 +52,7 @@ def patches(mixed_out) -> pd.DataFrame:
 
 
 def test_output_contract(mixed_out):
-    missing = [f for f in CONTRACT if not (mixed_out / f).is_file()]
+    missing = [f for f in simruns.CONTRACT if not (mixed_out / f).is_file()]
     assert not missing
     assert not list(mixed_out.parent.glob(".mixed.*")), "temporary folders left behind"
 
