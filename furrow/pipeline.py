@@ -195,7 +195,12 @@ def _path_patches(run, smoothed, cfg: FurrowConfig) -> pd.DataFrame:
     std and marginal sigma, the footprints, and the ground-truth label when there is one."""
     from furrow.errors import DataError
     from furrow.features.patches import patch_footprints
-    from furrow.features.proprio import grouped_stats, patch_boundaries_ns, patch_index
+    from furrow.features.proprio import (
+        grouped_stats,
+        patch_boundaries_ns,
+        patch_index,
+        patch_labels,
+    )
     from furrow.features.table import finalize_table
 
     t = smoothed.t_ns
@@ -225,26 +230,11 @@ def _path_patches(run, smoothed, cfg: FurrowConfig) -> pd.DataFrame:
             "valid_proprio": False,
             "valid_colour": False,
             "valid_geometric": False,
-            "label": _truth_labels(run, bounds),
+            "label": patch_labels(run, bounds),
         }
     )
     T_at = lambda tq: smoothed.interpolate(tq)["T_world_body"]  # noqa: E731
     return finalize_table(patch_footprints(table, t, smoothed.T_world_body, cfg, T_at))
-
-
-def _truth_labels(run, bounds: np.ndarray) -> np.ndarray:
-    """The run's label, else the majority ground-truth label per patch, else None."""
-    from furrow.features.proprio import patch_index
-
-    n_p = len(bounds) - 1
-    out = np.full(n_p, run.label, dtype=object)
-    gt = run.ground_truth
-    if run.label is None and gt is not None and gt.labels is not None:
-        g = patch_index(gt.t_ns, bounds)
-        df = pd.DataFrame({"g": g, "label": gt.labels})
-        major = df[df["g"] >= 0].groupby("g")["label"].agg(lambda s: s.value_counts().index[0])
-        out[major.index.to_numpy()] = major.to_numpy()
-    return out
 
 
 def _classify(table: pd.DataFrame, model) -> pd.DataFrame:

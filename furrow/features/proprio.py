@@ -182,11 +182,7 @@ class VehicleStates:
             roll_pitch_rad=np.asarray(smoothed.rpy_rad, dtype=np.float64)[:, :2],
             slip=np.asarray(smoothed.slip, dtype=np.float64),
             slip_sigma=np.asarray(smoothed.slip_std, dtype=np.float64),
-            slip_sum_std=(
-                smoothed.slip_weighted_sum_std
-                if getattr(smoothed, "slip_posterior", None) is not None
-                else None
-            ),
+            slip_sum_std=getattr(smoothed, "slip_weighted_sum_std", None),
         )
 
 
@@ -373,7 +369,7 @@ def proprio_feature_table(
     )
     enough = (n_imu >= pcfg.min_samples) & (n_wheel >= pcfg.min_samples)
     table["valid_proprio"] = enough
-    table["label"] = _patch_labels(run, bounds)
+    table["label"] = patch_labels(run, bounds)
     log.debug("run %r: %d proprio patches, %d flagged", run.name, n_p, int((~enough).sum()))
     return finalize_table(table)
 
@@ -476,7 +472,7 @@ def patch_mean_weights(
     return out
 
 
-def _patch_labels(run: Run, bounds: np.ndarray) -> np.ndarray:
+def patch_labels(run: Run, bounds: np.ndarray) -> np.ndarray:
     """The run's label, else the majority ground-truth label per patch, else None."""
     n_p = len(bounds) - 1
     if run.label is not None:

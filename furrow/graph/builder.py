@@ -38,7 +38,13 @@ from furrow.graph.keys import pose_key, slip_key
 from furrow.graph.lie import compose_chain, jl_so3, log_so3
 from furrow.run import GnssData, Run
 
-__all__ = ["GraphProblem", "build_problem", "select_keyframes", "vo_dead_reckoning"]
+__all__ = [
+    "GraphProblem",
+    "build_problem",
+    "select_keyframes",
+    "slip_walk_sigmas",
+    "vo_dead_reckoning",
+]
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +76,6 @@ class GraphProblem:
     gnss_position_enu_m: np.ndarray
     vo_index: np.ndarray
     slip_walk_travel_m: np.ndarray
-    slip_walk_dt_s: np.ndarray
     bias_walk_sigma: np.ndarray
     info: dict[str, Any] = field(default_factory=dict)
 
@@ -146,6 +151,12 @@ class GraphProblem:
         """Wheel intervals wholly inside keyframes [lo, hi)."""
         hi = len(self) if hi is None else hi
         return (self.wheel.i0 >= lo) & (self.wheel.i1 < hi)
+
+
+def slip_walk_sigmas(q_per_sqrt_m: np.ndarray | float, travel_m: np.ndarray) -> np.ndarray:
+    """Per-step sigma of the slip's random walk: q sqrt(travel), the travel floored at 0.1 mm
+    so that a standing vehicle's slip is still tied to its neighbours'."""
+    return np.asarray(q_per_sqrt_m, np.float64) * np.sqrt(np.maximum(np.abs(travel_m), 1e-4))
 
 
 def select_keyframes(
@@ -415,15 +426,11 @@ def build_problem(
     d_mid = np.empty(max(n - 1, 1))
     d_mid[: n - 2] = 0.5 * (aw[:-1] + aw[1:])
     d_mid[n - 2] = aw[-1]
-    q = gc.slip_random_walk_sigma_per_sqrt_m
+    slip_walk = slip_walk_sigmas(gc.slip_random_walk_sigma_per_sqrt_m, d_mid[: n - 1])
     bias_walk = gc.gyro_bias_rw_rad_s_sqrt_s * np.sqrt(dt)
     for k in range(n - 1):
         for f in slip_random_walk_factor(
-            k,
-            k + 1,
-            q * math.sqrt(max(d_mid[k], 1e-4)),
-            float(bias_walk[k]),
-            gc.slip_random_walk_kernel,
+            k, k + 1, float(slip_walk[k]), float(bias_walk[k]), gc.slip_random_walk_kernel
         ):
             add(f, "slip_rw", k, k + 1)
 
@@ -513,7 +520,6 @@ def build_problem(
         gnss_position_enu_m=g_p,
         vo_index=vo_idx,
         slip_walk_travel_m=d_mid[: n - 1].copy(),
-        slip_walk_dt_s=dt.copy(),
         bias_walk_sigma=bias_walk,
         info=info,
     )

@@ -25,7 +25,7 @@ import numpy as np
 
 from furrow.config import FurrowConfig
 from furrow.errors import EstimationError
-from furrow.graph.builder import GraphProblem
+from furrow.graph.builder import GraphProblem, slip_walk_sigmas
 from furrow.graph.factors import WheelSlipBlock, extract_state
 from furrow.graph.keys import pose_key, slip_key
 from furrow.graph.result import SmoothedRun, forward_speed_m_s
@@ -53,13 +53,15 @@ class SolveStats:
     converged: bool
 
 
-def time_ordering(kf: np.ndarray) -> gtsam.Ordering:
+def time_ordering(kf: np.ndarray, after: dict[int, list[int]] | None = None) -> gtsam.Ordering:
     """Elimination ordering Z_0, X_0, Z_1, X_1, ... (the run is a chain in time: this keeps
-    every clique to two keyframes)."""
+    every clique to two keyframes); ``after`` puts extra keys right after keyframe k's."""
     order = gtsam.Ordering()
     for k in kf:
         order.push_back(slip_key(int(k)))
         order.push_back(pose_key(int(k)))
+        for extra in (after or {}).get(int(k), ()):
+            order.push_back(extra)
     return order
 
 
@@ -260,13 +262,7 @@ class SlipPosterior:
                 after.setdefault(int(k), []).append(c)
                 prev = c
             last.append((prev, idx.size))
-        order = gtsam.Ordering()
-        for k in self._kf:
-            order.push_back(slip_key(int(k)))
-            order.push_back(pose_key(int(k)))
-            for c in after.get(int(k), ()):
-                order.push_back(c)
-        sig = _selected_inverse(g.eliminateSequential(order))
+        sig = _selected_inverse(g.eliminateSequential(time_ordering(self._kf, after)))
         out = np.full(len(last), np.nan)
         for i, cm in enumerate(last):
             if cm is not None:
@@ -542,7 +538,7 @@ def level_adaptive_slip_sigmas(
         gc.slip_level_sigma_min_per_sqrt_m,
         max(gc.slip_random_walk_sigma_per_sqrt_m, gc.slip_level_sigma_min_per_sqrt_m),
     )
-    return q * np.sqrt(np.maximum(d, 1e-4))
+    return slip_walk_sigmas(q, d)
 
 
 def smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> SmoothedRun:
