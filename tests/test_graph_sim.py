@@ -1,6 +1,8 @@
 """The graph on furrow.sim runs (no images: VO steps made from the truth with the noise of
 furrow's stereo VO where it tracks, 0.1 % of the step; furrow.graph.simeval.vo_from_truth).
-bench/graph_sim.py has the same figures with the real stereo VO on rendered images."""
+furrow.sim's routes log RTK-grade GNSS, which the graph fuses (``graph.use_gnss``) unless a
+test turns it off. bench/graph_sim.py has the same figures with the real stereo VO on
+rendered images, with and without the GNSS."""
 
 from __future__ import annotations
 
@@ -11,7 +13,13 @@ import pytest
 
 from furrow.graph import build_problem, smooth
 from furrow.graph.api import evaluate_against_truth
-from furrow.graph.simeval import drop_frames_in_blocks, slip_figures, vo_from_truth
+from furrow.graph.simeval import (
+    drop_frames_in_blocks,
+    gap_travel_errors,
+    lost_spans,
+    slip_figures,
+    vo_from_truth,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -27,11 +35,12 @@ def _sim_config(cfg):
     return cfg
 
 
-def _smoothed(route: str):
+def _smoothed(route: str, use_gnss: bool = True):
     from furrow.sim.simulate import build_run
 
     sim = build_run(route, seed=3, images=False)
     cfg = _sim_config(sim.config)
+    cfg.graph.use_gnss = use_gnss
     vo = vo_from_truth(sim.run, cfg, np.random.default_rng(0))
     res = smooth(build_problem(sim.run, cfg, vo), cfg)
     return sim.run, cfg, vo, res
@@ -47,11 +56,22 @@ def mixed():
     return _smoothed("mixed")
 
 
+@pytest.fixture(scope="module")
+def high_slip_no_gnss():
+    return _smoothed("high-slip", use_gnss=False)
+
+
+@pytest.fixture(scope="module")
+def mixed_no_gnss():
+    return _smoothed("mixed", use_gnss=False)
+
+
 # The issue's targets, per run: per-patch slip RMSE <= 0.3 x the naive 1 - d_vo / d_wheel, true
 # slip within +-2 sigma for 90-99 % of keyframes, fused ATE <= 0.5 x VO-only. Measured here
-# (seed 3, VO from the truth at 0.1 % of the step): the per-patch ratio is 0.68 (mixed) and
-# 0.87 (high-slip): with VO this good the naive per-patch estimate is already within 0.1 %
-# of the truth; and the 2-sigma coverage is 1.00 on both (sigma conservative): not met.
+# (seed 3, VO from the truth at 0.1 % of the step, with GNSS): the per-patch ratio is 0.68
+# (mixed) and 0.87 (high-slip): with VO this good the naive per-patch estimate is already
+# within 0.1 % of the truth (the naive series smoothed with the best weight in hindsight:
+# 0.51 and 0.99); and the 2-sigma coverage is 1.00 on both (sigma conservative): not met.
 
 
 def test_high_slip_boundaries_tracked_and_sigma_calibrated(high_slip):
@@ -66,7 +86,7 @@ def test_high_slip_boundaries_tracked_and_sigma_calibrated(high_slip):
     assert m["ate_fused_m"] < 0.85 * m["ate_vo_m"]  # measured 0.69 (target 0.5: not met)
 
 
-def test_mixed_run_patch_slip_calibration_and_ate(mixed):
+def test_mixed_run_patch_slip_calibration_and_ate_with_gnss(mixed):
     run, cfg, vo, res = mixed
     f = slip_figures(res, run, vo, cfg)
     assert f["within_2sigma"] >= 0.90  # measured 1.00 (target <= 0.99: not met)
@@ -106,3 +126,32 @@ def test_dropped_vo_frames_widen_slip_sigma(which, request):
     for i in np.flatnonzero(lost):
         span |= (res_gap.t_ns >= vo.t0_ns[i]) & (res_gap.t_ns < vo.t1_ns[i])
     assert np.median(res_gap.slip_std[span]) > 1.3 * np.median(res.slip_std[span])
+
+
+@pytest.mark.parametrize("which", ["high_slip_no_gnss", "mixed_no_gnss"])
+def test_without_gnss_fusion_still_beats_vo_and_bridges_gaps(which, request):
+    run, cfg, vo, res = request.getfixturevalue(which)
+    assert run.gnss is not None and "gnss" not in set(build_problem(run, cfg, vo).kinds)
+    m = evaluate_against_truth(res, run)
+    # VO, wheels and IMU alone: fused / VO-only ATE 0.81 (high-slip), 0.79 (mixed); the VO's
+    # rotation is better than the simulated IMU's, so the 0.5 of the issue needs the GNSS
+    assert m["ate_fused_m"] < 0.95 * m["ate_vo_m"]
+    f = slip_figures(res, run, vo, cfg)
+    assert f["within_2sigma"] >= 0.90  # measured 1.00 on both
+    assert all(b["lag_patches"] is not None and b["lag_patches"] <= 2 for b in f["boundaries"])
+    vo_gap, lost = drop_frames_in_blocks(vo)
+    res_gap = smooth(build_problem(run, cfg, vo_gap), cfg)
+    ate_gap = evaluate_against_truth(res_gap, run)["ate_fused_m"]
+    gaps = gap_travel_errors(res_gap, run, lost_spans(vo, lost))
+    firm = gaps["label"] == "dirt_road"
+    # on the dirt road a 1-m gap costs 1.1-1.4 mm of travel; on the soft soil 10 mm, where the
+    # true slip's own departure from its interpolation across a gap is 8 mm: the slip that no
+    # sensor observes inside the gap, not the graph, sets the gap's error
+    assert np.sqrt(np.mean(gaps["estimate"][firm] ** 2)) < 0.003
+    soft = gaps["label"] == "soft_ploughed"
+    if soft.any():
+        rms = np.sqrt(np.mean(gaps["estimate"][soft] ** 2))
+        assert rms < 2.5 * np.sqrt(np.mean(gaps["interpolated"][soft] ** 2))
+        assert ate_gap <= 2.5 * m["ate_fused_m"]  # measured 1.94 (target 1.5: not met)
+    else:
+        assert ate_gap <= 1.5 * m["ate_fused_m"]  # measured 0.85

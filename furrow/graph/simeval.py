@@ -21,7 +21,15 @@ from furrow.graph.metrics import patch_windows, smoothed_patch_slip
 from furrow.graph.result import SmoothedRun
 from furrow.run import Run
 
-__all__ = ["drop_frames_in_blocks", "slip_figures", "true_travel", "vo_from_truth"]
+__all__ = [
+    "drop_frames_in_blocks",
+    "gap_travel_errors",
+    "hindsight_smoothed_naive",
+    "lost_spans",
+    "slip_figures",
+    "true_travel",
+    "vo_from_truth",
+]
 
 
 def true_travel(run: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -161,6 +169,90 @@ def slip_figures(
     out["boundaries"] = lags
     out["patch_truth"], out["patch_fused"], out["patch_naive"] = truth, est, naive
     return out
+
+
+def hindsight_smoothed_naive(
+    truth: np.ndarray,
+    naive: np.ndarray,
+    debias: bool = False,
+    lambdas: np.ndarray | None = None,
+) -> dict[str, float]:
+    """How far smoothing the naive per-patch slip series can go, judged in hindsight.
+
+    The series (patches in order, NaN dropped) is smoothed by x = (I + lambda D^T D)^-1 y, the
+    MAP of a slip random walk across patches under white per-patch noise (lambda = noise
+    variance / walk variance per patch; lambda = 0 is the naive series itself), and lambda is
+    the one that minimises the RMSE against ``truth``: an oracle no estimator has, so its
+    RMSE / naive RMSE (``ratio``) shows what pooling patches can at best remove when the
+    errors are those of the naive estimate. With ``debias`` the naive series' mean error is
+    subtracted first (also only known in hindsight: a VO scale error moves every patch).
+    """
+    from scipy.linalg import solveh_banded
+
+    ok = np.isfinite(truth) & np.isfinite(naive)
+    t, y = np.asarray(truth, np.float64)[ok], np.asarray(naive, np.float64)[ok]
+    if t.size < 3:
+        raise DataError(f"hindsight smoothing needs at least 3 patches with truth, got {t.size}")
+    if debias:
+        y = y - np.mean(y - t)
+    base = float(np.sqrt(np.mean((np.asarray(naive)[ok] - t) ** 2)))
+    lam_grid = np.geomspace(1e-3, 1e5, 161) if lambdas is None else np.asarray(lambdas)
+    n = t.size
+    best_rmse, best_lam = float(np.sqrt(np.mean((y - t) ** 2))), 0.0
+    for lam in lam_grid:
+        ab = np.zeros((2, n))  # upper banded form of I + lam D^T D
+        ab[1] = 1.0 + lam * np.r_[1.0, np.full(n - 2, 2.0), 1.0]
+        ab[0, 1:] = -lam
+        x = solveh_banded(ab, y)
+        e = float(np.sqrt(np.mean((x - t) ** 2)))
+        if e < best_rmse:
+            best_rmse, best_lam = e, float(lam)
+    return {
+        "ratio": best_rmse / base if base > 0 else float("nan"),
+        "rmse": best_rmse,
+        "lambda": best_lam,
+    }
+
+
+def lost_spans(vo: RelativeMotions, lost: np.ndarray) -> list[tuple[int, int]]:
+    """[t0, t1] (ns) of each run of consecutive lost VO steps, merged where they touch."""
+    spans: list[list[int]] = []
+    idx = np.flatnonzero(lost)
+    for i in idx[np.argsort(vo.t0_ns[idx])]:
+        a, b = int(vo.t0_ns[i]), int(vo.t1_ns[i])
+        if spans and a <= spans[-1][1]:
+            spans[-1][1] = max(spans[-1][1], b)
+        else:
+            spans.append([a, b])
+    return [(a, b) for a, b in spans]
+
+
+def gap_travel_errors(
+    res: SmoothedRun, run: Run, spans: list[tuple[int, int]]
+) -> dict[str, np.ndarray]:
+    """Per VO gap [t0, t1]: ``estimate`` (m), the error of the smoothed displacement's length
+    over the gap against the truth's; ``interpolated`` (m), the along-track error an
+    estimator would make that knew the true slip at both ends of the gap and interpolated it
+    linearly in wheel travel inside (sum of (S - S_lin) dW_true): what the slip's own
+    variation inside an unobserved stretch costs; ``label`` the terrain at the gap's middle."""
+    t, dist, cum_w = true_travel(run)
+    tf = t.astype(float)
+    slip = run.ground_truth.slip
+    labels = run.ground_truth.labels
+    est, interp, lab = [], [], []
+    for a, b in spans:
+        m = (t >= a) & (t <= b)
+        if m.sum() < 3:
+            continue
+        P = interpolate_poses(res.t_ns, res.T_world_body, np.array([a, b], np.int64))[:, :3, 3]
+        d_true = float(np.interp(b, tf, dist) - np.interp(a, tf, dist))
+        est.append(float(np.linalg.norm(P[1] - P[0])) - d_true)
+        w = cum_w[m] - cum_w[m][0]
+        s = slip[m]
+        s_lin = s[0] + (s[-1] - s[0]) * w / max(w[-1], 1e-9)
+        interp.append(float(np.sum(0.5 * ((s - s_lin)[1:] + (s - s_lin)[:-1]) * np.diff(w))))
+        lab.append(labels[m][m.sum() // 2] if labels is not None else "")
+    return {"estimate": np.array(est), "interpolated": np.array(interp), "label": np.array(lab)}
 
 
 def drop_frames_in_blocks(
