@@ -9,9 +9,10 @@ For each N, in the same process:
   also the whole ``batch_smooth`` (graph assembly, optimisation, slip marginals), and
   ``smooth`` as ``furrow smooth`` runs it by default (``graph.slip_process =
   "level_adaptive"``: a first pass, then the warm-started pass with the adapted slip walk);
-- baseline: the same graph without the wheel-slip factors (VO, attitude, priors, random walks;
-  all native), optimised (a) by GTSAM's C++ Levenberg-Marquardt and (b) by the same Python
-  Gauss-Newton loop.
+- baseline: the same graph without the wheel-slip and wheel-count factors (VO, attitude,
+  priors, random walks; all native), optimised (a) by GTSAM's C++ Levenberg-Marquardt and (b)
+  by the same Python Gauss-Newton loop, from the same start except the counted and step travel
+  (which only the wheel factors measure), set where the baseline graph has its optimum.
 
 Run: ``.venv/bin/python bench/graph_scaling.py [--sizes 1000,5000,30600]``
 """
@@ -28,6 +29,7 @@ import numpy as np
 from furrow.config import FurrowConfig
 from furrow.graph import batch_smooth, build_problem
 from furrow.graph.factors import WheelSlipBlock, WheelSlipMeasurements, extract_state
+from furrow.graph.keys import Z_COUNT, Z_TRAVEL
 from furrow.graph.smoothers import gauss_newton, smooth
 from furrow.graph.synthetic import synthetic_run
 
@@ -36,7 +38,7 @@ def _empty_block() -> WheelSlipBlock:
     e = np.zeros(0)
     return WheelSlipBlock(
         WheelSlipMeasurements(
-            e.astype(int), e.astype(int), e, np.zeros((0, 3, 3)), e, np.zeros((0, 6))
+            e.astype(int), e.astype(int), e, np.zeros((0, 3, 3)), e, np.zeros((0, 6)), e, e, e
         )
     )
 
@@ -53,6 +55,8 @@ def bench(n_kf: int, cfg: FurrowConfig) -> dict[str, float]:
     kf = np.arange(n)
     gc = cfg.graph
     graph = problem.graph()
+    # the baselines' graph: without the wheel-slip factors and the (native) wheel-count ones
+    native = problem.graph(exclude=("wheel_count",))
     block = WheelSlipBlock(problem.wheel)
 
     # fused: the batch smoother's optimiser on the prebuilt graph (as the baselines below)
@@ -62,22 +66,30 @@ def bench(n_kf: int, cfg: FurrowConfig) -> dict[str, float]:
     t_fused = time.perf_counter() - t0
     slip = extract_state(values)[1][:, 0]
 
+    # the baselines' start: the counted and step travel (Z's last two components), which only
+    # the wheel factors measure, start where the graph without them has its optimum (the
+    # first count and step, held by the random walk), so that no baseline spends iterations
+    # moving variables it has no measurement of
+    z_native = problem.initial_z.copy()
+    z_native[:, Z_COUNT] = problem.initial_z[0, Z_COUNT]
+    z_native[:, Z_TRAVEL] = problem.initial_z[0, Z_TRAVEL]
+
     # baseline (a): the graph without the wheel-slip factors, GTSAM's C++ LM
-    values0 = problem.values()
+    values0 = problem.values(z=z_native)
     t0 = time.perf_counter()
     params = gtsam.LevenbergMarquardtParams()
     params.setRelativeErrorTol(gc.relative_tolerance)
     params.setMaxIterations(gc.max_iterations)
-    lm = gtsam.LevenbergMarquardtOptimizer(graph, values0, params)
+    lm = gtsam.LevenbergMarquardtOptimizer(native, values0, params)
     lm.optimize()
     t_lm = time.perf_counter() - t0
     it_lm = lm.iterations()
 
     # baseline (b): the same graph through the same Python Gauss-Newton loop
-    values0 = problem.values()
+    values0 = problem.values(z=z_native)
     t0 = time.perf_counter()
     _, st_n = gauss_newton(
-        graph, _empty_block(), values0, kf, gc.max_iterations, gc.relative_tolerance
+        native, _empty_block(), values0, kf, gc.max_iterations, gc.relative_tolerance
     )
     t_gn = time.perf_counter() - t0
 

@@ -67,7 +67,8 @@ def sim_graph_config(base: FurrowConfig) -> FurrowConfig:
     g.gyro_noise_rad_s_sqrt_hz = math.radians(0.03) * 1.5  # sim density, with margin
     g.attitude_sigma_deg = 0.3  # sim orientation errors: 0.2 deg, correlated over 10 s
     g.attitude_correlation_s = 10.0
-    g.wheel_travel_sigma_frac = 0.002  # 78,000 pulses/m encoders, 1 ms latch jitter
+    g.wheel_travel_sigma_frac = 0.0005  # furrow.sim's encoder rate noise, with margin
+    g.wheel_count_jitter_s = 0.001  # its latch jitter (78,000 pulses/m encoders)
     g.wheel_sigma_floor_m = 0.0005
     g.vo_covariance_scale = VO_COV_SCALE
     return cfg

@@ -328,9 +328,24 @@ class GraphConfig(_Model):
         ),
     )
     wheel_travel_sigma_frac: float = Field(
-        0.01, gt=0, description="white error of the wheel travel per keyframe step (fraction)"
+        0.01,
+        gt=0,
+        description=(
+            "accumulating error of the wheel travel per keyframe step (fraction): uneven "
+            "ground, tyre deflection, rate noise"
+        ),
     )
-    wheel_sigma_floor_m: float = Field(0.001, gt=0, description="floor of the step noises (m)")
+    wheel_count_jitter_s: float = Field(
+        0.001,
+        ge=0,
+        description=(
+            "timing jitter of the encoder counts' latch (s): a non-accumulating error of the "
+            "counted travel of speed x jitter at each keyframe"
+        ),
+    )
+    wheel_sigma_floor_m: float = Field(
+        0.001, gt=0, description="floor of the lateral and vertical step noises (m)"
+    )
     nonholonomic_sigma_frac: float = Field(
         0.05, gt=0, description="lateral / vertical step displacement noise (fraction of travel)"
     )

@@ -14,10 +14,12 @@ from furrow.graph.factors import (
     gnss_factor,
     vo_between_factor,
     vo_measurement_in_body,
+    wheel_count_factors,
+    wheel_count_residuals,
     wheel_slip_custom_factor,
     wheel_slip_residuals,
 )
-from furrow.graph.keys import pose_key, slip_key
+from furrow.graph.keys import Z_DIM, pose_key, slip_key
 from furrow.graph.lie import (
     compose_chain,
     exp_so3,
@@ -40,15 +42,27 @@ def _random_problem(k: int = 6, seed: int = 0):
     T1 = T0.copy()
     T1[:, :3, :3] = T0[:, :3, :3] @ exp_so3(rng.normal(size=(k, 3)) * 0.3)
     T1[:, :3, 3] += rng.normal(size=(k, 3))
+    travel = rng.uniform(0.05, 1.0, k)
     meas = WheelSlipMeasurements(
         np.arange(k),
         np.arange(k) + 1,
-        rng.uniform(0.05, 1.0, k),
+        travel,
         exp_so3(rng.normal(size=(k, 3)) * 0.3),
         rng.uniform(0.05, 0.2, k),
         rng.uniform(0.01, 0.1, (k, 6)),
+        np.cumsum(travel),
+        rng.uniform(1e-4, 1e-3, k),
+        rng.uniform(1e-4, 1e-3, k),
     )
-    z = np.column_stack([rng.uniform(-0.2, 0.5, k), rng.normal(0, 0.05, (k, 3))])
+    count = np.concatenate([[0.0], np.cumsum(travel)])[:k] + rng.normal(0, 1e-3, k)
+    z = np.column_stack(
+        [
+            rng.uniform(-0.2, 0.5, k),
+            rng.normal(0, 0.05, (k, 3)),
+            count,
+            travel + rng.normal(0, 1e-3, k),
+        ]
+    )
     return T0, T1, z, meas
 
 
@@ -73,13 +87,67 @@ def test_wheel_slip_jacobians_match_numerical_derivatives():
             num[:, :, j] = (rp - rm) / (2 * EPS)
         np.testing.assert_allclose(H, num, atol=1e-6 * np.abs(H).max())
     num = np.zeros_like(Hz)
-    for j in range(4):
-        d = np.zeros(4)
+    for j in range(Z_DIM):
+        d = np.zeros(Z_DIM)
         d[j] = EPS
         rp = wheel_slip_residuals(T0, T1, z + d, meas)[0]
         rm = wheel_slip_residuals(T0, T1, z - d, meas)[0]
         num[:, :, j] = (rp - rm) / (2 * EPS)
     np.testing.assert_allclose(Hz, num, atol=1e-6 * np.abs(Hz).max())
+
+
+def test_wheel_count_jacobians_match_numerical_derivatives():
+    _, _, z, meas = _random_problem(k=5, seed=4)
+    z0, z1 = z[:-1], z[1:]
+    m = meas.subset(np.arange(4))
+    r, J0, J1 = wheel_count_residuals(z0, z1, m, jacobians=True)
+    for J, which in ((J0, 0), (J1, 1)):
+        num = np.zeros_like(J)
+        for j in range(Z_DIM):
+            d = np.zeros(Z_DIM)
+            d[j] = EPS
+            a, b = (z0 + d, z1) if which == 0 else (z0, z1 + d)
+            c, e = (z0 - d, z1) if which == 0 else (z0, z1 - d)
+            num[:, :, j] = (
+                wheel_count_residuals(a, b, m)[0] - wheel_count_residuals(c, e, m)[0]
+            ) / (2 * EPS)
+        np.testing.assert_allclose(J, num, atol=1e-6 * np.abs(J).max())
+
+
+def test_native_count_factors_reproduce_the_numpy_model_anywhere():
+    """The LinearContainerFactors built at one Z give the count residuals at any other Z."""
+    _, _, z, meas = _random_problem(k=5, seed=5)
+    m = meas.subset(np.arange(4))
+    factors = wheel_count_factors(m, z)
+    rng = np.random.default_rng(6)
+    z2 = z + rng.normal(0, 0.01, z.shape)
+    v = gtsam.Values()
+    for k in range(5):
+        v.insert(slip_key(k), z2[k].copy())
+    want = wheel_count_residuals(z2[:-1], z2[1:], m)[0]
+    got = [f.error(v) for f in factors]
+    np.testing.assert_allclose(got, 0.5 * np.sum(want**2, axis=1), rtol=1e-9)
+
+
+def test_a_latch_error_moves_one_count_not_the_travel_beyond():
+    """Counts latched late at keyframe 1 (by 1 mm): the steps on either side of it move by
+    -+1 mm, the travel from keyframe 0 to 2 does not; the count factor sees one count off."""
+    W = np.array([0.05, 0.05])
+    meas = WheelSlipMeasurements(
+        np.array([0, 1]),
+        np.array([1, 2]),
+        W + np.array([0.001, -0.001]),
+        np.tile(np.eye(3), (2, 1, 1)),
+        np.array([0.1, 0.1]),
+        np.ones((2, 6)),
+        np.array([0.051, 0.1]),
+        np.array([0.001, 0.001]),
+        np.array([1e-5, 1e-5]),
+    )
+    z = np.array([[0, 0, 0, 0, 0.0, 0.05], [0, 0, 0, 0, 0.05, 0.05], [0, 0, 0, 0, 0.1, 0.0]])
+    r = wheel_count_residuals(z[:-1], z[1:], meas)[0]
+    np.testing.assert_allclose(r[:, 0], 0.0, atol=1e-12)  # true steps are consistent
+    np.testing.assert_allclose(r[:, 1], [-1.0, 0.0], atol=1e-9)  # one count, 1 sigma off
 
 
 def test_wheel_slip_residual_zero_for_consistent_motion():
@@ -92,12 +160,17 @@ def test_wheel_slip_residual_zero_for_consistent_motion():
         np.eye(3)[None],
         np.array([0.1]),
         np.ones((1, 6)),
+        np.array([W]),
+        np.array([1e-3]),
+        np.array([1e-3]),
     )
     T0 = np.eye(4)[None]
     T1 = np.eye(4)[None].copy()
     T1[0, 0, 3] = (1 - S) * W
-    r = wheel_slip_residuals(T0, T1, np.array([[S, 0, 0, 0]]), meas)[0]
+    z0, z1 = np.array([[S, 0, 0, 0, 0, W]]), np.array([[S, 0, 0, 0, W, 0]])
+    r = wheel_slip_residuals(T0, T1, z0, meas)[0]
     np.testing.assert_allclose(r, 0.0, atol=1e-15)
+    np.testing.assert_allclose(wheel_count_residuals(z0, z1, meas)[0], 0.0, atol=1e-15)
 
 
 def test_wheel_slip_arc_chord_is_exact_for_constant_turn():
@@ -110,11 +183,14 @@ def test_wheel_slip_arc_chord_is_exact_for_constant_turn():
         exp_so3(np.array([[0, 0, psi]])),
         np.array([1.0]),
         np.ones((1, 6)),
+        np.array([d]),
+        np.array([1e-3]),
+        np.array([1e-3]),
     )
     T1 = np.eye(4)[None].copy()
     T1[0, :3, :3] = exp_so3(np.array([0, 0, psi]))
     T1[0, :3, 3] = [np.sin(psi) / psi * d, (1 - np.cos(psi)) / psi * d, 0.0]
-    r = wheel_slip_residuals(np.eye(4)[None], T1, np.zeros((1, 4)), meas)[0]
+    r = wheel_slip_residuals(np.eye(4)[None], T1, np.array([[0, 0, 0, 0, 0, d]]), meas)[0]
     np.testing.assert_allclose(r, 0.0, atol=1e-12)
 
 
@@ -135,7 +211,15 @@ def test_custom_factor_and_block_agree_with_numpy_model():
     np.testing.assert_allclose(b, -r1[0], atol=1e-12)
     # the numpy block on consecutive keyframes from the same Values
     chain = WheelSlipMeasurements(
-        np.arange(3), np.arange(3) + 1, meas.travel_m, meas.R_gyro, meas.dt_s, meas.sigma
+        np.arange(3),
+        np.arange(3) + 1,
+        meas.travel_m,
+        meas.R_gyro,
+        meas.dt_s,
+        meas.sigma,
+        meas.count_m,
+        meas.count_sigma_m,
+        meas.travel_sigma_m,
     )
     block = WheelSlipBlock(chain)
     poses, zz = extract_state(v)
@@ -149,7 +233,7 @@ def test_custom_factor_and_block_agree_with_numpy_model():
     zero = gtsam.VectorValues()
     for k in range(4):
         zero.insert(pose_key(k), np.zeros(6))
-        zero.insert(slip_key(k), np.zeros(4))
+        zero.insert(slip_key(k), np.zeros(Z_DIM))
     assert g.error(zero) == pytest.approx(0.5 * np.sum(rb**2))
 
 

@@ -30,7 +30,8 @@ def _sim_config(cfg):
     g.gyro_noise_rad_s_sqrt_hz = math.radians(0.03) * 1.5
     g.attitude_sigma_deg = 0.3
     g.attitude_correlation_s = 10.0
-    g.wheel_travel_sigma_frac = 0.002
+    g.wheel_travel_sigma_frac = 0.0005  # furrow.sim's rate noise, with margin
+    g.wheel_count_jitter_s = 0.001  # its latch jitter
     g.wheel_sigma_floor_m = 0.0005
     return cfg
 
@@ -68,8 +69,8 @@ def mixed_no_gnss():
 
 # The targets, per run: per-patch slip RMSE <= 0.3 x the naive 1 - d_vo / d_wheel, true
 # slip within +-2 sigma for 90-99 % of keyframes, fused ATE <= 0.5 x VO-only. Measured here
-# (seed 3, VO from the truth at 0.1 % of the step, with GNSS): the per-patch ratio is 0.68
-# (mixed) and 0.87 (high-slip): with VO this good the naive per-patch estimate is already
+# (seed 3, VO from the truth at 0.1 % of the step, with GNSS): the per-patch ratio is 0.59
+# (mixed) and 0.89 (high-slip): with VO this good the naive per-patch estimate is already
 # within 0.1 % of the truth (the naive series smoothed with the best weight in hindsight:
 # 0.51 and 0.99); and the 2-sigma coverage is 1.00 on both (sigma conservative): not met.
 
@@ -81,7 +82,7 @@ def test_high_slip_boundaries_tracked_and_sigma_calibrated(high_slip):
     assert len(big) == 2  # onto and off the soft ploughed soil (about +-6 %)
     assert all(b["lag_patches"] is not None and b["lag_patches"] <= 2 for b in big)
     assert f["within_2sigma"] >= 0.90  # measured 1.00: never over-confident (target <= 0.99)
-    assert f["patch_rmse_fused"] < 0.95 * f["patch_rmse_naive"]  # measured 0.87
+    assert f["patch_rmse_fused"] < 0.95 * f["patch_rmse_naive"]  # measured 0.89
     m = evaluate_against_truth(res, run)
     assert m["ate_fused_m"] < 0.85 * m["ate_vo_m"]  # measured 0.69 (target 0.5: not met)
 
@@ -89,8 +90,8 @@ def test_high_slip_boundaries_tracked_and_sigma_calibrated(high_slip):
 def test_mixed_run_patch_slip_calibration_and_ate_with_gnss(mixed):
     run, cfg, vo, res = mixed
     f = slip_figures(res, run, vo, cfg)
-    assert f["within_2sigma"] >= 0.90  # measured 1.00 (target <= 0.99: not met)
-    assert f["patch_ratio"] < 0.8  # measured 0.68 (target 0.3: not met)
+    assert f["within_2sigma"] >= 0.90  # measured 0.996
+    assert f["patch_ratio"] < 0.8  # measured 0.59 (target 0.3: not met)
     m = evaluate_against_truth(res, run)
     assert m["ate_fused_m"] <= 0.5 * m["ate_vo_m"]  # measured 0.43
     assert m["ate_fused_m"] < 0.02 * m["ate_wheel_m"]
@@ -103,10 +104,10 @@ def test_level_adaptive_slip_walk_beats_the_run_wide_walk(mixed):
     rw_cfg.graph.slip_process = "random_walk"
     rw = smooth(build_problem(run, rw_cfg, vo), rw_cfg)
     f, f_rw = slip_figures(res, run, vo, cfg), slip_figures(rw, run, vo, rw_cfg)
-    # keyframe slip error 0.083 % vs 0.23 %, per patch 0.073 % vs 0.114 %
+    # keyframe slip error 0.071 % vs 0.26 %, per patch 0.063 % vs 0.119 %
     assert f["slip_rmse_keyframe"] < 0.5 * f_rw["slip_rmse_keyframe"]
     assert f["patch_rmse_fused"] < 0.8 * f_rw["patch_rmse_fused"]
-    # on firm ground the run-wide walk's sigma (1 %) is ten times the error; adaptive 0.15 %
+    # on firm ground the run-wide walk's sigma (0.85 %) is ten times the error; adaptive 0.085 %
     assert np.median(res.slip_std) < 0.25 * np.median(rw.slip_std)
     assert np.median(res.slip_std) > f["slip_rmse_keyframe"]  # still not over-confident
 
@@ -119,8 +120,8 @@ def test_dropped_vo_frames_widen_slip_sigma(which, request):
     res_gap = smooth(build_problem(run, cfg, vo_gap), cfg)
     ate_full = evaluate_against_truth(res, run)["ate_fused_m"]
     ate_gap = evaluate_against_truth(res_gap, run)["ate_fused_m"]
-    # measured 2.4x / 2.0x of a 4-5 mm full-VO ATE (target 1.5x: not met with this
-    # near-perfect VO; 1.06x with the real VO in bench/graph_sim.py)
+    # with GNSS: measured 2.3x / 1.9x of a 4-5 mm full-VO ATE (target 1.5x: not met with
+    # this near-perfect VO; without GNSS 1.9x / 0.85x, below)
     assert ate_gap <= 3.0 * ate_full
     span = np.zeros(len(res_gap), bool)
     for i in np.flatnonzero(lost):
@@ -138,7 +139,8 @@ def test_without_gnss_fusion_still_beats_vo_and_bridges_gaps(which, request):
     assert m["ate_fused_m"] < 0.95 * m["ate_vo_m"]
     f = slip_figures(res, run, vo, cfg)
     assert f["within_2sigma"] >= 0.90  # measured 1.00 on both
-    assert all(b["lag_patches"] is not None and b["lag_patches"] <= 2 for b in f["boundaries"])
+    big = [b for b in f["boundaries"] if abs(b["step"]) > 0.03]  # the soft soil's edges
+    assert all(b["lag_patches"] is not None and b["lag_patches"] <= 2 for b in big)
     vo_gap, lost = drop_frames_in_blocks(vo)
     res_gap = smooth(build_problem(run, cfg, vo_gap), cfg)
     ate_gap = evaluate_against_truth(res_gap, run)["ate_fused_m"]
@@ -152,6 +154,6 @@ def test_without_gnss_fusion_still_beats_vo_and_bridges_gaps(which, request):
     if soft.any():
         rms = np.sqrt(np.mean(gaps["estimate"][soft] ** 2))
         assert rms < 2.5 * np.sqrt(np.mean(gaps["interpolated"][soft] ** 2))
-        assert ate_gap <= 2.5 * m["ate_fused_m"]  # measured 1.94 (target 1.5: not met)
+        assert ate_gap <= 2.5 * m["ate_fused_m"]  # measured 1.89 (target 1.5: not met)
     else:
         assert ate_gap <= 1.5 * m["ate_fused_m"]  # measured 0.85

@@ -295,7 +295,7 @@ def test_level_adaptive_two_passes_batch_and_fixed_lag_agree(mixed):
 def test_slip_weighted_sum_std_matches_the_joint_marginal(linearised):
     import gtsam
 
-    from furrow.graph.keys import slip_key
+    from furrow.graph.keys import Z_DIM, slip_key
     from furrow.graph.smoothers import SlipPosterior
 
     gfg, kf, v = linearised
@@ -310,7 +310,7 @@ def test_slip_weighted_sum_std_matches_the_joint_marginal(linearised):
     for (idx, w), s in zip(combos[:3], got[:3], strict=True):
         keys = gtsam.KeyVector([slip_key(int(k)) for k in idx])
         J = m.jointMarginalCovariance(keys).fullMatrix()
-        sel = np.arange(len(idx)) * 4  # the slip is the first of each Z's 4 components
+        sel = np.arange(len(idx)) * Z_DIM  # the slip is the first of each Z's components
         want = float(np.sqrt(w @ J[np.ix_(sel, sel)] @ w))
         assert s == pytest.approx(want, rel=1e-6)
     assert np.isnan(got[3])

@@ -31,10 +31,11 @@ from furrow.graph.factors import (
     slip_random_walk_factor,
     vo_between_factor,
     vo_measurement_in_body,
+    wheel_count_factors,
 )
 from furrow.graph.imu import AttitudeMeasurements, attitude_at_keyframes, integrate_gyro
 from furrow.graph.inputs import RelativeMotions
-from furrow.graph.keys import pose_key, slip_key
+from furrow.graph.keys import Z_COUNT, Z_DIM, Z_TRAVEL, pose_key, slip_key
 from furrow.graph.lie import compose_chain, jl_so3, log_so3
 from furrow.run import GnssData, Run
 
@@ -48,7 +49,13 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-FactorKind = Literal["prior", "vo", "attitude", "gnss", "slip_rw"]
+FactorKind = Literal["prior", "vo", "attitude", "gnss", "slip_rw", "wheel_count"]
+
+FORWARD_MODEL_SIGMA_M = 1e-4
+"""Sigma of the wheel-slip factor's forward row: the body moves forward by (1 - S_k) a_k up to
+this (slip varying inside a step, the chord of a turn that is not at a constant rate)."""
+COUNT_SIGMA_FLOOR_M = 1e-5
+"""Floor of the counted travel's sigmas (a 78,000 pulses/m encoder counts 13 um)."""
 
 
 @dataclass
@@ -57,7 +64,8 @@ class GraphProblem:
 
     ``factors[i]`` is a native GTSAM factor of kind ``kinds[i]`` touching keyframes
     ``span[i, 0]..span[i, 1]``. ``wheel`` holds the wheel-slip intervals (solved in numpy).
-    ``initial_poses`` (N, 4, 4) / ``initial_z`` (N, 4) ([slip, gyro bias]) start the optimiser.
+    ``initial_poses`` (N, 4, 4) / ``initial_z`` (N, 6) (Z_k, :mod:`furrow.graph.keys`) start
+    the optimiser.
     ``wheel_only`` (N, 4, 4) dead-reckons wheel travel (slip 0) and the gyro; ``vo_only``
     chains the VO steps (:func:`vo_dead_reckoning`), or None without VO.
     """
@@ -103,7 +111,7 @@ class GraphProblem:
         lo: int = 0,
         hi: int | None = None,
     ) -> gtsam.Values:
-        """Values for keyframes [lo, hi) from ``poses`` (N, 4, 4) / ``z`` (N, 4) (the initial
+        """Values for keyframes [lo, hi) from ``poses`` (N, 4, 4) / ``z`` (N, 6) (the initial
         guess by default; full-length arrays)."""
         hi = len(self) if hi is None else hi
         P = self.initial_poses if poses is None else poses
@@ -144,7 +152,7 @@ class GraphProblem:
         )
 
     def warm_started(self, poses: np.ndarray, z: np.ndarray) -> GraphProblem:
-        """A copy whose initial guess is ``poses`` (N, 4, 4) and ``z`` (N, 4)."""
+        """A copy whose initial guess is ``poses`` (N, 4, 4) and ``z`` (N, 6)."""
         return replace(self, initial_poses=np.array(poses), initial_z=np.array(z))
 
     def wheel_mask(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
@@ -336,10 +344,23 @@ def build_problem(
         sig[:, 2] = gc.wheel_yaw_sigma_frac * np.abs(dyaw) + 1e-3
         rot_source = f"wheel yaw ({speed.source})"
     aw = np.abs(travel)
-    sig[:, 3] = gc.wheel_sigma_floor_m + gc.wheel_travel_sigma_frac * aw
+    # the forward displacement is (1 - S) a up to the model's own error; the wheels' errors
+    # are in the step travel a (accumulating) and the counted travel c (latch jitter)
+    sig[:, 3] = FORWARD_MODEL_SIGMA_M
     sig[:, 4:] = (gc.wheel_sigma_floor_m + gc.nonholonomic_sigma_frac * aw)[:, None]
+    count = np.concatenate([[0.0], np.cumsum(travel)])
+    speed_kf = np.zeros(n)
+    rate = aw / np.maximum(dt, 1e-6)
+    speed_kf[:-1] += 0.5 * rate
+    speed_kf[1:] += 0.5 * rate
+    speed_kf[0] *= 2.0
+    speed_kf[-1] *= 2.0
+    count_sig = np.maximum(speed_kf * gc.wheel_count_jitter_s, COUNT_SIGMA_FLOOR_M)
+    travel_sig = np.maximum(gc.wheel_travel_sigma_frac * aw, COUNT_SIGMA_FLOOR_M)
     idx = np.arange(n - 1)
-    wheel = WheelSlipMeasurements(idx, idx + 1, travel, R_gyro, dt, sig)
+    wheel = WheelSlipMeasurements(
+        idx, idx + 1, travel, R_gyro, dt, sig, count[1:], count_sig[1:], travel_sig
+    )
 
     factors: list[gtsam.NonlinearFactor] = []
     kinds: list[str] = []
@@ -479,13 +500,24 @@ def build_problem(
         0,
         0,
     )
-    z_sig = np.array([gc.slip_prior_sigma, *([gc.gyro_bias_prior_rad_s] * 3)])
+    # the first Z: slip about 0, the gyro bias, the count starting at 0 (as measured)
+    z_sig = np.array(
+        [gc.slip_prior_sigma, *([gc.gyro_bias_prior_rad_s] * 3), float(count_sig[0]), 1.0]
+    )
+    z0 = np.zeros(Z_DIM)
+    z0[Z_TRAVEL] = travel[0]
     add(
-        gtsam.PriorFactorVector(slip_key(0), np.zeros(4), gtsam.noiseModel.Diagonal.Sigmas(z_sig)),
+        gtsam.PriorFactorVector(slip_key(0), z0, gtsam.noiseModel.Diagonal.Sigmas(z_sig)),
         "prior",
         0,
         0,
     )
+    init_z = np.zeros((n, Z_DIM))
+    init_z[:, Z_COUNT] = count
+    init_z[:-1, Z_TRAVEL] = travel
+    init_z[-1, Z_TRAVEL] = travel[-1]
+    for k, f in enumerate(wheel_count_factors(wheel, init_z)):
+        add(f, "wheel_count", k, k + 1)
 
     info = {
         "keyframes": int(n),
@@ -512,7 +544,7 @@ def build_problem(
         span=np.array(spans, np.int64).reshape(-1, 2),
         wheel=wheel,
         initial_poses=init,
-        initial_z=np.zeros((n, 4)),
+        initial_z=init_z,
         wheel_only=wheel_only,
         vo_only=vo_only,
         attitude=att,

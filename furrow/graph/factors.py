@@ -3,10 +3,12 @@
 Native GTSAM factors carry every measurement that GTSAM can model on its own: VO relative
 poses (``BetweenFactorPose3`` through T_body_cam, robust), IMU roll/pitch
 (``AttitudeFactorPose3``), GNSS (``GPSFactor`` / ``GPSFactorArm``), the slip random walk
-(``BetweenFactorVector``) and priors.
+(``BetweenFactorVector``), priors, and the linear wheel-count factors (a ``JacobianFactor``
+in a ``LinearContainerFactor``).
 
-The wheel-slip odometry factor couples X_k, X_k+1 and Z_k = [S_k, b_k] (slip and gyro bias,
-one 4-vector per keyframe, see :mod:`furrow.graph.keys`) and has no native equivalent. A
+The wheel-slip odometry factor couples X_k, X_k+1 and Z_k = [S_k, b_k, c_k, a_k] (slip, gyro
+bias, counted wheel travel, step travel: one 6-vector per keyframe, see
+:mod:`furrow.graph.keys`) and has no native equivalent. A
 Python ``gtsam.CustomFactor`` inside GTSAM's C++ optimisers costs O(N^2) (it receives a copy of
 all Values on each call; ../shared/PITFALLS.md), so :class:`WheelSlipBlock` evaluates the
 residuals and Jacobians of *all* intervals at once in numpy and appends them as
@@ -16,12 +18,23 @@ wraps the same numpy model as a CustomFactor for small graphs and for checking.
 Wheel-slip factor (6 rows, Pose3 tangent order [rot, trans]) for interval k:
 
     e_rot   = Log(Exp(b_k dt_k) R_gyro^T R_k^T R_k+1)         gyro relative rotation, bias b_k
-    e_trans = R_k^T (p_k+1 - p_k) - (1 - S_k) W_k J_l(phi_gyro) e_x
+    e_trans = R_k^T (p_k+1 - p_k) - (1 - S_k) a_k J_l(phi_gyro) e_x
 
-with W_k = integral of omega r over the interval (the wheel travel, paper Eq. 22's V_t
+with a_k the wheel travel over the interval (the integral of omega r, paper Eq. 22's V_t
 integrated) and J_l(phi) e_x the chord direction of a constant-rate turn (exactly e_x when
-driving straight): the forward displacement is (1 - S_k) W_k, the lateral and vertical ones
+driving straight): the forward displacement is (1 - S_k) a_k, the lateral and vertical ones
 are zero up to the noise (non-holonomic motion).
+
+Wheel-count factor (2 rows, Z_k and Z_k+1) for interval k, linear:
+
+    e_step  = (c_k+1 - c_k - a_k) / sigma_acc     the step travel is the counted one's increment
+    e_count = (c_k+1 - C_k+1) / sigma_count       the count at k+1 as measured
+
+with C_k+1 the measured wheel travel integrated up to keyframe k+1, sigma_acc the encoders'
+accumulating noise over the step and sigma_count their non-accumulating error at the keyframe
+(speed x the latch's timing jitter): a latch error moves one count, and so two neighbouring
+steps in opposite directions, but never the travel over a longer stretch. Modelled as white
+per step instead, it would grow as the square root of the number of steps.
 """
 
 from __future__ import annotations
@@ -32,7 +45,7 @@ from functools import lru_cache
 import gtsam
 import numpy as np
 
-from furrow.graph.keys import pose_key, slip_key
+from furrow.graph.keys import Z_BIAS, Z_COUNT, Z_DIM, Z_SLIP, Z_TRAVEL, pose_key, slip_key
 from furrow.graph.lie import exp_so3, jl_inv_so3, jl_so3, jr_inv_so3, log_so3, skew
 
 __all__ = [
@@ -44,6 +57,8 @@ __all__ = [
     "slip_random_walk_factor",
     "vo_between_factor",
     "vo_measurement_in_body",
+    "wheel_count_factors",
+    "wheel_count_residuals",
     "wheel_slip_custom_factor",
     "wheel_slip_residuals",
 ]
@@ -58,7 +73,9 @@ class WheelSlipMeasurements:
     ``i0``, ``i1`` (K,) keyframe indices the interval joins (slip and bias are Z_i0);
     ``travel_m`` (K,) W = integral of omega r; ``R_gyro`` (K, 3, 3) relative body rotation
     integrated from the raw gyro; ``dt_s`` (K,) interval length; ``sigma`` (K, 6) standard
-    deviations of [e_rot (rad), e_trans (m)].
+    deviations of [e_rot (rad), e_trans (m)]; ``count_m`` (K,) the measured wheel travel
+    integrated up to keyframe i1 (from the run's first keyframe); ``count_sigma_m`` (K,) its
+    non-accumulating error there; ``travel_sigma_m`` (K,) the accumulating error of W.
     """
 
     i0: np.ndarray
@@ -67,6 +84,9 @@ class WheelSlipMeasurements:
     R_gyro: np.ndarray
     dt_s: np.ndarray
     sigma: np.ndarray
+    count_m: np.ndarray
+    count_sigma_m: np.ndarray
+    travel_sigma_m: np.ndarray
 
     def __len__(self) -> int:
         return int(self.i0.size)
@@ -85,6 +105,9 @@ class WheelSlipMeasurements:
             self.R_gyro[mask],
             self.dt_s[mask],
             self.sigma[mask],
+            self.count_m[mask],
+            self.count_sigma_m[mask],
+            self.travel_sigma_m[mask],
         )
 
 
@@ -98,23 +121,24 @@ def wheel_slip_residuals(
 ) -> tuple[np.ndarray, ...]:
     """Residuals (K, 6) of the wheel-slip factor and optionally their Jacobians.
 
-    ``T0``, ``T1`` are (K, 4, 4) poses T_world_body at the interval ends, ``z`` (K, 4) the
-    slip and gyro bias [S, b_x, b_y, b_z] (rad/s, body frame). Jacobians are with respect to
-    GTSAM's Pose3 tangent at T0 and T1 (K, 6, 6) and to z (K, 6, 4). ``whiten`` divides rows
-    by ``meas.sigma``.
+    ``T0``, ``T1`` are (K, 4, 4) poses T_world_body at the interval ends, ``z`` (K, 6) the
+    latent Z_i0 = [S, b_x, b_y, b_z, c, a] (gyro bias in rad/s, body frame; travel in m).
+    Jacobians are with respect to GTSAM's Pose3 tangent at T0 and T1 (K, 6, 6) and to z
+    (K, 6, 6). ``whiten`` divides rows by ``meas.sigma``.
 
     Returns:
         ``(r,)`` or ``(r, H0, H1, Hz)``.
     """
-    z = np.asarray(z, np.float64).reshape(-1, 4)
-    slip, bias = z[:, 0], z[:, 1:]
+    z = np.asarray(z, np.float64).reshape(-1, Z_DIM)
+    slip, bias, step = z[:, Z_SLIP], z[:, Z_BIAS], z[:, Z_TRAVEL]
     R0, R1 = T0[:, :3, :3], T1[:, :3, :3]
     R0t = np.swapaxes(R0, -1, -2)
     R_rel = R0t @ R1
     t_rel = np.einsum("kij,kj->ki", R0t, T1[:, :3, 3] - T0[:, :3, 3])
     B = exp_so3(bias * meas.dt_s[:, None])
     e_rot = log_so3(B @ np.swapaxes(meas.R_gyro, -1, -2) @ R_rel)
-    wc = meas.travel_m[:, None] * meas.chord_dir
+    chord = meas.chord_dir
+    wc = step[:, None] * chord
     e_trans = t_rel - (1.0 - slip)[:, None] * wc
     r = np.concatenate([e_rot, e_trans], axis=1)
     w = 1.0 / meas.sigma if whiten else np.ones_like(meas.sigma)
@@ -129,12 +153,69 @@ def wheel_slip_residuals(
     H1 = np.zeros((k, 6, 6))
     H1[:, :3, :3] = Jri
     H1[:, 3:, 3:] = R_rel
-    Hz = np.zeros((k, 6, 4))
-    Hz[:, 3:, 0] = wc
+    Hz = np.zeros((k, 6, Z_DIM))
+    Hz[:, 3:, Z_SLIP] = wc
+    Hz[:, 3:, Z_TRAVEL] = -(1.0 - slip)[:, None] * chord
     # Exp((b + d) dt) = Exp(J_l(b dt) d dt) Exp(b dt)
-    Hz[:, :3, 1:] = jl_inv_so3(e_rot) @ jl_so3(bias * meas.dt_s[:, None]) * meas.dt_s[:, None, None]
+    Hz[:, :3, Z_BIAS] = (
+        jl_inv_so3(e_rot) @ jl_so3(bias * meas.dt_s[:, None]) * meas.dt_s[:, None, None]
+    )
     wc_ = w[:, :, None]
     return r * w, H0 * wc_, H1 * wc_, Hz * wc_
+
+
+def wheel_count_residuals(
+    z0: np.ndarray,
+    z1: np.ndarray,
+    meas: WheelSlipMeasurements,
+    jacobians: bool = False,
+    whiten: bool = True,
+) -> tuple[np.ndarray, ...]:
+    """Residuals (K, 2) of the wheel-count factor [e_step, e_count] (linear, see the module
+    docstring) and optionally their Jacobians (K, 2, 6) with respect to ``z0`` = Z_i0 and
+    ``z1`` = Z_i1 (each (K, 6)). ``whiten`` divides by [travel_sigma_m, count_sigma_m].
+
+    Returns:
+        ``(r,)`` or ``(r, J0, J1)``.
+    """
+    z0 = np.asarray(z0, np.float64).reshape(-1, Z_DIM)
+    z1 = np.asarray(z1, np.float64).reshape(-1, Z_DIM)
+    r = np.column_stack(
+        [
+            z1[:, Z_COUNT] - z0[:, Z_COUNT] - z0[:, Z_TRAVEL],
+            z1[:, Z_COUNT] - meas.count_m,
+        ]
+    )
+    s = np.column_stack([meas.travel_sigma_m, meas.count_sigma_m])
+    w = 1.0 / s if whiten else np.ones_like(s)
+    if not jacobians:
+        return (r * w,)
+    k = r.shape[0]
+    J0 = np.zeros((k, 2, Z_DIM))
+    J0[:, 0, Z_COUNT] = -w[:, 0]
+    J0[:, 0, Z_TRAVEL] = -w[:, 0]
+    J1 = np.zeros((k, 2, Z_DIM))
+    J1[:, 0, Z_COUNT] = w[:, 0]
+    J1[:, 1, Z_COUNT] = w[:, 1]
+    return r * w, J0, J1
+
+
+def wheel_count_factors(meas: WheelSlipMeasurements, z: np.ndarray) -> list[gtsam.NonlinearFactor]:
+    """The wheel-count factors of ``meas`` as native factors, one per interval: the factor is
+    linear, so its JacobianFactor (at ``z`` (N, 6), the Z of every keyframe) is wrapped once in
+    a ``gtsam.LinearContainerFactor``, which GTSAM relinearises exactly in C++."""
+    z = np.asarray(z, np.float64)
+    r, J0, J1 = wheel_count_residuals(z[meas.i0], z[meas.i1], meas, jacobians=True)
+    unit = gtsam.noiseModel.Unit.Create(2)
+    out: list[gtsam.NonlinearFactor] = []
+    for i in range(len(meas)):
+        k0, k1 = slip_key(int(meas.i0[i])), slip_key(int(meas.i1[i]))
+        jf = gtsam.JacobianFactor(k0, J0[i], k1, J1[i], -r[i], unit)
+        lin = gtsam.Values()
+        lin.insert(k0, z[meas.i0[i]].copy())
+        lin.insert(k1, z[meas.i1[i]].copy())
+        out.append(gtsam.LinearContainerFactor(jf, lin))
+    return out
 
 
 class WheelSlipBlock:
@@ -175,8 +256,8 @@ class WheelSlipBlock:
 
     def residuals(self, values: gtsam.Values, kf: np.ndarray) -> np.ndarray:
         """(K, 6) whitened residuals at ``values``."""
-        T0, T1, s = self._state(values, kf)
-        return wheel_slip_residuals(T0, T1, s, self.meas)[0]
+        T0, T1, z0 = self._state(values, kf)
+        return wheel_slip_residuals(T0, T1, z0, self.meas)[0]
 
     def error(self, values: gtsam.Values, kf: np.ndarray) -> float:
         """0.5 * sum of squared whitened residuals (GTSAM's factor-graph error)."""
@@ -192,8 +273,8 @@ class WheelSlipBlock:
         the evaluation made to judge it)."""
         if len(self) == 0:
             return 0.0, None
-        T0, T1, z = self._state(values, kf)
-        out = wheel_slip_residuals(T0, T1, z, self.meas, jacobians=jacobians)
+        T0, T1, z0 = self._state(values, kf)
+        out = wheel_slip_residuals(T0, T1, z0, self.meas, jacobians=jacobians)
         return 0.5 * float(np.sum(out[0] ** 2)), (out if jacobians else None)
 
     def push_linear(self, gfg: gtsam.GaussianFactorGraph, lin: tuple[np.ndarray, ...]) -> None:
@@ -210,7 +291,7 @@ class WheelSlipBlock:
     def linearize_into(
         self, gfg: gtsam.GaussianFactorGraph, values: gtsam.Values, kf: np.ndarray
     ) -> None:
-        """Append one JacobianFactor per interval (whitened A, b = -r) to ``gfg``."""
+        """Append the block's JacobianFactors (see :meth:`push_linear`) to ``gfg``."""
         if len(self) == 0:
             return
         _, lin = self.evaluate(values, kf)
@@ -219,22 +300,22 @@ class WheelSlipBlock:
 
 
 def extract_state(values: gtsam.Values) -> tuple[np.ndarray, np.ndarray]:
-    """Poses (P, 4, 4) T_world_body and Z = [slip, gyro bias] (P, 4) from Values, in key
-    (= keyframe) order."""
+    """Poses (P, 4, 4) T_world_body and Z (P, 6) from Values, in key (= keyframe) order."""
     flat = gtsam.utilities.extractPose3(values)
     n = flat.shape[0]
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, :3, :3] = flat[:, :9].reshape(n, 3, 3)
     poses[:, :3, 3] = flat[:, 9:]
-    z = gtsam.utilities.extractVectors(values, "s").reshape(n, 4) if n else np.zeros((0, 4))
+    z = gtsam.utilities.extractVectors(values, "s").reshape(n, Z_DIM) if n else np.zeros((0, Z_DIM))
     return poses, z
 
 
 def wheel_slip_custom_factor(meas: WheelSlipMeasurements, j: int) -> gtsam.CustomFactor:
     """Interval ``j`` of ``meas`` as a ``gtsam.CustomFactor`` on (X_i0, X_i1, Z_i0).
 
-    Same model as :class:`WheelSlipBlock`. Only for small graphs and checks: inside GTSAM's
-    C++ optimisers a Python factor costs O(N^2) over a run.
+    Same model as :class:`WheelSlipBlock`'s wheel-slip rows (its count rows are linear).
+    Only for small graphs and checks: inside GTSAM's C++ optimisers a Python factor costs
+    O(N^2) over a run.
     """
     one = meas.subset(np.array([j]))
     model = gtsam.noiseModel.Diagonal.Sigmas(one.sigma[0])
@@ -339,8 +420,10 @@ def gnss_factor(
 def slip_random_walk_factor(
     k0: int, k1: int, slip_sigma: float, bias_sigma: float, kernel: str = "none"
 ) -> list[gtsam.BetweenFactorVector]:
-    """Z_k1 - Z_k0 ~ N(0, diag(slip_sigma, bias_sigma x 3)^2): the random walks of the slip
-    and of the gyro bias between consecutive keyframes.
+    """Z_k1 - Z_k0 ~ N(0, diag(slip_sigma, bias_sigma x 3, 1 m, 1 m)^2): the random walks of
+    the slip and of the gyro bias between consecutive keyframes. The travel components (counted
+    and step travel) are left nearly free (1 m; the count factors determine them), which keeps
+    the last keyframe's step travel, which no interval uses, determined.
 
     With ``kernel`` ``"huber"`` or ``"cauchy"`` the slip's step gets a robust kernel (one
     factor on the slip component alone, threshold 1.345 sigma for Huber, 2.385 for Cauchy:
@@ -348,23 +431,25 @@ def slip_random_walk_factor(
     boundary; the bias keeps its Gaussian walk in a second factor. Each factor leaves the other
     components free (sigma 1e6).
     """
+    loose = 1.0
     if kernel == "none":
-        sig = np.array([slip_sigma, bias_sigma, bias_sigma, bias_sigma], np.float64)
+        sig = np.array([slip_sigma, bias_sigma, bias_sigma, bias_sigma, loose, loose])
         return [
             gtsam.BetweenFactorVector(
-                slip_key(k0), slip_key(k1), np.zeros(4), gtsam.noiseModel.Diagonal.Sigmas(sig)
+                slip_key(k0), slip_key(k1), np.zeros(Z_DIM), gtsam.noiseModel.Diagonal.Sigmas(sig)
             )
         ]
     free = 1e6
     est = gtsam.noiseModel.mEstimator
     m = est.Huber.Create(1.345) if kernel == "huber" else est.Cauchy.Create(2.385)
     slip_model = gtsam.noiseModel.Robust.Create(
-        m, gtsam.noiseModel.Diagonal.Sigmas(np.array([slip_sigma, free, free, free]))
+        m,
+        gtsam.noiseModel.Diagonal.Sigmas(np.array([slip_sigma, free, free, free, free, free])),
     )
     bias_model = gtsam.noiseModel.Diagonal.Sigmas(
-        np.array([free, bias_sigma, bias_sigma, bias_sigma], np.float64)
+        np.array([free, bias_sigma, bias_sigma, bias_sigma, loose, loose], np.float64)
     )
-    z = np.zeros(4)
+    z = np.zeros(Z_DIM)
     return [
         gtsam.BetweenFactorVector(slip_key(k0), slip_key(k1), z, slip_model),
         gtsam.BetweenFactorVector(slip_key(k0), slip_key(k1), z, bias_model),

@@ -63,7 +63,8 @@ class SmoothedRun:
     with ``travel_reduction_std``. ``wheel_only`` and ``vo_only`` are (N, 4, 4)
     dead-reckoned comparison trajectories on the same timestamps (None when absent).
     ``slip_posterior`` (batch smoother, in memory only) answers joint slip questions
-    (:meth:`slip_weighted_sum_std`).
+    (:meth:`slip_weighted_sum_std`); ``latent_z`` (N, 6), in memory only, is the optimiser's
+    Z_k (:mod:`furrow.graph.keys`), to warm-start another pass.
     """
 
     t_ns: np.ndarray
@@ -81,6 +82,7 @@ class SmoothedRun:
     smoother: str = "batch"
     stats: dict[str, Any] = field(default_factory=dict)
     slip_posterior: Any = field(default=None, repr=False, compare=False)
+    latent_z: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.t_ns.size)

@@ -27,7 +27,7 @@ from furrow.config import FurrowConfig
 from furrow.errors import EstimationError
 from furrow.graph.builder import GraphProblem, slip_walk_sigmas
 from furrow.graph.factors import WheelSlipBlock, extract_state
-from furrow.graph.keys import pose_key, slip_key
+from furrow.graph.keys import Z_BIAS, Z_DIM, Z_SLIP, pose_key, slip_key
 from furrow.graph.result import SmoothedRun, forward_speed_m_s
 
 __all__ = [
@@ -197,7 +197,9 @@ def _posterior(
         gx = gtsam.VectorValues()
         zero6 = np.zeros(6)
         for k, wk in zip(kf, weights, strict=True):
-            gx.insert(slip_key(int(k)), np.array([wk, 0.0, 0.0, 0.0]))
+            e = np.zeros(Z_DIM)
+            e[Z_SLIP] = wk
+            gx.insert(slip_key(int(k)), e)
             gx.insert(pose_key(int(k)), zero6)
         var = float(bn.backSubstituteTranspose(gx).squaredNorm())
     return std, cov, var
@@ -231,7 +233,8 @@ class SlipPosterior:
         after: dict[int, list[int]] = {}
         last: list[tuple[int, int] | None] = []
         counter = 0
-        e_slip = np.array([[1.0, 0.0, 0.0, 0.0]])
+        e_slip = np.zeros((1, Z_DIM))
+        e_slip[0, Z_SLIP] = 1.0
         for idx, w in combos:
             idx = np.asarray(idx, np.int64)
             w = np.asarray(w, np.float64)
@@ -305,9 +308,9 @@ def _result(
         t_ns=problem.t_ns.copy(),
         T_world_body=poses,
         speed_m_s=forward_speed_m_s(problem.t_ns, poses),
-        slip=z[:, 0].copy(),
+        slip=z[:, Z_SLIP].copy(),
         slip_std=slip_std,
-        gyro_bias_rad_s=z[:, 1:].copy(),
+        gyro_bias_rad_s=z[:, Z_BIAS].copy(),
         pose_cov_6x6=cov,
         wheel_travel_m=travel,
         travel_reduction=tr,
@@ -316,6 +319,7 @@ def _result(
         vo_only=problem.vo_only,
         smoother=smoother,
         stats={**problem.info, **stats},
+        latent_z=z.copy(),
     )
 
 
@@ -561,9 +565,8 @@ def smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> Smoothe
     first_cfg.graph.max_iterations = min(cfg.graph.max_iterations, 2)
     first = once(problem, first_cfg)
     sig = level_adaptive_slip_sigmas(problem, first.slip, cfg)
-    z = np.column_stack([first.slip, first.gyro_bias_rad_s])
     second = problem.with_slip_walk(sig, cfg.graph.slip_random_walk_kernel)
-    res = once(second.warm_started(first.T_world_body, z), cfg)
+    res = once(second.warm_started(first.T_world_body, first.latent_z), cfg)
     res.stats["first_pass_s"] = float(first.stats.get("optimise_s", 0.0))
     res.stats["first_pass_iterations"] = first.stats.get("iterations")
     res.stats["smooth_s"] = time.perf_counter() - t0
