@@ -349,12 +349,8 @@ def build_problem(
     sig[:, 3] = FORWARD_MODEL_SIGMA_M
     sig[:, 4:] = (gc.wheel_sigma_floor_m + gc.nonholonomic_sigma_frac * aw)[:, None]
     count = np.concatenate([[0.0], np.cumsum(travel)])
-    speed_kf = np.zeros(n)
-    rate = aw / np.maximum(dt, 1e-6)
-    speed_kf[:-1] += 0.5 * rate
-    speed_kf[1:] += 0.5 * rate
-    speed_kf[0] *= 2.0
-    speed_kf[-1] *= 2.0
+    rate = aw / np.maximum(dt, 1e-6)  # wheel speed per interval; at a keyframe, its neighbours'
+    speed_kf = np.concatenate([rate[:1], 0.5 * (rate[:-1] + rate[1:]), rate[-1:]])
     count_sig = np.maximum(speed_kf * gc.wheel_count_jitter_s, COUNT_SIGMA_FLOOR_M)
     travel_sig = np.maximum(gc.wheel_travel_sigma_frac * aw, COUNT_SIGMA_FLOOR_M)
     idx = np.arange(n - 1)

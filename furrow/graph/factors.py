@@ -291,7 +291,7 @@ class WheelSlipBlock:
     def linearize_into(
         self, gfg: gtsam.GaussianFactorGraph, values: gtsam.Values, kf: np.ndarray
     ) -> None:
-        """Append the block's JacobianFactors (see :meth:`push_linear`) to ``gfg``."""
+        """Append one JacobianFactor per interval (whitened A, b = -r) to ``gfg``."""
         if len(self) == 0:
             return
         _, lin = self.evaluate(values, kf)

@@ -50,18 +50,24 @@ def true_travel(run: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t, np.asarray(gt.extra["distance"], np.float64), cum_w
 
 
+def lost_spans(vo: RelativeMotions, lost: np.ndarray) -> list[tuple[int, int]]:
+    """[t0, t1] (ns) of each run of consecutive ``lost`` VO steps (a mask), merged where they
+    touch."""
+    idx = np.flatnonzero(lost)
+    idx = idx[np.argsort(vo.t0_ns[idx])]
+    spans: list[list[int]] = []
+    for a, b in zip(vo.t0_ns[idx], vo.t1_ns[idx], strict=True):
+        if spans and a <= spans[-1][1]:
+            spans[-1][1] = max(spans[-1][1], int(b))
+        else:
+            spans.append([int(a), int(b)])
+    return [(a, b) for a, b in spans]
+
+
 def _covered(vo: RelativeMotions, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Windows [a, b] inside one chain of consecutive valid VO steps."""
     ok = np.zeros(a.size, bool)
-    v = vo.subset(vo.valid)
-    order = np.argsort(v.t0_ns)
-    spans: list[list[int]] = []
-    for s, e in zip(v.t0_ns[order], v.t1_ns[order], strict=True):
-        if spans and s <= spans[-1][1]:
-            spans[-1][1] = max(spans[-1][1], int(e))
-        else:
-            spans.append([int(s), int(e)])
-    for s, e in spans:
+    for s, e in lost_spans(vo, vo.valid):
         ok |= (a >= s) & (b <= e)
     return ok
 
@@ -212,19 +218,6 @@ def hindsight_smoothed_naive(
         "rmse": best_rmse,
         "lambda": best_lam,
     }
-
-
-def lost_spans(vo: RelativeMotions, lost: np.ndarray) -> list[tuple[int, int]]:
-    """[t0, t1] (ns) of each run of consecutive lost VO steps, merged where they touch."""
-    spans: list[list[int]] = []
-    idx = np.flatnonzero(lost)
-    for i in idx[np.argsort(vo.t0_ns[idx])]:
-        a, b = int(vo.t0_ns[i]), int(vo.t1_ns[i])
-        if spans and a <= spans[-1][1]:
-            spans[-1][1] = max(spans[-1][1], b)
-        else:
-            spans.append([a, b])
-    return [(a, b) for a, b in spans]
 
 
 def gap_travel_errors(
