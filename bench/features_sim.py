@@ -502,6 +502,16 @@ def _print_agreement(route, args, ag, chain, cfg, haze_m) -> None:
         f"{df['slip_sigma_mean'][pv].median():.4f}: "
         f"{100 * np.mean(np.abs(df['slip_z_kf'][pv]) <= 2):.1f} %"
     )
+    from furrow.graph.simeval import path_length_errors
+
+    pl = path_length_errors(chain.smoothed, chain.run)
+    bias = np.nanmean(df["slip_mean"] - df["slip_true"])
+    print(
+        f"  slip error, mean over patches {100 * bias:+.3f} %; path length against the true "
+        f"distance: VO-only {100 * pl['vo']:+.3f} %, fused {100 * pl['fused']:+.3f} % "
+        f"(the graph uses the run's GNSS: "
+        f"{int(chain.smoothed.stats.get('gnss_factors', 0))} fixes)"
+    )
     for ch in ("c1", "c2", "c3"):
         print(
             f"  {ch} mean: |err| vs albedo median {_pct(df[f'{ch}_err'][cv], 50):.4f}, p90 "

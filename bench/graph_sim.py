@@ -51,6 +51,7 @@ from furrow.graph.simeval import (
     gap_travel_errors,
     hindsight_smoothed_naive,
     lost_spans,
+    path_length_errors,
     slip_figures,
     vo_from_truth,
 )
@@ -121,6 +122,7 @@ def _figures(run: Run, vo: RelativeMotions, cfg: FurrowConfig) -> dict[str, Any]
     fig = slip_figures(res, run, vo, cfg)
     arrays = ("patch_truth", "patch_fused", "patch_naive")
     out.update({k: v for k, v in fig.items() if k not in arrays})
+    out["path_length"] = path_length_errors(res, run)
     out["hindsight"] = hindsight_smoothed_naive(fig["patch_truth"], fig["patch_naive"])
     out["hindsight_debiased"] = hindsight_smoothed_naive(
         fig["patch_truth"], fig["patch_naive"], debias=True
@@ -209,6 +211,11 @@ def _print_figures(name: str, r: dict[str, Any]) -> None:
     print(
         f"ATE fused {r['ate_fused_m']:.3f} m, VO-only {r['ate_vo_m']:.3f} m, wheel-only "
         f"{r['ate_wheel_m']:.3f} m; fused / VO-only {r['ate_fused_m'] / r['ate_vo_m']:.3f}"
+    )
+    pl = r["path_length"]
+    print(
+        f"path length against the true distance: VO-only {100 * pl['vo']:+.3f} %, fused "
+        f"{100 * pl['fused']:+.3f} % (a scale error moves the slip by as much)"
     )
     print(
         f"30 % of frames dropped in 2-s blocks ({100 * r['vo_steps_lost_fraction']:.0f} % "

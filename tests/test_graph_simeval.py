@@ -8,7 +8,7 @@ import pytest
 
 from furrow.errors import DataError
 from furrow.graph.inputs import RelativeMotions
-from furrow.graph.simeval import hindsight_smoothed_naive, lost_spans
+from furrow.graph.simeval import hindsight_smoothed_naive, lost_spans, path_length_errors
 
 
 def test_hindsight_smoothing_pools_white_noise_on_a_steady_slip():
@@ -50,3 +50,28 @@ def test_lost_spans_merge_consecutive_steps():
     lost = np.array([False, True, True, False, True, False])
     assert lost_spans(vo, lost) == [(10, 30), (40, 50)]
     assert lost_spans(vo, np.zeros(6, bool)) == []
+
+
+def test_path_length_errors_read_a_scaled_vo_as_its_scale():
+    from types import SimpleNamespace
+
+    from furrow.run import GroundTruth
+
+    t = np.arange(0, 101, dtype=np.int64) * 100_000_000  # 10 s at 10 Hz, 0.5 m/s straight
+    x = 0.05 * np.arange(101)
+    gt = GroundTruth(
+        t_ns=t,
+        position_xyz_m=np.column_stack([x, np.zeros(101), np.zeros(101)]),
+        quat_wxyz=np.tile([1.0, 0, 0, 0], (101, 1)),
+        slip=np.full(101, 0.01),
+        extra={"speed": np.full(101, 0.5), "distance": x},
+    )
+    T = np.tile(np.eye(4), (101, 1, 1))
+    T[:, 0, 3] = x
+    T_vo = T.copy()
+    T_vo[:, 0, 3] *= 0.993  # a VO 0.7 % short
+    res = SimpleNamespace(t_ns=t, T_world_body=T, vo_only=T_vo)
+    run = SimpleNamespace(name="line", ground_truth=gt)
+    e = path_length_errors(res, run)
+    assert e["fused"] == pytest.approx(0.0, abs=1e-12)
+    assert e["vo"] == pytest.approx(-0.007, abs=1e-9)

@@ -26,6 +26,7 @@ __all__ = [
     "gap_travel_errors",
     "hindsight_smoothed_naive",
     "lost_spans",
+    "path_length_errors",
     "slip_figures",
     "true_travel",
     "vo_from_truth",
@@ -218,6 +219,21 @@ def hindsight_smoothed_naive(
         "rmse": best_rmse,
         "lambda": best_lam,
     }
+
+
+def path_length_errors(res: SmoothedRun, run: Run) -> dict[str, float]:
+    """Relative error of the path length over the keyframes' span against the true distance
+    travelled, for the fused and the VO-only trajectory: the VO's scale error, which moves the
+    slip (1 - d / W) by as much unless an absolute reference (GNSS) corrects it."""
+    t, dist, _ = true_travel(run)
+    tf = t.astype(float)
+    d_true = float(np.interp(res.t_ns[-1], tf, dist) - np.interp(res.t_ns[0], tf, dist))
+    out = {}
+    for name, T in (("fused", res.T_world_body), ("vo", res.vo_only)):
+        if T is not None and d_true > 0:
+            length = float(np.sum(np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)))
+            out[name] = length / d_true - 1.0
+    return out
 
 
 def gap_travel_errors(
