@@ -4,7 +4,8 @@ For each route (``mixed``, ``high-slip``) and seed: furrow.sim renders the run (
 IMU, encoders, GNSS, ground truth), furrow.estimation.vo runs on the images, and the batch
 smoother fuses VO, encoders and IMU, once without and once with the log's GNSS fixes (RTK
 grade: 1.4 cm horizontal; the graph uses them whenever ``graph.use_gnss`` and the log has
-them). Figures, all against the simulator's ground truth:
+them, and with them estimates the VO's scale, ``graph.vo_scale``). Figures, all against the
+simulator's ground truth:
 
 - per-patch slip RMSE (0.7 m patches of true distance) of the smoothed slip and of the naive
   1 - d_vo / d_wheel (VO displacement over wheel travel per patch, VO positions at the patch
@@ -123,6 +124,8 @@ def _figures(run: Run, vo: RelativeMotions, cfg: FurrowConfig) -> dict[str, Any]
     arrays = ("patch_truth", "patch_fused", "patch_naive")
     out.update({k: v for k, v in fig.items() if k not in arrays})
     out["path_length"] = path_length_errors(res, run)
+    out["vo_scale"] = res.stats.get("vo_scale")
+    out["vo_scale_std"] = res.stats.get("vo_scale_std")
     out["hindsight"] = hindsight_smoothed_naive(fig["patch_truth"], fig["patch_naive"])
     out["hindsight_debiased"] = hindsight_smoothed_naive(
         fig["patch_truth"], fig["patch_naive"], debias=True
@@ -213,9 +216,15 @@ def _print_figures(name: str, r: dict[str, Any]) -> None:
         f"{r['ate_wheel_m']:.3f} m; fused / VO-only {r['ate_fused_m'] / r['ate_vo_m']:.3f}"
     )
     pl = r["path_length"]
+    lam = r.get("vo_scale")
+    est = (
+        f"; the graph's VO scale estimate {100 * lam:+.3f} % +- {100 * r['vo_scale_std']:.3f} %"
+        if lam is not None
+        else ""
+    )
     print(
         f"path length against the true distance: VO-only {100 * pl['vo']:+.3f} %, fused "
-        f"{100 * pl['fused']:+.3f} % (a scale error moves the slip by as much)"
+        f"{100 * pl['fused']:+.3f} % (a scale error moves the slip by as much){est}"
     )
     print(
         f"30 % of frames dropped in 2-s blocks ({100 * r['vo_steps_lost_fraction']:.0f} % "

@@ -313,6 +313,17 @@ class GraphConfig(_Model):
         1.0, gt=0, description="multiplies the VO covariances (a VO that under-reports its noise)"
     )
     use_gnss: bool = Field(True, description="put GNSS fixes in the graph when the log has any")
+    vo_scale: Literal["off", "with_gnss", "always"] = Field(
+        "with_gnss",
+        description=(
+            "estimate the VO's scale (one factor for the run) in the batch smoother: "
+            "with_gnss when GNSS is in the graph (it observes the scale), always (without GNSS "
+            "only its prior is added to the slip's uncertainty), or off"
+        ),
+    )
+    vo_scale_prior_sigma: float = Field(
+        0.01, gt=0, description="prior sigma of the VO's scale error (fraction)"
+    )
     keyframe_rate_hz: float = Field(
         8.5, gt=0, description="keyframe rate without VO, and inside VO gaps"
     )

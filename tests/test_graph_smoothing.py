@@ -214,7 +214,7 @@ def test_selected_inverse_matches_gtsam_marginals(linearised):
     from furrow.graph.smoothers import _posterior
 
     gfg, kf, v = linearised
-    std, cov, _ = _posterior(gfg, kf, kf, True)
+    std, cov, _, _ = _posterior(gfg, kf, kf, True)
     m = gtsam.Marginals(gfg, v)
     for k in (0, 7, len(kf) // 2, len(kf) - 1):
         assert std[k] == pytest.approx(np.sqrt(m.marginalCovariance(slip_key(k))[0, 0]), rel=1e-7)

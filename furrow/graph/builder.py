@@ -37,6 +37,7 @@ from furrow.graph.imu import AttitudeMeasurements, attitude_at_keyframes, integr
 from furrow.graph.inputs import RelativeMotions
 from furrow.graph.keys import Z_COUNT, Z_DIM, Z_TRAVEL, pose_key, slip_key
 from furrow.graph.lie import compose_chain, jl_so3, log_so3
+from furrow.graph.voscale import VOScaleSteps
 from furrow.run import GnssData, Run
 
 __all__ = [
@@ -67,7 +68,8 @@ class GraphProblem:
     ``initial_poses`` (N, 4, 4) / ``initial_z`` (N, 6) (Z_k, :mod:`furrow.graph.keys`) start
     the optimiser.
     ``wheel_only`` (N, 4, 4) dead-reckons wheel travel (slip 0) and the gyro; ``vo_only``
-    chains the VO steps (:func:`vo_dead_reckoning`), or None without VO.
+    chains the VO steps (:func:`vo_dead_reckoning`), or None without VO. ``vo_scale``: the VO
+    steps for the batch smoother's scale estimate (``graph.vo_scale``), or None.
     """
 
     t_ns: np.ndarray
@@ -85,6 +87,8 @@ class GraphProblem:
     vo_index: np.ndarray
     slip_walk_travel_m: np.ndarray
     bias_walk_sigma: np.ndarray
+    vo_scale: VOScaleSteps | None = None
+    initial_vo_scale: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -151,9 +155,17 @@ class GraphProblem:
             info={**self.info},
         )
 
-    def warm_started(self, poses: np.ndarray, z: np.ndarray) -> GraphProblem:
-        """A copy whose initial guess is ``poses`` (N, 4, 4) and ``z`` (N, 6)."""
-        return replace(self, initial_poses=np.array(poses), initial_z=np.array(z))
+    def warm_started(
+        self, poses: np.ndarray, z: np.ndarray, vo_scale: float | None = None
+    ) -> GraphProblem:
+        """A copy whose initial guess is ``poses`` (N, 4, 4), ``z`` (N, 6) and, when given,
+        the VO scale ``vo_scale``."""
+        return replace(
+            self,
+            initial_poses=np.array(poses),
+            initial_z=np.array(z),
+            initial_vo_scale=self.initial_vo_scale if vo_scale is None else float(vo_scale),
+        )
 
     def wheel_mask(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
         """Wheel intervals wholly inside keyframes [lo, hi)."""
@@ -394,6 +406,7 @@ def build_problem(
     T_bc = cfg.sensors.T_body_cam()
     vo_idx = np.zeros((0, 2), np.int64)
     vo_steps_body: dict[int, np.ndarray] = {}
+    scale_steps: list[tuple[int, int, np.ndarray, np.ndarray, Any]] = []
     if vo_used is not None:
         ok = vo_used.valid & (vo_used.t0_ns >= t_lo) & (vo_used.t1_ns <= t_hi)
         a = np.searchsorted(t_kf, vo_used.t0_ns)
@@ -403,20 +416,19 @@ def build_problem(
         rows = []
         for i in np.flatnonzero(ok):
             ka, kb = int(a[i]), int(b[i])
-            add(
-                vo_between_factor(
-                    ka,
-                    kb,
-                    vo_used.T_rel[i],
-                    vo_used.cov_6x6[i] * gc.vo_covariance_scale,
-                    T_bc,
-                    gc.robust_kernel,
-                    gc.robust_quantile,
-                ),
-                "vo",
+            f_vo = vo_between_factor(
                 ka,
                 kb,
+                vo_used.T_rel[i],
+                vo_used.cov_6x6[i] * gc.vo_covariance_scale,
+                T_bc,
+                gc.robust_kernel,
+                gc.robust_quantile,
             )
+            Tb0, _ = vo_measurement_in_body(vo_used.T_rel[i], vo_used.cov_6x6[i], T_bc)
+            u = T_bc[:3, :3] @ vo_used.T_rel[i][:3, 3]
+            scale_steps.append((ka, kb, Tb0.matrix(), u, f_vo.noiseModel()))
+            add(f_vo, "vo", ka, kb)
             rows.append((ka, kb))
             if kb == ka + 1:
                 Tb, _ = vo_measurement_in_body(vo_used.T_rel[i], vo_used.cov_6x6[i], T_bc)
@@ -452,6 +464,10 @@ def build_problem(
             add(f, "slip_rw", k, k + 1)
 
     have_gnss = g_t.size > 0
+    vo_scale = None
+    if scale_steps and (gc.vo_scale == "always" or (gc.vo_scale == "with_gnss" and have_gnss)):
+        i0, i1, Tb, u, models = zip(*scale_steps, strict=True)
+        vo_scale = VOScaleSteps(np.array(i0), np.array(i1), np.stack(Tb), np.stack(u), list(models))
     R0 = np.eye(3)
     if att is not None:
         rp = att.roll_pitch()[0]
@@ -521,6 +537,7 @@ def build_problem(
         "rotation_source": rot_source,
         "attitude_source": None if att is None else att.source,
         "vo_factors": int(vo_idx.shape[0]),
+        "vo_scale_estimated": vo_scale is not None,
         "gnss_factors": int(g_t.size),
         "wheel_travel_m": float(np.sum(travel)),
         "duration_s": float((t_kf[-1] - t_kf[0]) * 1e-9),
@@ -549,5 +566,6 @@ def build_problem(
         vo_index=vo_idx,
         slip_walk_travel_m=d_mid[: n - 1].copy(),
         bias_walk_sigma=bias_walk,
+        vo_scale=vo_scale,
         info=info,
     )

@@ -29,6 +29,7 @@ from furrow.graph.builder import GraphProblem, slip_walk_sigmas
 from furrow.graph.factors import WheelSlipBlock, extract_state
 from furrow.graph.keys import Z_BIAS, Z_DIM, Z_SLIP, pose_key, slip_key
 from furrow.graph.result import SmoothedRun, forward_speed_m_s
+from furrow.graph.voscale import VO_SCALE_KEY, CombinedBlock, VOScaleBlock
 
 __all__ = [
     "SolveStats",
@@ -53,15 +54,20 @@ class SolveStats:
     converged: bool
 
 
-def time_ordering(kf: np.ndarray, after: dict[int, list[int]] | None = None) -> gtsam.Ordering:
+def time_ordering(
+    kf: np.ndarray, after: dict[int, list[int]] | None = None, tail: tuple[int, ...] = ()
+) -> gtsam.Ordering:
     """Elimination ordering Z_0, X_0, Z_1, X_1, ... (the run is a chain in time: this keeps
-    every clique to two keyframes); ``after`` puts extra keys right after keyframe k's."""
+    every clique to two keyframes); ``after`` puts extra keys right after keyframe k's, and
+    ``tail`` keys (run-wide variables: the VO scale) go last."""
     order = gtsam.Ordering()
     for k in kf:
         order.push_back(slip_key(int(k)))
         order.push_back(pose_key(int(k)))
         for extra in (after or {}).get(int(k), ()):
             order.push_back(extra)
+    for key in tail:
+        order.push_back(key)
     return order
 
 
@@ -182,13 +188,14 @@ def _posterior(
     want: np.ndarray,
     poses: bool,
     weights: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray | None, float | None]:
+    tail: tuple[int, ...] = (),
+) -> tuple[np.ndarray, np.ndarray | None, float | None, list[float]]:
     """Slip sigma (and pose covariance) at keyframes ``want``, and Var(sum_k w_k S_k) over
     ``kf`` when ``weights`` are given, from one time-ordered sequential elimination.
 
     The weighted variance is w^T H^-1 w = ||R^-T w||^2 (GTSAM's transpose back-substitution).
     """
-    bn = gfg.eliminateSequential(time_ordering(kf))
+    bn = gfg.eliminateSequential(time_ordering(kf, tail=tail))
     sig = _selected_inverse(bn)
     std = np.sqrt(np.maximum([sig[(slip_key(k), slip_key(k))][0, 0] for k in want], 0.0))
     cov = np.stack([sig[(pose_key(k), pose_key(k))] for k in want]) if poses else None
@@ -201,8 +208,11 @@ def _posterior(
             e[Z_SLIP] = wk
             gx.insert(slip_key(int(k)), e)
             gx.insert(pose_key(int(k)), zero6)
+        for key in tail:
+            gx.insert(key, np.zeros(1))
         var = float(bn.backSubstituteTranspose(gx).squaredNorm())
-    return std, cov, var
+    tail_std = [math.sqrt(max(float(sig[(key, key)][0, 0]), 0.0)) for key in tail]
+    return std, cov, var, tail_std
 
 
 class SlipPosterior:
@@ -211,9 +221,10 @@ class SlipPosterior:
     keyframes' slips are correlated through the VO steps and the random walk.
     """
 
-    def __init__(self, gfg: gtsam.GaussianFactorGraph, kf: np.ndarray):
+    def __init__(self, gfg: gtsam.GaussianFactorGraph, kf: np.ndarray, tail: tuple[int, ...] = ()):
         self._gfg = gfg
         self._kf = np.asarray(kf, np.int64)
+        self._tail = tuple(tail)
 
     def weighted_sum_std(self, combos: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         """Standard deviation of sum_k w_k S_k for each ``(keyframe indices, weights)``.
@@ -265,7 +276,7 @@ class SlipPosterior:
                 after.setdefault(int(k), []).append(c)
                 prev = c
             last.append((prev, idx.size))
-        sig = _selected_inverse(g.eliminateSequential(time_ordering(self._kf, after)))
+        sig = _selected_inverse(g.eliminateSequential(time_ordering(self._kf, after, self._tail)))
         out = np.full(len(last), np.nan)
         for i, cm in enumerate(last):
             if cm is not None:
@@ -331,12 +342,35 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     """
     gc = (config or FurrowConfig()).graph
     kf = np.arange(len(problem))
-    graph = problem.graph()
-    block = WheelSlipBlock(problem.wheel)
+    tail: tuple[int, ...] = ()
+    values0 = problem.values()
+    if problem.vo_scale is None:
+        graph = problem.graph()
+        block = WheelSlipBlock(problem.wheel)
+    else:
+        # the VO factors leave the native graph for the block that scales them
+        graph = problem.graph(exclude=("vo",))
+        graph.add(
+            gtsam.PriorFactorVector(
+                VO_SCALE_KEY,
+                np.zeros(1),
+                gtsam.noiseModel.Isotropic.Sigma(1, gc.vo_scale_prior_sigma),
+            )
+        )
+        block = CombinedBlock(WheelSlipBlock(problem.wheel), VOScaleBlock(problem.vo_scale))
+        values0.insert(VO_SCALE_KEY, np.array([problem.initial_vo_scale]))
+        tail = (VO_SCALE_KEY,)
     values, st = gauss_newton(
-        graph, block, problem.values(), kf, gc.max_iterations, gc.relative_tolerance
+        graph,
+        block,
+        values0,
+        kf,
+        gc.max_iterations,
+        gc.relative_tolerance,
+        time_ordering(kf, tail=tail),
     )
     poses, z = extract_state(values)
+    vo_scale = float(values.atVector(VO_SCALE_KEY)[0]) if tail else None
     slip = z[:, 0]
     t0 = time.perf_counter()
     std = np.full(kf.size, np.nan)
@@ -345,14 +379,17 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     w, wsum = _travel_weights(problem, kf)
     tr = float(w @ slip / wsum) if wsum > 0 else float("nan")
     posterior = None
+    vo_scale_std = None
     if gc.covariances != "none":
         gfg = _linear_system(graph, block, values, kf)
-        std, cov, var = _posterior(
-            gfg, kf, kf, gc.covariances == "slip+pose", w / wsum if wsum > 0 else None
+        std, cov, var, tail_std = _posterior(
+            gfg, kf, kf, gc.covariances == "slip+pose", w / wsum if wsum > 0 else None, tail
         )
+        vo_scale_std = tail_std[0] if tail else None
         if var is not None:
             tr_std = math.sqrt(max(var, 0.0))
-        posterior = SlipPosterior(gfg, kf)
+        posterior = SlipPosterior(gfg, kf, tail)
+
     stats = {
         "iterations": st.iterations,
         "initial_error": st.initial_error,
@@ -361,6 +398,9 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
         "optimise_s": st.seconds,
         "marginals_s": time.perf_counter() - t0,
     }
+    if vo_scale is not None:
+        stats["vo_scale"] = vo_scale
+        stats["vo_scale_std"] = vo_scale_std
     log.info(
         "batch: %d iterations, error %.4g -> %.4g in %.2f s",
         st.iterations,
@@ -428,7 +468,7 @@ def fixed_lag_smooth(problem: GraphProblem, config: FurrowConfig | None = None) 
             if wsum_all > 0:
                 w = np.zeros(kf.size)
                 w[: retire.size] = w_all[retire] / wsum_all
-            s_std, c, var = _posterior(gfg, kf, retire, want_cov, w)
+            s_std, c, var, _ = _posterior(gfg, kf, retire, want_cov, w)
             std[retire] = s_std
             if cov is not None and c is not None:
                 cov[retire] = c
@@ -566,7 +606,10 @@ def smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> Smoothe
     first = once(problem, first_cfg)
     sig = level_adaptive_slip_sigmas(problem, first.slip, cfg)
     second = problem.with_slip_walk(sig, cfg.graph.slip_random_walk_kernel)
-    res = once(second.warm_started(first.T_world_body, first.latent_z), cfg)
+    res = once(
+        second.warm_started(first.T_world_body, first.latent_z, first.stats.get("vo_scale")),
+        cfg,
+    )
     res.stats["first_pass_s"] = float(first.stats.get("optimise_s", 0.0))
     res.stats["first_pass_iterations"] = first.stats.get("iterations")
     res.stats["smooth_s"] = time.perf_counter() - t0
