@@ -30,7 +30,6 @@ from furrow.graph.factors import (
     gnss_factor,
     slip_random_walk_factor,
     vo_between_factor,
-    vo_measurement_in_body,
     wheel_count_factors,
 )
 from furrow.graph.imu import AttitudeMeasurements, attitude_at_keyframes, integrate_gyro
@@ -425,14 +424,13 @@ def build_problem(
                 gc.robust_kernel,
                 gc.robust_quantile,
             )
-            Tb0, _ = vo_measurement_in_body(vo_used.T_rel[i], vo_used.cov_6x6[i], T_bc)
+            Tb = f_vo.measured().matrix()  # the step in the body frame
             u = T_bc[:3, :3] @ vo_used.T_rel[i][:3, 3]
-            scale_steps.append((ka, kb, Tb0.matrix(), u, f_vo.noiseModel()))
+            scale_steps.append((ka, kb, Tb, u, f_vo.noiseModel()))
             add(f_vo, "vo", ka, kb)
             rows.append((ka, kb))
             if kb == ka + 1:
-                Tb, _ = vo_measurement_in_body(vo_used.T_rel[i], vo_used.cov_6x6[i], T_bc)
-                vo_steps_body[ka] = Tb.matrix()
+                vo_steps_body[ka] = Tb
         vo_idx = np.array(rows, np.int64).reshape(-1, 2)
 
     # --- GNSS
