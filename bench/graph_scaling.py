@@ -14,7 +14,10 @@ For each N, in the same process:
   by the same Python Gauss-Newton loop, from the same start except the counted and step travel
   (which only the wheel factors measure), set where the baseline graph has its optimum.
 
-Run: ``.venv/bin/python bench/graph_scaling.py [--sizes 1000,5000,30600]``
+With ``--gnss-hz``, the same sizes with GNSS fixes: the default smoother with the VO's scale
+estimated (``graph.vo_scale``) against without it.
+
+Run: ``.venv/bin/python bench/graph_scaling.py [--sizes 1000,5000,30600] [--gnss-hz 5]``
 """
 
 from __future__ import annotations
@@ -129,9 +132,33 @@ def bench(n_kf: int, cfg: FurrowConfig) -> dict[str, float]:
     }
 
 
+def bench_vo_scale(n_kf: int, cfg: FurrowConfig, gnss_hz: float) -> dict[str, float]:
+    """The default smoother (optimisation only) on a run with GNSS, with the VO's scale
+    estimated (``graph.vo_scale = "with_gnss"``, the VO factors in the Python block) and
+    without (``off``, the VO factors native)."""
+    syn = synthetic_run(n_kf / 8.5 + 0.05, seed=7, terrain="mixed", gnss_hz=gnss_hz)
+    out: dict[str, float] = {}
+    for mode in ("off", "with_gnss"):
+        c = cfg.model_copy(deep=True)
+        c.graph.covariances = "none"
+        c.graph.vo_scale = mode
+        problem = build_problem(syn.run, c, syn.vo)
+        t0 = time.perf_counter()
+        smooth(problem, c)
+        out[mode] = time.perf_counter() - t0
+        out["N"] = len(problem)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1000,5000,30600")
+    ap.add_argument(
+        "--gnss-hz",
+        type=float,
+        default=0.0,
+        help="also time the VO-scale estimate on runs with GNSS at this rate (0: skip)",
+    )
     args = ap.parse_args()
     cfg = FurrowConfig()
     print(f"load average before: {os.getloadavg()}")
@@ -159,6 +186,14 @@ def main() -> None:
             f"{r['smooth_s']:6.2f} s ({1e6 * r['smooth_s'] / r['N']:.0f} us/kf); slip rmse "
             f"{r['smooth_slip_rmse']:.4f} (run-wide walk {r['slip_rmse']:.4f})"
         )
+    if args.gnss_hz > 0:
+        print(f"\nwith GNSS at {args.gnss_hz:g} Hz, default smoother (optimisation only):")
+        for size in args.sizes.split(","):
+            r = bench_vo_scale(int(size), cfg, args.gnss_hz)
+            print(
+                f"{int(r['N']):7d} VO scale estimated {r['with_gnss']:6.2f} s, not estimated "
+                f"{r['off']:6.2f} s ({r['with_gnss'] / r['off']:.2f} x)"
+            )
     print(f"load average after: {os.getloadavg()}")
 
 

@@ -11,63 +11,97 @@ import pytest
 
 from furrow.config import FurrowConfig
 from furrow.graph import build_problem, smooth
-from furrow.graph.factors import robust_model
+from furrow.graph.factors import robust_model, robust_threshold
 from furrow.graph.keys import pose_key
 from furrow.graph.lie import exp_so3
 from furrow.graph.synthetic import synthetic_run
-from furrow.graph.voscale import VO_SCALE_KEY, VOScaleBlock, VOScaleSteps
+from furrow.graph.voscale import VO_SCALE_KEY, VOScaleBlock, VOScaleSteps, vo_scale_residuals
 
 
-def _steps(kernel: str, seed: int = 0):
+def _steps(kernel: str, seed: int = 0, offset: float = 0.01):
     rng = np.random.default_rng(seed)
     m = 4
     T = np.tile(np.eye(4), (m, 1, 1))
     T[:, :3, :3] = exp_so3(rng.normal(0, 0.05, (m, 3)))
     T[:, :3, 3] = rng.normal(0, 0.2, (m, 3))
     u = rng.normal(0, 0.2, (m, 3))
-    cov = np.diag([1e-4] * 3 + [1e-4] * 3)
-    models = [
-        robust_model(gtsam.noiseModel.Gaussian.Covariance(cov), 6, kernel, 0.95) for _ in range(m)
-    ]
-    steps = VOScaleSteps(np.arange(m), np.arange(m) + 1, T, u, models)
-    v = gtsam.Values()
+    A = rng.normal(0, 1, (m, 6, 6))
+    cov = 1e-4 * (A @ np.swapaxes(A, -1, -2) + np.eye(6))
+    k = robust_threshold(6, 0.95) if kernel != "none" else 0.0
+    steps = VOScaleSteps(np.arange(m), np.arange(m) + 1, T, u, cov, kernel, k)
     P = np.tile(np.eye(4), (m + 1, 1, 1))
-    for k in range(1, m + 1):
+    for j in range(1, m + 1):
         d = np.eye(4)
-        d[:3, :3] = exp_so3(rng.normal(0, 0.01, 3))
-        d[:3, 3] = rng.normal(0, 0.01, 3)
-        P[k] = P[k - 1] @ T[k - 1] @ d
-    for k in range(m + 1):
-        v.insert(pose_key(k), gtsam.Pose3(P[k]))
-    v.insert(VO_SCALE_KEY, np.array([0.003]))
-    return steps, v
+        d[:3, :3] = exp_so3(rng.normal(0, offset, 3))
+        d[:3, 3] = rng.normal(0, offset, 3)
+        P[j] = P[j - 1] @ T[j - 1] @ d
+    return steps, P
 
 
-@pytest.mark.parametrize("kernel", ["none", "huber"])
-def test_scale_column_matches_the_derivative_of_the_whitened_residual(kernel):
-    steps, v = _steps(kernel)
+def _retract(T: np.ndarray, d: np.ndarray) -> np.ndarray:
+    return np.stack([gtsam.Pose3(t).retract(d).matrix() for t in T])
+
+
+def test_vo_scale_jacobians_match_numerical_derivatives():
+    steps, P = _steps("none")
+    lam = 0.003
+    T0, T1 = P[:-1], P[1:]
+    r, _, rr, H0, H1, Hl = vo_scale_residuals(T0, T1, lam, steps, jacobians=True)
+    np.testing.assert_allclose(rr, r)  # no kernel: no reweighting
+    h = 1e-6
+    for which, H in ((0, H0), (1, H1)):
+        num = np.zeros_like(H)
+        for j in range(6):
+            d = np.zeros(6)
+            d[j] = h
+            if which == 0:
+                rp = vo_scale_residuals(_retract(T0, d), T1, lam, steps)[0]
+                rm = vo_scale_residuals(_retract(T0, -d), T1, lam, steps)[0]
+            else:
+                rp = vo_scale_residuals(T0, _retract(T1, d), lam, steps)[0]
+                rm = vo_scale_residuals(T0, _retract(T1, -d), lam, steps)[0]
+            num[:, :, j] = (rp - rm) / (2 * h)
+        np.testing.assert_allclose(H, num, atol=1e-5 * np.abs(H).max())
+    num = (
+        vo_scale_residuals(T0, T1, lam + h, steps)[0]
+        - vo_scale_residuals(T0, T1, lam - h, steps)[0]
+    ) / (2 * h)
+    np.testing.assert_allclose(Hl[:, :, 0], num, atol=1e-5 * np.abs(Hl).max())
+
+
+@pytest.mark.parametrize("kernel", ["none", "huber", "cauchy"])
+def test_vo_scale_factor_is_gtsams_between_factor_to_first_order(kernel):
+    # small residuals (0.1 mrad, 0.1 mm) inside the kernel; then large ones (outliers)
+    for offset in (1e-4, 0.05):
+        steps, P = _steps(kernel, seed=2, offset=offset)
+        lam = 0.004
+        r_w, loss = vo_scale_residuals(P[:-1], P[1:], lam, steps)
+        v = gtsam.Values()
+        for j in range(P.shape[0]):
+            v.insert(pose_key(j), gtsam.Pose3(P[j]))
+        for j in range(len(steps)):
+            Tm = steps.T_body[j].copy()
+            Tm[:3, 3] += lam * steps.u[j]
+            model = robust_model(
+                gtsam.noiseModel.Gaussian.Covariance(steps.cov[j]), 6, kernel, 0.95
+            )
+            f = gtsam.BetweenFactorPose3(pose_key(j), pose_key(j + 1), gtsam.Pose3(Tm), model)
+            assert loss[j] == pytest.approx(f.error(v), rel=0.05 if offset > 0.01 else 1e-3)
+
+
+def test_vo_scale_block_error_and_linear_factors():
+    steps, P = _steps("huber", seed=3, offset=0.02)
+    v = gtsam.Values()
+    for j in range(P.shape[0]):
+        v.insert(pose_key(j), gtsam.Pose3(P[j]))
+    v.insert(VO_SCALE_KEY, np.array([0.002]))
     block = VOScaleBlock(steps)
-    _, lin = block.evaluate(v, np.arange(5))
-    lam = float(v.atVector(VO_SCALE_KEY)[0])
-    for j, jf in enumerate(lin):
-        A, b = jf.jacobian()
-        f = steps.factor(j, lam)
-        # the pose columns and b are GTSAM's own linearisation of the scaled factor
-        A_native, b_native = f.linearize(v).jacobian()
-        np.testing.assert_allclose(A[:, :12], A_native, atol=1e-12)
-        np.testing.assert_allclose(b, b_native, atol=1e-12)
-        # the scale column: d(whitened residual)/d(lambda), the robust weight held fixed
-        h = 1e-5
-        e = (
-            steps.factor(j, lam + h).whitenedError(v) - steps.factor(j, lam - h).whitenedError(v)
-        ) / (2 * h)
-        if kernel == "none":
-            np.testing.assert_allclose(A[:, 12], e, rtol=1e-5, atol=1e-6)
-        else:  # the weight varies with lambda too; at these small residuals it is 1
-            np.testing.assert_allclose(A[:, 12], e, rtol=1e-4, atol=1e-4)
-    assert block.evaluate(v, np.arange(5), jacobians=False)[0] == pytest.approx(
-        sum(steps.factor(j, lam).error(v) for j in range(len(steps)))
-    )
+    err, lin = block.evaluate(v, np.arange(P.shape[0]))
+    assert err == pytest.approx(float(np.sum(vo_scale_residuals(P[:-1], P[1:], 0.002, steps)[1])))
+    g = gtsam.GaussianFactorGraph()
+    block.push_linear(g, lin)
+    assert g.size() == len(steps)
+    assert sorted(g.keys()) == sorted([pose_key(j) for j in range(P.shape[0])] + [VO_SCALE_KEY])
 
 
 def _short_vo_run(scale: float, gnss: bool):

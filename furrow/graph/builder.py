@@ -28,8 +28,10 @@ from furrow.graph.factors import (
     WheelSlipMeasurements,
     attitude_factor,
     gnss_factor,
+    robust_threshold,
     slip_random_walk_factor,
     vo_between_factor,
+    vo_measurement_in_body,
     wheel_count_factors,
 )
 from furrow.graph.imu import AttitudeMeasurements, attitude_at_keyframes, integrate_gyro
@@ -424,9 +426,12 @@ def build_problem(
                 gc.robust_kernel,
                 gc.robust_quantile,
             )
-            Tb = f_vo.measured().matrix()  # the step in the body frame
+            Tb_pose, cov_b = vo_measurement_in_body(
+                vo_used.T_rel[i], vo_used.cov_6x6[i] * gc.vo_covariance_scale, T_bc
+            )
+            Tb = Tb_pose.matrix()  # the step in the body frame, as the factor has it
             u = T_bc[:3, :3] @ vo_used.T_rel[i][:3, 3]
-            scale_steps.append((ka, kb, Tb, u, f_vo.noiseModel()))
+            scale_steps.append((ka, kb, Tb, u, cov_b))
             add(f_vo, "vo", ka, kb)
             rows.append((ka, kb))
             if kb == ka + 1:
@@ -464,8 +469,16 @@ def build_problem(
     have_gnss = g_t.size > 0
     vo_scale = None
     if scale_steps and (gc.vo_scale == "always" or (gc.vo_scale == "with_gnss" and have_gnss)):
-        i0, i1, Tb, u, models = zip(*scale_steps, strict=True)
-        vo_scale = VOScaleSteps(np.array(i0), np.array(i1), np.stack(Tb), np.stack(u), list(models))
+        i0, i1, Tb, u, cov = zip(*scale_steps, strict=True)
+        vo_scale = VOScaleSteps(
+            np.array(i0),
+            np.array(i1),
+            np.stack(Tb),
+            np.stack(u),
+            np.stack(cov),
+            gc.robust_kernel,
+            robust_threshold(6, gc.robust_quantile) if gc.robust_kernel != "none" else 0.0,
+        )
     R0 = np.eye(3)
     if att is not None:
         rp = att.roll_pitch()[0]

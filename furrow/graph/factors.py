@@ -54,6 +54,7 @@ __all__ = [
     "attitude_factor",
     "gnss_factor",
     "robust_model",
+    "robust_threshold",
     "slip_random_walk_factor",
     "vo_between_factor",
     "vo_measurement_in_body",
@@ -299,13 +300,20 @@ class WheelSlipBlock:
         self.push_linear(gfg, lin)
 
 
-def extract_state(values: gtsam.Values) -> tuple[np.ndarray, np.ndarray]:
-    """Poses (P, 4, 4) T_world_body and Z (P, 6) from Values, in key (= keyframe) order."""
+def extract_poses(values: gtsam.Values) -> np.ndarray:
+    """Poses (P, 4, 4) T_world_body from Values, in key (= keyframe) order."""
     flat = gtsam.utilities.extractPose3(values)
     n = flat.shape[0]
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, :3, :3] = flat[:, :9].reshape(n, 3, 3)
     poses[:, :3, 3] = flat[:, 9:]
+    return poses
+
+
+def extract_state(values: gtsam.Values) -> tuple[np.ndarray, np.ndarray]:
+    """Poses (P, 4, 4) T_world_body and Z (P, 6) from Values, in key (= keyframe) order."""
+    poses = extract_poses(values)
+    n = poses.shape[0]
     z = gtsam.utilities.extractVectors(values, "s").reshape(n, Z_DIM) if n else np.zeros((0, Z_DIM))
     return poses, z
 
@@ -338,7 +346,9 @@ def wheel_slip_custom_factor(meas: WheelSlipMeasurements, j: int) -> gtsam.Custo
 
 
 @lru_cache(maxsize=16)
-def _huber_k(dim: int, quantile: float) -> float:
+def robust_threshold(dim: int, quantile: float) -> float:
+    """Threshold of the robust kernels: the ``quantile`` of the Mahalanobis distance of a
+    ``dim``-dimensional Gaussian."""
     from scipy.stats import chi2
 
     return float(np.sqrt(chi2.ppf(quantile, dim)))
@@ -352,7 +362,7 @@ def robust_model(
     whole whitened residual, so the threshold must grow with the dimension)."""
     if kernel == "none":
         return base
-    k = _huber_k(dim, quantile)
+    k = robust_threshold(dim, quantile)
     est = gtsam.noiseModel.mEstimator
     m = est.Huber.Create(k) if kernel == "huber" else est.Cauchy.Create(k)
     return gtsam.noiseModel.Robust.Create(m, base)

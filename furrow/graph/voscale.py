@@ -10,61 +10,136 @@ fixes that: with GNSS it is observed, without it is not (scale and slip are dege
 only its prior remains.
 
 The VO factors then depend on lambda, so they leave the native graph for
-:class:`VOScaleBlock`: for each step a ``BetweenFactorPose3`` on the scaled measurement is
-built at the current lambda (its robust kernel, whitening and pose Jacobians are GTSAM's), and
-the column for lambda is added, d(residual)/d(lambda) by central differences, whitened and
-reweighted as GTSAM's robust model does the pose columns. In the body frame the scaled
-measurement is T_b(lambda) = [R_b, t_b + lambda R_bc t_cam], linear in lambda.
+:class:`VOScaleBlock`, which evaluates all of them at once in numpy, as the wheel-slip block
+does: for the step from keyframe a to b with body-frame measurement [R_m, t_m + lambda u]
+(u = R_bc t_cam: the body-frame translation is linear in lambda),
+
+    e_rot   = Log(R_m^T R_a^T R_b)
+    e_trans = R_a^T (p_b - p_a) - (t_m + lambda u)
+
+whitened with the VO covariance moved to this residual (its translation block rotated by R_m)
+and reweighted by the same robust kernel (Huber or Cauchy, GTSAM's threshold), so that to first
+order it is GTSAM's BetweenFactorPose3 on the scaled measurement.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import gtsam
 import numpy as np
 
+from furrow.graph.factors import extract_poses
 from furrow.graph.keys import pose_key
+from furrow.graph.lie import jr_inv_so3, log_so3, skew
 
-__all__ = ["VO_SCALE_KEY", "CombinedBlock", "VOScaleBlock", "VOScaleSteps"]
+__all__ = [
+    "VO_SCALE_KEY",
+    "CombinedBlock",
+    "VOScaleBlock",
+    "VOScaleSteps",
+    "vo_scale_residuals",
+]
 
 VO_SCALE_KEY = gtsam.Symbol("l", 0).key()
 """Key of lambda (a 1-vector): true camera translation = (1 + lambda) x the VO's."""
-
-_EPS = 1e-6
 
 
 @dataclass(frozen=True)
 class VOScaleSteps:
     """The VO steps of a graph in the body frame: keyframes ``i0``, ``i1`` (M,), unscaled
     measurement ``T_body`` (M, 4, 4), ``u`` (M, 3) = R_bc t_cam (the translation's change per
-    unit lambda), and each step's noise ``models`` (robust as the native VO factors)."""
+    unit lambda), ``cov`` (M, 6, 6) the body-frame covariance in GTSAM's [rot, trans] tangent,
+    and the robust ``kernel`` ("none", "huber", "cauchy") with its threshold ``k``."""
 
     i0: np.ndarray
     i1: np.ndarray
     T_body: np.ndarray
     u: np.ndarray
-    models: list
+    cov: np.ndarray
+    kernel: str = "none"
+    k: float = 0.0
 
     def __len__(self) -> int:
         return int(self.i0.size)
 
-    def factor(self, j: int, lam: float, robust: bool = True) -> gtsam.BetweenFactorPose3:
-        """Step ``j`` as a BetweenFactorPose3 with the measurement scaled by ``lam``."""
-        T = self.T_body[j].copy()
-        T[:3, 3] += lam * self.u[j]
-        model = self.models[j] if robust else gtsam.noiseModel.Unit.Create(6)
-        return gtsam.BetweenFactorPose3(
-            pose_key(int(self.i0[j])), pose_key(int(self.i1[j])), gtsam.Pose3(T), model
-        )
+    @cached_property
+    def sqrt_info(self) -> np.ndarray:
+        """(M, 6, 6) L with L^T L the information of [e_rot, e_trans]: the covariance's
+        translation rows and columns rotated by R_m (T_m Exp(xi) moves t_m by R_m xi_t)."""
+        B = np.tile(np.eye(6), (len(self), 1, 1))
+        B[:, 3:, 3:] = self.T_body[:, :3, :3]
+        C = B @ self.cov @ np.swapaxes(B, -1, -2)
+        C = 0.5 * (C + np.swapaxes(C, -1, -2))
+        return np.swapaxes(np.linalg.cholesky(np.linalg.inv(C)), -1, -2)
+
+
+def vo_scale_residuals(
+    T0: np.ndarray, T1: np.ndarray, lam: float, steps: VOScaleSteps, jacobians: bool = False
+) -> tuple[np.ndarray, ...]:
+    """Whitened residuals (M, 6) of the scaled VO factors, their robust loss (M,), and with
+    ``jacobians`` the whitened, reweighted Jacobians with respect to GTSAM's Pose3 tangent at
+    ``T0`` = X_i0 and ``T1`` = X_i1 (M, 6, 6) and to lambda (M, 6, 1), with the reweighted
+    residuals (M, 6) they go with.
+
+    Returns:
+        ``(r_w, loss)`` or ``(r_w, loss, rr, H0, H1, Hl)``.
+    """
+    R0, R1 = T0[:, :3, :3], T1[:, :3, :3]
+    R0t = np.swapaxes(R0, -1, -2)
+    R_rel = R0t @ R1
+    t_rel = np.einsum("kij,kj->ki", R0t, T1[:, :3, 3] - T0[:, :3, 3])
+    Rm = steps.T_body[:, :3, :3]
+    e_rot = log_so3(np.swapaxes(Rm, -1, -2) @ R_rel)
+    e_trans = t_rel - (steps.T_body[:, :3, 3] + lam * steps.u)
+    r = np.concatenate([e_rot, e_trans], axis=1)
+    L = steps.sqrt_info
+    r_w = np.einsum("kij,kj->ki", L, r)
+    e = np.linalg.norm(r_w, axis=1)
+    k = steps.k
+    if steps.kernel == "huber":
+        loss = np.where(e <= k, 0.5 * e**2, k * (e - 0.5 * k))
+        w = np.where(e <= k, 1.0, k / np.maximum(e, 1e-300))
+    elif steps.kernel == "cauchy":
+        loss = 0.5 * k**2 * np.log1p((e / k) ** 2)
+        w = 1.0 / (1.0 + (e / k) ** 2)
+    else:
+        loss, w = 0.5 * e**2, np.ones_like(e)
+    if not jacobians:
+        return r_w, loss
+    m = r.shape[0]
+    Jri = jr_inv_so3(e_rot)
+    H0 = np.zeros((m, 6, 6))
+    H0[:, :3, :3] = -Jri @ np.swapaxes(R_rel, -1, -2)
+    H0[:, 3:, :3] = skew(t_rel)
+    H0[:, 3:, 3:] = -np.eye(3)
+    H1 = np.zeros((m, 6, 6))
+    H1[:, :3, :3] = Jri
+    H1[:, 3:, 3:] = R_rel
+    Hl = np.zeros((m, 6, 1))
+    Hl[:, 3:, 0] = -steps.u
+    sw = np.sqrt(w)[:, None, None]
+    return (
+        r_w,
+        loss,
+        r_w * sw[:, :, 0],
+        sw * (L @ H0),
+        sw * (L @ H1),
+        sw * (L @ Hl),
+    )
 
 
 class VOScaleBlock:
-    """The VO factors with the scale lambda, evaluated and linearised from Python (one GTSAM
-    factor per step and evaluation; the VO steps are a fifth of the keyframes)."""
+    """The VO factors with the scale lambda, all evaluated at once in numpy (the Values must
+    hold the poses of exactly the keyframes ``kf`` and lambda)."""
 
     def __init__(self, steps: VOScaleSteps) -> None:
         self.steps = steps
+        self._keys = (
+            [pose_key(int(i)) for i in steps.i0],
+            [pose_key(int(i)) for i in steps.i1],
+        )
         self._unit = gtsam.noiseModel.Unit.Create(6)
 
     def __len__(self) -> int:
@@ -72,58 +147,36 @@ class VOScaleBlock:
 
     def evaluate(
         self, values: gtsam.Values, kf: np.ndarray, jacobians: bool = True
-    ) -> tuple[float, list[gtsam.JacobianFactor] | None]:
-        """Error at ``values`` and, with ``jacobians``, the whitened JacobianFactors on
-        (X_i0, X_i1, lambda)."""
+    ) -> tuple[float, tuple[np.ndarray, ...] | None]:
+        """Robust error at ``values`` and, with ``jacobians``, what :meth:`push_linear`
+        needs."""
+        if len(self) == 0:
+            return 0.0, None
+        poses = extract_poses(values)
+        i0 = np.searchsorted(kf, self.steps.i0)
+        i1 = np.searchsorted(kf, self.steps.i1)
         lam = float(values.atVector(VO_SCALE_KEY)[0])
-        err = 0.0
-        lin: list[gtsam.JacobianFactor] | None = [] if jacobians else None
-        s = self.steps
-        for j in range(len(s)):
-            f = s.factor(j, lam)
-            err += f.error(values)
-            if lin is None:
-                continue
-            A, b = f.linearize(values).jacobian()
-            model = f.noiseModel()
-            r = f.unwhitenedError(values)
-            dr = (
-                s.factor(j, lam + _EPS, False).unwhitenedError(values)
-                - s.factor(j, lam - _EPS, False).unwhitenedError(values)
-            ) / (2 * _EPS)
-            if isinstance(model, gtsam.noiseModel.Robust):
-                base = np.asarray(model.unweightedWhiten(r))
-                nb = float(np.linalg.norm(base))
-                sw = float(np.linalg.norm(model.whiten(r))) / nb if nb > 0 else 1.0
-                col = sw * np.asarray(model.unweightedWhiten(dr))
-            else:
-                col = np.asarray(model.whiten(dr))
-            lin.append(
-                gtsam.JacobianFactor(
-                    pose_key(int(s.i0[j])),
-                    A[:, :6],
-                    pose_key(int(s.i1[j])),
-                    A[:, 6:],
-                    VO_SCALE_KEY,
-                    col.reshape(6, 1),
-                    b,
-                    self._unit,
-                )
-            )
-        return err, lin
+        out = vo_scale_residuals(poses[i0], poses[i1], lam, self.steps, jacobians)
+        return float(np.sum(out[1])), (out[2:] if jacobians else None)
 
-    def push_linear(self, gfg: gtsam.GaussianFactorGraph, lin: list[gtsam.JacobianFactor]) -> None:
-        """Append the factors of :meth:`evaluate` to ``gfg``."""
-        for f in lin:
-            gfg.push_back(f)
+    def push_linear(self, gfg: gtsam.GaussianFactorGraph, lin: tuple[np.ndarray, ...]) -> None:
+        """Append one JacobianFactor on (X_i0, X_i1, lambda) per step (b = -r)."""
+        rr, H0, H1, Hl = lin
+        b = -rr
+        k0, k1 = self._keys
+        jf = gtsam.JacobianFactor
+        unit = self._unit
+        push = gfg.push_back
+        for i in range(rr.shape[0]):
+            push(jf(k0[i], H0[i], k1[i], H1[i], VO_SCALE_KEY, Hl[i], b[i], unit))
 
     def linearize_into(
         self, gfg: gtsam.GaussianFactorGraph, values: gtsam.Values, kf: np.ndarray
     ) -> None:
         """Append the block's JacobianFactors at ``values`` to ``gfg``."""
         _, lin = self.evaluate(values, kf)
-        assert lin is not None
-        self.push_linear(gfg, lin)
+        if lin is not None:
+            self.push_linear(gfg, lin)
 
 
 class CombinedBlock:
