@@ -53,6 +53,7 @@ __all__ = [
     "WheelSlipMeasurements",
     "attitude_factor",
     "gnss_factor",
+    "relative_motion_jacobians",
     "robust_model",
     "robust_threshold",
     "slip_random_walk_factor",
@@ -112,6 +113,25 @@ class WheelSlipMeasurements:
         )
 
 
+def relative_motion_jacobians(
+    R_rel: np.ndarray, t_rel: np.ndarray, e_rot: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians (K, 6, 6) of [e_rot, e_trans] = [Log(M^T R_rel), t_rel - const] with respect
+    to GTSAM's Pose3 tangent at X_0 and X_1, where R_rel = R_0^T R_1 and t_rel = R_0^T (p_1 -
+    p_0) (any fixed rotation M on the left of R_rel): the blocks the wheel-slip and the VO-scale
+    factors share."""
+    Jri = jr_inv_so3(e_rot)
+    k = R_rel.shape[0]
+    H0 = np.zeros((k, 6, 6))
+    H0[:, :3, :3] = -Jri @ np.swapaxes(R_rel, -1, -2)
+    H0[:, 3:, :3] = skew(t_rel)
+    H0[:, 3:, 3:] = -np.eye(3)
+    H1 = np.zeros((k, 6, 6))
+    H1[:, :3, :3] = Jri
+    H1[:, 3:, 3:] = R_rel
+    return H0, H1
+
+
 def wheel_slip_residuals(
     T0: np.ndarray,
     T1: np.ndarray,
@@ -146,14 +166,7 @@ def wheel_slip_residuals(
     if not jacobians:
         return (r * w,)
     k = r.shape[0]
-    Jri = jr_inv_so3(e_rot)
-    H0 = np.zeros((k, 6, 6))
-    H0[:, :3, :3] = -Jri @ np.swapaxes(R_rel, -1, -2)
-    H0[:, 3:, :3] = skew(t_rel)
-    H0[:, 3:, 3:] = -np.eye(3)
-    H1 = np.zeros((k, 6, 6))
-    H1[:, :3, :3] = Jri
-    H1[:, 3:, 3:] = R_rel
+    H0, H1 = relative_motion_jacobians(R_rel, t_rel, e_rot)
     Hz = np.zeros((k, 6, Z_DIM))
     Hz[:, 3:, Z_SLIP] = wc
     Hz[:, 3:, Z_TRAVEL] = -(1.0 - slip)[:, None] * chord

@@ -30,9 +30,9 @@ from functools import cached_property
 import gtsam
 import numpy as np
 
-from furrow.graph.factors import extract_poses
+from furrow.graph.factors import extract_poses, relative_motion_jacobians
 from furrow.graph.keys import pose_key
-from furrow.graph.lie import jr_inv_so3, log_so3, skew
+from furrow.graph.lie import log_so3
 
 __all__ = [
     "VO_SCALE_KEY",
@@ -109,14 +109,7 @@ def vo_scale_residuals(
     if not jacobians:
         return r_w, loss
     m = r.shape[0]
-    Jri = jr_inv_so3(e_rot)
-    H0 = np.zeros((m, 6, 6))
-    H0[:, :3, :3] = -Jri @ np.swapaxes(R_rel, -1, -2)
-    H0[:, 3:, :3] = skew(t_rel)
-    H0[:, 3:, 3:] = -np.eye(3)
-    H1 = np.zeros((m, 6, 6))
-    H1[:, :3, :3] = Jri
-    H1[:, 3:, 3:] = R_rel
+    H0, H1 = relative_motion_jacobians(R_rel, t_rel, e_rot)
     Hl = np.zeros((m, 6, 1))
     Hl[:, 3:, 0] = -steps.u
     sw = np.sqrt(w)[:, None, None]
