@@ -5,6 +5,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
+from posejac import pose_jacobians
 
 from furrow.graph.factors import (
     WheelSlipBlock,
@@ -66,25 +67,11 @@ def _random_problem(k: int = 6, seed: int = 0):
     return T0, T1, z, meas
 
 
-def _retract(T: np.ndarray, d: np.ndarray) -> np.ndarray:
-    return np.stack([gtsam.Pose3(t).retract(d).matrix() for t in T])
-
-
 def test_wheel_slip_jacobians_match_numerical_derivatives():
     T0, T1, z, meas = _random_problem()
     r, H0, H1, Hz = wheel_slip_residuals(T0, T1, z, meas, jacobians=True)
-    for which, H in ((0, H0), (1, H1)):
-        num = np.zeros_like(H)
-        for j in range(6):
-            d = np.zeros(6)
-            d[j] = EPS
-            if which == 0:
-                rp = wheel_slip_residuals(_retract(T0, d), T1, z, meas)[0]
-                rm = wheel_slip_residuals(_retract(T0, -d), T1, z, meas)[0]
-            else:
-                rp = wheel_slip_residuals(T0, _retract(T1, d), z, meas)[0]
-                rm = wheel_slip_residuals(T0, _retract(T1, -d), z, meas)[0]
-            num[:, :, j] = (rp - rm) / (2 * EPS)
+    nums = pose_jacobians(lambda a, b: wheel_slip_residuals(a, b, z, meas)[0], T0, T1, EPS)
+    for H, num in zip((H0, H1), nums, strict=True):
         np.testing.assert_allclose(H, num, atol=1e-6 * np.abs(H).max())
     num = np.zeros_like(Hz)
     for j in range(Z_DIM):

@@ -8,6 +8,7 @@ import dataclasses
 import gtsam
 import numpy as np
 import pytest
+from posejac import pose_jacobians
 
 from furrow.config import FurrowConfig
 from furrow.graph import build_problem, smooth
@@ -38,10 +39,6 @@ def _steps(kernel: str, seed: int = 0, offset: float = 0.01):
     return steps, P
 
 
-def _retract(T: np.ndarray, d: np.ndarray) -> np.ndarray:
-    return np.stack([gtsam.Pose3(t).retract(d).matrix() for t in T])
-
-
 def test_vo_scale_jacobians_match_numerical_derivatives():
     steps, P = _steps("none")
     lam = 0.003
@@ -49,18 +46,8 @@ def test_vo_scale_jacobians_match_numerical_derivatives():
     r, _, rr, H0, H1, Hl = vo_scale_residuals(T0, T1, lam, steps, jacobians=True)
     np.testing.assert_allclose(rr, r)  # no kernel: no reweighting
     h = 1e-6
-    for which, H in ((0, H0), (1, H1)):
-        num = np.zeros_like(H)
-        for j in range(6):
-            d = np.zeros(6)
-            d[j] = h
-            if which == 0:
-                rp = vo_scale_residuals(_retract(T0, d), T1, lam, steps)[0]
-                rm = vo_scale_residuals(_retract(T0, -d), T1, lam, steps)[0]
-            else:
-                rp = vo_scale_residuals(T0, _retract(T1, d), lam, steps)[0]
-                rm = vo_scale_residuals(T0, _retract(T1, -d), lam, steps)[0]
-            num[:, :, j] = (rp - rm) / (2 * h)
+    nums = pose_jacobians(lambda a, b: vo_scale_residuals(a, b, lam, steps)[0], T0, T1, h)
+    for H, num in zip((H0, H1), nums, strict=True):
         np.testing.assert_allclose(H, num, atol=1e-5 * np.abs(H).max())
     num = (
         vo_scale_residuals(T0, T1, lam + h, steps)[0]
