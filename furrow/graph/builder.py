@@ -30,7 +30,7 @@ from furrow.graph.factors import (
     gnss_factor,
     robust_threshold,
     slip_random_walk_factor,
-    vo_between_factor,
+    vo_body_factor,
     vo_measurement_in_body,
     wheel_count_factors,
 )
@@ -417,19 +417,11 @@ def build_problem(
         rows = []
         for i in np.flatnonzero(ok):
             ka, kb = int(a[i]), int(b[i])
-            f_vo = vo_between_factor(
-                ka,
-                kb,
-                vo_used.T_rel[i],
-                vo_used.cov_6x6[i] * gc.vo_covariance_scale,
-                T_bc,
-                gc.robust_kernel,
-                gc.robust_quantile,
-            )
             Tb_pose, cov_b = vo_measurement_in_body(
                 vo_used.T_rel[i], vo_used.cov_6x6[i] * gc.vo_covariance_scale, T_bc
             )
-            Tb = Tb_pose.matrix()  # the step in the body frame, as the factor has it
+            f_vo = vo_body_factor(ka, kb, Tb_pose, cov_b, gc.robust_kernel, gc.robust_quantile)
+            Tb = Tb_pose.matrix()  # the step in the body frame
             u = T_bc[:3, :3] @ vo_used.T_rel[i][:3, 3]
             scale_steps.append((ka, kb, Tb, u, cov_b))
             add(f_vo, "vo", ka, kb)

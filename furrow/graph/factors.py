@@ -53,11 +53,13 @@ __all__ = [
     "WheelSlipMeasurements",
     "attitude_factor",
     "gnss_factor",
+    "relative_motion",
     "relative_motion_jacobians",
     "robust_model",
     "robust_threshold",
     "slip_random_walk_factor",
     "vo_between_factor",
+    "vo_body_factor",
     "vo_measurement_in_body",
     "wheel_count_factors",
     "wheel_count_residuals",
@@ -113,6 +115,12 @@ class WheelSlipMeasurements:
         )
 
 
+def relative_motion(T0: np.ndarray, T1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R_rel = R_0^T R_1 (K, 3, 3) and t_rel = R_0^T (p_1 - p_0) (K, 3) of (K, 4, 4) poses."""
+    R0t = np.swapaxes(T0[:, :3, :3], -1, -2)
+    return R0t @ T1[:, :3, :3], np.einsum("kij,kj->ki", R0t, T1[:, :3, 3] - T0[:, :3, 3])
+
+
 def relative_motion_jacobians(
     R_rel: np.ndarray, t_rel: np.ndarray, e_rot: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -152,10 +160,7 @@ def wheel_slip_residuals(
     """
     z = np.asarray(z, np.float64).reshape(-1, Z_DIM)
     slip, bias, step = z[:, Z_SLIP], z[:, Z_BIAS], z[:, Z_TRAVEL]
-    R0, R1 = T0[:, :3, :3], T1[:, :3, :3]
-    R0t = np.swapaxes(R0, -1, -2)
-    R_rel = R0t @ R1
-    t_rel = np.einsum("kij,kj->ki", R0t, T1[:, :3, 3] - T0[:, :3, 3])
+    R_rel, t_rel = relative_motion(T0, T1)
     B = exp_so3(bias * meas.dt_s[:, None])
     e_rot = log_so3(B @ np.swapaxes(meas.R_gyro, -1, -2) @ R_rel)
     chord = meas.chord_dir
@@ -404,9 +409,22 @@ def vo_between_factor(
 ) -> gtsam.BetweenFactorPose3:
     """VO step between keyframes k0 and k1 as a robust ``BetweenFactorPose3`` on the body."""
     Tb, cov_b = vo_measurement_in_body(T_rel_cam, cov_cam, T_body_cam)
-    cov_b = 0.5 * (cov_b + cov_b.T)
+    return vo_body_factor(k0, k1, Tb, cov_b, kernel, quantile)
+
+
+def vo_body_factor(
+    k0: int,
+    k1: int,
+    T_body: gtsam.Pose3,
+    cov_body: np.ndarray,
+    kernel: str = "huber",
+    quantile: float = 0.95,
+) -> gtsam.BetweenFactorPose3:
+    """The robust ``BetweenFactorPose3`` of a VO step already in the body frame
+    (:func:`vo_measurement_in_body`)."""
+    cov_b = 0.5 * (cov_body + cov_body.T)
     model = robust_model(gtsam.noiseModel.Gaussian.Covariance(cov_b), 6, kernel, quantile)
-    return gtsam.BetweenFactorPose3(pose_key(k0), pose_key(k1), Tb, model)
+    return gtsam.BetweenFactorPose3(pose_key(k0), pose_key(k1), T_body, model)
 
 
 def attitude_factor(k: int, up_in_body: np.ndarray, sigma_rad: float) -> gtsam.AttitudeFactorPose3:

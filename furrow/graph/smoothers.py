@@ -371,7 +371,7 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     )
     poses, z = extract_state(values)
     vo_scale = float(values.atVector(VO_SCALE_KEY)[0]) if tail else None
-    slip = z[:, 0]
+    slip = z[:, Z_SLIP]
     t0 = time.perf_counter()
     std = np.full(kf.size, np.nan)
     cov = None

@@ -30,7 +30,7 @@ from functools import cached_property
 import gtsam
 import numpy as np
 
-from furrow.graph.factors import extract_poses, relative_motion_jacobians
+from furrow.graph.factors import extract_poses, relative_motion, relative_motion_jacobians
 from furrow.graph.keys import pose_key
 from furrow.graph.lie import log_so3
 
@@ -86,10 +86,7 @@ def vo_scale_residuals(
     Returns:
         ``(r_w, loss)`` or ``(r_w, loss, rr, H0, H1, Hl)``.
     """
-    R0, R1 = T0[:, :3, :3], T1[:, :3, :3]
-    R0t = np.swapaxes(R0, -1, -2)
-    R_rel = R0t @ R1
-    t_rel = np.einsum("kij,kj->ki", R0t, T1[:, :3, 3] - T0[:, :3, 3])
+    R_rel, t_rel = relative_motion(T0, T1)
     Rm = steps.T_body[:, :3, :3]
     e_rot = log_so3(np.swapaxes(Rm, -1, -2) @ R_rel)
     e_trans = t_rel - (steps.T_body[:, :3, 3] + lam * steps.u)
