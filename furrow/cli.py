@@ -28,7 +28,9 @@ app.add_typer(config_app, name="config")
 app.add_typer(eval_app, name="eval")
 
 _state = {"debug": False}
-CONFIG_OPTION = typer.Option(None, "--config", "-c", help="YAML config file over the defaults.")
+CONFIG_OPTION = typer.Option(
+    None, "--config", "-c", help="YAML config over the defaults; repeat to merge overlays in order."
+)
 
 
 @app.callback()
@@ -54,7 +56,7 @@ def _root(
 
 
 @config_app.command("dump")
-def config_dump(config: Path = CONFIG_OPTION) -> None:
+def config_dump(config: list[Path] | None = CONFIG_OPTION) -> None:
     """Print the resolved configuration (defaults, or FILE over the defaults) as YAML."""
     from furrow.config import dump_config, load_config
 
@@ -64,7 +66,7 @@ def config_dump(config: Path = CONFIG_OPTION) -> None:
 @app.command("inspect")
 def inspect_cmd(
     run: Path = typer.Argument(..., help="A bag (.bag, .mcap, ROS2 folder), KITTI or CSV folder."),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """List the streams of RUN: counts, duration, rates, gaps, and what furrow uses them for."""
     from rich.console import Console
@@ -83,7 +85,7 @@ def demo_cmd(
     out: Path | None = typer.Option(
         None, "--out", help="Demo folder (default: a new temporary one); reused sims are kept."
     ),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """Simulate four training runs and a mixed test route, train a colour+proprio model, run
     the pipeline on the test route and print slip per terrain, accuracy and ATE."""
@@ -111,7 +113,7 @@ def simulate_cmd(
     catalogue: Path | None = typer.Option(
         None, "--catalogue", help="Terrain catalogue YAML (default: the route's or furrow's)."
     ),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """Simulate a field run: DIR/run.mcap, ground_truth.csv, label_map.npz, route.yaml."""
     from furrow.config import load_config
@@ -135,7 +137,7 @@ def simulate_cmd(
 def vo_cmd(
     run: Path = typer.Argument(..., help="A run with stereo images (bag or KITTI folder)."),
     out: Path = typer.Option(..., "--out", help="Output folder."),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
     frame: str = typer.Option(
         "auto", "--frame", help="Poses of: camera, body, or auto (camera for KITTI)."
     ),
@@ -156,7 +158,7 @@ def vo_cmd(
 def smooth_cmd(
     run: Path = typer.Argument(..., help="A run: bag, KITTI folder or proprio CSV folder."),
     out: Path = typer.Option(..., "--out", help="Output folder."),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """Factor-graph smoothing with latent wheel slip, from VO, GNSS or both as the log allows:
     writes trajectory_tum.txt, states.csv, wheel_tum.txt, vo_tum.txt, smooth_metrics.json."""
@@ -165,13 +167,66 @@ def smooth_cmd(
 
     rep = smooth_to_folder(run, out, load_config(config))
     m = rep.metrics
-    sd = m["travel_reduction_std"]
-    tr = f"{100 * m['travel_reduction']:.2f} %" + (f" +- {100 * sd:.2f} %" if sd else "")
+    tr = travel_reduction_text(m)
     typer.echo(
         f"{m['keyframes']} keyframes ({m['stats'].get('vo_factors', 0)} VO, "
-        f"{m['stats'].get('gnss_factors', 0)} GNSS factors), travel reduction {tr}; "
+        f"{m['stats'].get('gnss_factors', 0)} GNSS factors), {tr}; "
         f"wrote {rep.out_dir}"
     )
+
+
+def travel_reduction_text(k: dict) -> str:
+    """'travel reduction 0.41 % +- 2.02 % (uncalibrated: 0.05 % statistical, 2.02 %
+    systematic)' from metrics with the travel_reduction keys."""
+    tr, sd = k.get("travel_reduction"), k.get("travel_reduction_std")
+    text = f"travel reduction {100 * tr:.2f} %" + (f" +- {100 * sd:.2f} %" if sd else "")
+    stat, sys = k.get("travel_reduction_std_stat"), k.get("travel_reduction_std_sys")
+    if stat is not None and sys is not None:
+        how = "calibrated" if k.get("calibrated") else "uncalibrated"
+        text += f" ({how}: {100 * stat:.2f} % statistical, {100 * sys:.2f} % systematic)"
+    return text
+
+
+@app.command("calibrate")
+def calibrate_cmd(
+    runs: list[Path] = typer.Argument(..., help="Reference runs on hard ground (bag or folder)."),
+    out: Path = typer.Option(
+        ..., "--out", help="The calibration overlay to write (YAML); calibration.html beside it."
+    ),
+    config: list[Path] | None = CONFIG_OPTION,
+    distance_m: float | None = typer.Option(
+        None, "--distance-m", help="Surveyed length of the straight line every straight leg drives."
+    ),
+    distance_sigma_m: float = typer.Option(0.01, "--distance-sigma-m", help="Its uncertainty (m)."),
+    surface: str | None = typer.Option(
+        None, "--surface", help="The ground, when the runs carry no label (e.g. concrete)."
+    ),
+) -> None:
+    """Zero-condition rolling radius per side, VO scale, effective track and drivetrain loss
+    from reference runs: a config overlay to load with -c (travel reduction, ASABE S296)."""
+    from furrow.calibration import calibrate, write_calibration
+    from furrow.config import load_config
+
+    res = calibrate(
+        runs,
+        load_config(config),
+        distance_m=distance_m,
+        distance_sigma_m=distance_sigma_m,
+        surface=surface,
+        progress=lambda msg: typer.echo(msg, err=True),
+    )
+    files = write_calibration(res, out)
+    c = res.calibration
+    sd = [float(c.covariance[i][i]) ** 0.5 for i in range(3)]
+    r = c.wheel_radius_m
+    lam = "n/a" if c.vo_scale is None else f"{100 * c.vo_scale:+.3f} % +- {100 * sd[2]:.3f} %"
+    typer.echo(
+        f"r0 left {c.rolling_radius_left_m:.5f} m +- {r * sd[0]:.5f}, right "
+        f"{c.rolling_radius_right_m:.5f} m +- {r * sd[1]:.5f} ({c.reference}); VO scale {lam}; "
+        f"{len(res.legs)} straight legs; wrote {files['calibration']} and {files['html']}"
+    )
+    for note in res.notes:
+        typer.echo(f"note: {note}", err=True)
 
 
 @eval_app.command("trajectory")
@@ -238,7 +293,7 @@ def train_cmd(
         None, "--features", "-f", help="Feature sets, e.g. colour+proprio, proprio_ext, all."
     ),
     out: Path = typer.Option(..., "--out", help="Model folder (model.joblib + model.json)."),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """Train a terrain classifier on the labelled patches of RUNS and save it to --out."""
     from furrow.classify.api import train_model
@@ -258,7 +313,7 @@ def classify_cmd(
     run: list[Path] = typer.Argument(..., help="Run(s) to classify (same kinds as train)."),
     model: Path = typer.Option(..., "--model", help="Model folder written by `furrow train`."),
     out: Path = typer.Option(..., "--out", help="Output folder for patches.csv."),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """Label every patch of RUN with a trained model; write --out/patches.csv."""
     from furrow.classify.api import classify_paths
@@ -282,7 +337,7 @@ def eval_classifier_cmd(
     ),
     test: list[Path] | None = typer.Option(None, "--test", help="Test runs for holdout."),
     out: Path | None = typer.Option(None, "--out", help="Write CSV, Markdown and PNG here."),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """Cross-validate (or hold out) a terrain classifier: the paper's per-class tables."""
     from furrow.classify.cv import PROTOCOLS
@@ -302,7 +357,7 @@ def eval_classifier_cmd(
 def features_cmd(
     run: Path = typer.Argument(..., help="A run: bag, KITTI folder or proprio CSV folder."),
     out: Path = typer.Option(..., "--out", help="Output folder for patches.csv."),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """Terrain features per ground patch on the smoothed path: writes patches.csv."""
     from furrow.config import load_config
@@ -319,7 +374,7 @@ def run_cmd(
     run: Path = typer.Argument(..., help="A bag (.bag, .mcap, ROS2 folder) or dataset folder."),
     out: Path = typer.Option(..., "--out", help="Output folder (replaced only on success)."),
     model: Path | None = typer.Option(None, "--model", help="Terrain model from `furrow train`."),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """The main job: smoothed trajectory with slip, terrain features, labels, map and report."""
     from furrow.config import load_config
@@ -339,7 +394,7 @@ def batch_cmd(
     model: Path | None = typer.Option(None, "--model", help="Terrain model from `furrow train`."),
     workers: int = typer.Option(2, "--workers", "-j", help="Local worker processes."),
     scheduler: str | None = typer.Option(None, "--scheduler", help="Existing dask scheduler."),
-    config: Path = CONFIG_OPTION,
+    config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """`furrow run` on many inputs on dask.distributed; resumable; exit 1 if any run failed."""
     from rich.progress import Progress
@@ -425,11 +480,7 @@ def _quiet_dask() -> None:
 def _key_line(k: dict) -> str:
     parts = [f"{k.get('keyframes', 0)} keyframes, {k.get('distance_m', 0):.1f} m"]
     if k.get("travel_reduction") is not None:
-        sd = k.get("travel_reduction_std")
-        parts.append(
-            f"travel reduction {100 * k['travel_reduction']:.2f} %"
-            + (f" +- {100 * sd:.2f} %" if sd else "")
-        )
+        parts.append(travel_reduction_text(k))
     for name in ("fused", "vo", "wheel"):
         if f"ate_{name}_m" in k:
             parts.append(f"ATE {name} {k[f'ate_{name}_m']:.3f} m")

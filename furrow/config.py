@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from furrow.errors import ConfigError
 
 __all__ = [
+    "CalibrationConfig",
     "ClassifierConfig",
     "FeatureConfig",
     "FurrowConfig",
@@ -69,6 +70,24 @@ class VehicleConfig(_Model):
     qv_damping_n_s_m: float = Field(200.0, ge=0, description="c_w, vertical wheel damping")
     qv_sprung_mass_kg: float = Field(8.0, gt=0, description="m_b, quarter-vehicle sprung mass")
     wheel_order: tuple[str, str, str, str] = WHEEL_ORDER
+    rolling_radius_sigma_frac: float = Field(
+        0.02,
+        gt=0,
+        description=(
+            "prior sigma of the zero-condition rolling radius r0 relative to wheel_radius_m, "
+            "common to both sides, when no calibration is loaded: a loaded pneumatic tyre rolls "
+            "0.5-3 %% below its undeformed radius (Wong, Theory of Ground Vehicles, Ch. 1), so "
+            "an uncalibrated travel reduction is known to about 2 %%"
+        ).replace("%%", "%"),
+    )
+    rolling_radius_side_sigma_frac: float = Field(
+        0.005,
+        gt=0,
+        description=(
+            "uncalibrated prior sigma of each side's own departure from the common rolling "
+            "radius (tyre pressure and wear differ left to right by fractions of a percent)"
+        ),
+    )
 
     @property
     def mass_kg(self) -> float:
@@ -316,9 +335,11 @@ class GraphConfig(_Model):
     vo_scale: Literal["off", "with_gnss", "always"] = Field(
         "with_gnss",
         description=(
-            "estimate the VO's scale (one factor for the run) in the batch smoother: "
-            "with_gnss when GNSS is in the graph (it observes the scale), always (without GNSS "
-            "only its prior is added to the slip's uncertainty), or off"
+            "the VO's scale, one latent constant for the run, in the batch smoother: with_gnss "
+            "estimates it when GNSS is in the graph (GNSS observes it) and otherwise keeps it at "
+            "its prior mean (the calibration's, or 0) as a consider parameter whose prior goes "
+            "into every travel-reduction sigma; always also estimates it without GNSS (biased "
+            "towards a short VO by the weak prior: for experiments); off leaves it out"
         ),
     )
     vo_scale_prior_sigma: float = Field(
@@ -481,6 +502,120 @@ class MapConfig(_Model):
     )
 
 
+class CalibrationRunRecord(_Model):
+    """One reference run a calibration used: its name, where it was read, its checksum."""
+
+    name: str
+    path: str
+    sha256: str | None = None
+    straight_m: float | None = None
+
+
+class CalibrationConfig(_Model):
+    """The vehicle's calibration, as written by ``furrow calibrate`` (a config overlay).
+
+    Rolling radii are the zero-condition radii r0 (ASABE S296: travel per radian of wheel
+    rotation on a hard surface with no drawbar pull) per side. ``vo_scale`` is lambda, true
+    camera translation = (1 + lambda) x the VO's. ``covariance`` (3 x 3) is the joint
+    covariance of [rho_left, rho_right, lambda], with rho = r0 / wheel_radius_m - 1; the
+    graph puts it as the prior of its latent constants. Without a calibration
+    (``calibrated: false``) the graph uses a wide prior (vehicle.rolling_radius_sigma_frac,
+    graph.vo_scale_prior_sigma) and every travel-reduction sigma carries it.
+    """
+
+    calibrated: bool = False
+    reference: Literal["rtk_gnss", "distance", "vo_only"] | None = Field(
+        None, description="what gave the absolute scale: RTK GNSS, a surveyed distance, none"
+    )
+    wheel_radius_m: float | None = Field(
+        None, gt=0, description="the undeformed radius the counts were converted with"
+    )
+    rolling_radius_left_m: float | None = Field(None, gt=0)
+    rolling_radius_right_m: float | None = Field(None, gt=0)
+    vo_scale: float | None = Field(None, description="lambda (fraction); None: not calibrated")
+    vo_scale_run_sigma: float = Field(
+        0.001,
+        ge=0,
+        description=(
+            "run-to-run spread of the VO's scale beyond the calibration (fraction): added to "
+            "lambda's variance in every run; measured by the calibration when it has several "
+            "runs, else this default (the VO's scale moved by 0.02-0.18 %% between simulated "
+            "runs with one rig)"
+        ).replace("%%", "%"),
+    )
+    covariance: list[list[float]] | None = Field(
+        None, description="3 x 3 covariance of [rho_left, rho_right, lambda]"
+    )
+    effective_track_m: float | None = Field(
+        None, gt=0, description="skid-steer yaw-rate scale: (v_right - v_left) / yaw rate"
+    )
+    effective_track_std_m: float | None = Field(None, ge=0)
+    loss_current_a: list[float] | None = Field(
+        None,
+        description=(
+            "drivetrain loss current per side at zero speed [left, right] (A): motor no-load "
+            "current and gearhead static friction"
+        ),
+    )
+    loss_current_a_per_m_s: list[float] | None = Field(
+        None, description="its growth with wheel speed omega r [left, right] (A per m/s)"
+    )
+    hard_surface_fr: float = Field(
+        0.015,
+        ge=0,
+        description=(
+            "rolling-resistance coefficient assumed for the reference's hard surface when the "
+            "loss current is fitted (tyres on concrete 0.01-0.02: Wong, Theory of Ground "
+            "Vehicles, Table 1.1)"
+        ),
+    )
+    runs: list[CalibrationRunRecord] = Field(default_factory=list)
+    furrow_version: str | None = None
+    sha256: str | None = Field(None, description="checksum of the calibration's values")
+
+    def constants_prior(
+        self, vehicle: VehicleConfig, vo_scale_prior_sigma: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Prior mean (3,) and covariance (3, 3) of the graph's latent constants
+        [rho_left, rho_right, lambda] (fractions), rho = r0 / vehicle.wheel_radius_m - 1.
+
+        Calibrated: the calibration's values and covariance, lambda's variance grown by the
+        run-to-run spread (and lambda's uncalibrated prior when the calibration has no VO
+        scale). Uncalibrated: mean 0; the sides share ``rolling_radius_sigma_frac`` and each
+        has its own ``rolling_radius_side_sigma_frac``; lambda ``vo_scale_prior_sigma``.
+        """
+        r = vehicle.wheel_radius_m
+        sc, sd = vehicle.rolling_radius_sigma_frac, vehicle.rolling_radius_side_sigma_frac
+        mean = np.zeros(3)
+        cov = np.zeros((3, 3))
+        cov[:2, :2] = sc**2 + np.diag([sd**2, sd**2])
+        cov[2, 2] = vo_scale_prior_sigma**2
+        if not self.calibrated:
+            return mean, cov
+        if self.rolling_radius_left_m is not None and self.rolling_radius_right_m is not None:
+            mean[0] = self.rolling_radius_left_m / r - 1.0
+            mean[1] = self.rolling_radius_right_m / r - 1.0
+        if self.vo_scale is not None:
+            mean[2] = self.vo_scale
+        if self.covariance is not None:
+            c = np.asarray(self.covariance, np.float64)
+            if c.shape != (3, 3):
+                raise ConfigError(
+                    "calibration.covariance: must be 3 x 3 over [rho_l, rho_r, lambda]"
+                )
+            # the counts' radius is the config's; the calibration's fractions are of its own
+            k = (self.wheel_radius_m or r) / r
+            J = np.diag([k, k, 1.0])
+            c = J @ c @ J.T
+            if self.vo_scale is None:
+                c[2, :2] = c[:2, 2] = 0.0
+                c[2, 2] = vo_scale_prior_sigma**2
+            cov = 0.5 * (c + c.T)
+        if self.vo_scale is not None:
+            cov[2, 2] += self.vo_scale_run_sigma**2
+        return mean, cov
+
+
 class FurrowConfig(_Model):
     """The whole resolved configuration of a furrow job."""
 
@@ -492,6 +627,7 @@ class FurrowConfig(_Model):
     features: FeatureConfig = FeatureConfig()
     classifier: ClassifierConfig = ClassifierConfig()
     map: MapConfig = MapConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
 
     @model_validator(mode="before")
     @classmethod
@@ -547,24 +683,43 @@ def config_from_dict(data: dict[str, Any] | None, source: str = "config") -> Fur
         raise ConfigError(_format_validation(err, source)) from None
 
 
-def load_config(path: str | Path | None) -> FurrowConfig:
-    """Load a YAML config file over the defaults; ``None`` gives the defaults.
+def load_config(path: str | Path | list | tuple | None) -> FurrowConfig:
+    """Load one YAML config file, or several overlays merged in order (a later file's keys
+    win, section by section), over the defaults; ``None`` or ``[]`` gives the defaults.
 
     Raises:
-        ConfigError: the file is missing, is not YAML, or has an unknown key or bad value.
+        ConfigError: a file is missing, is not YAML, or has an unknown key or bad value.
     """
-    if path is None:
-        return FurrowConfig()
-    p = Path(path)
+    paths = [] if path is None else list(path) if isinstance(path, list | tuple) else [path]
+    merged: dict[str, Any] = {}
+    for one in paths:
+        merged = _deep_merge(merged, _read_yaml_mapping(Path(one)))
+    source = ", ".join(str(p) for p in paths) or "config"
+    return config_from_dict(merged, source)
+
+
+def _read_yaml_mapping(p: Path) -> dict[str, Any]:
     if not p.is_file():
         raise ConfigError(f"{p}: config file not found; give an existing YAML file")
     try:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as err:
         raise ConfigError(f"{p}: not valid YAML ({str(err).splitlines()[0]})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a text file; give a YAML config") from None
     if data is not None and not isinstance(data, dict):
         raise ConfigError(f"{p}: the top level must be a mapping of sections")
-    return config_from_dict(data, str(p))
+    return data or {}
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
 
 
 def dump_config(cfg: FurrowConfig) -> str:

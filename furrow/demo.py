@@ -153,9 +153,14 @@ class DemoResult:
             )
         tr, sd = k.get("travel_reduction"), k.get("travel_reduction_std")
         if tr is not None:
+            stat, sys = k.get("travel_reduction_std_stat"), k.get("travel_reduction_std_sys")
+            split = ""
+            if stat is not None and sys is not None:
+                how = "calibrated" if k.get("calibrated") else "uncalibrated"
+                split = f"; {how}: {100 * stat:.3f} % statistical, {100 * sys:.3f} % systematic"
             lines.append(
                 f"  whole run   {100 * tr:6.3f} % +- {100 * (sd or 0):.3f} % (the graph's sigma of "
-                "the travel-weighted mean)"
+                f"the travel-weighted mean{split})"
             )
         if self.accuracy is not None:
             n = m.get("classification", {}).get("patches", 0)

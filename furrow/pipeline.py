@@ -216,6 +216,15 @@ def _path_patches(run, smoothed, cfg: FurrowConfig) -> pd.DataFrame:
     tf, ttf = (t - t[0]).astype(float), (tt - t[0]).astype(float)
     st = grouped_stats(np.interp(ttf, tf, smoothed.slip), g, n_p)
     sig = grouped_stats(np.interp(ttf, tf, smoothed.slip_std), g, n_p)["mean"]
+    from furrow.features.proprio import VehicleStates, travel_reduction_columns
+
+    tr_cols = travel_reduction_columns(
+        tt,
+        VehicleStates.from_smoothed(smoothed),
+        g,
+        n_p,
+        {"slip_mean": st["mean"], "slip_sigma_mean": sig},
+    )
     table = pd.DataFrame(
         {
             "patch_id": np.arange(n_p),
@@ -227,6 +236,7 @@ def _path_patches(run, smoothed, cfg: FurrowConfig) -> pd.DataFrame:
             "slip_mean": st["mean"],
             "slip_std": st["std"],
             "slip_sigma_mean": sig,
+            **tr_cols,
             "valid_proprio": False,
             "valid_colour": False,
             "valid_geometric": False,
@@ -366,9 +376,23 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
         "distance_m": round(dist, 3),
         "travel_reduction": smoothed.travel_reduction,
         "travel_reduction_std": smoothed.travel_reduction_std,
+        "travel_reduction_std_stat": smoothed.travel_reduction_std_stat,
+        "travel_reduction_std_sys": smoothed.travel_reduction_std_sys,
+        "calibrated": bool(cfg.calibration.calibrated),
         "patches": len(patches),
     }
-    m: dict[str, Any] = {"furrow_version": __version__, "run": run.name, "key_figures": key}
+    m: dict[str, Any] = {
+        "furrow_version": __version__,
+        "run": run.name,
+        "calibrated": bool(cfg.calibration.calibrated),
+        "calibration_sha256": cfg.calibration.sha256 if cfg.calibration.calibrated else None,
+        "key_figures": key,
+    }
+    m["latent_constants"] = {
+        k: smoothed.stats.get(k)
+        for k in ("rolling_radius_scale", "rolling_radius_scale_std", "vo_scale", "vo_scale_std")
+        if smoothed.stats.get(k) is not None
+    }
     if vo is not None:
         m["vo"] = {"keyframes": len(vo), "failed_pairs": vo.n_failed, "pairs": len(vo.quality)}
     truth = evaluate_against_truth(smoothed, run)
@@ -443,8 +467,10 @@ def _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg) 
             "patch_id",
             "label",
             "predicted_label",
-            "slip_mean",
+            "travel_reduction",
+            "travel_reduction_std",
             "fr",
+            "fr_net",
             "az_rms_m_s2",
             "az_std_m_s2",
             "n_points",

@@ -83,11 +83,22 @@ def test_wheel_slip_jacobians_match_numerical_derivatives():
     np.testing.assert_allclose(Hz, num, atol=1e-6 * np.abs(Hz).max())
 
 
+def _with_sides(meas: WheelSlipMeasurements, seed: int) -> WheelSlipMeasurements:
+    """``meas`` with left/right counts that differ (a turn) and average to its count."""
+    from dataclasses import replace
+
+    d = np.random.default_rng(seed).uniform(-0.05, 0.05, len(meas))
+    sides = np.column_stack([meas.count_m - d, meas.count_m + d])
+    return replace(meas, count_side_m=sides)
+
+
 def test_wheel_count_jacobians_match_numerical_derivatives():
+    """Against Z_k, Z_k+1 and the rolling-radius scales rho = [rho_L, rho_R]."""
     _, _, z, meas = _random_problem(k=5, seed=4)
     z0, z1 = z[:-1], z[1:]
-    m = meas.subset(np.arange(4))
-    r, J0, J1 = wheel_count_residuals(z0, z1, m, jacobians=True)
+    m = _with_sides(meas.subset(np.arange(4)), 4)
+    rho = np.array([-0.012, -0.009])
+    r, J0, J1, Jr = wheel_count_residuals(z0, z1, m, jacobians=True, rho=rho)
     for J, which in ((J0, 0), (J1, 1)):
         num = np.zeros_like(J)
         for j in range(Z_DIM):
@@ -96,23 +107,47 @@ def test_wheel_count_jacobians_match_numerical_derivatives():
             a, b = (z0 + d, z1) if which == 0 else (z0, z1 + d)
             c, e = (z0 - d, z1) if which == 0 else (z0, z1 - d)
             num[:, :, j] = (
-                wheel_count_residuals(a, b, m)[0] - wheel_count_residuals(c, e, m)[0]
+                wheel_count_residuals(a, b, m, rho=rho)[0]
+                - wheel_count_residuals(c, e, m, rho=rho)[0]
             ) / (2 * EPS)
         np.testing.assert_allclose(J, num, atol=1e-6 * np.abs(J).max())
+    num = np.zeros_like(Jr)
+    for j in range(2):
+        d = np.zeros(2)
+        d[j] = EPS
+        num[:, :, j] = (
+            wheel_count_residuals(z0, z1, m, rho=rho + d)[0]
+            - wheel_count_residuals(z0, z1, m, rho=rho - d)[0]
+        ) / (2 * EPS)
+    np.testing.assert_allclose(Jr, num, atol=1e-6 * np.abs(Jr).max())
+    # a larger rolling radius means more true travel per count: the counted travel grows
+    lo = wheel_count_residuals(z0, z1, m, rho=np.zeros(2), whiten=False)[0][:, 1]
+    hi = wheel_count_residuals(z0, z1, m, rho=np.full(2, 0.01), whiten=False)[0][:, 1]
+    np.testing.assert_allclose(lo - hi, 0.01 * m.count_m, rtol=1e-9)
 
 
 def test_native_count_factors_reproduce_the_numpy_model_anywhere():
-    """The LinearContainerFactors built at one Z give the count residuals at any other Z."""
+    """The LinearContainerFactors built at one Z give the count residuals at any other Z,
+    with rho held fixed and with rho latent (``RADIUS_KEY``) at any other rho."""
+    from furrow.graph.keys import RADIUS_KEY
+
     _, _, z, meas = _random_problem(k=5, seed=5)
-    m = meas.subset(np.arange(4))
-    factors = wheel_count_factors(m, z)
+    m = _with_sides(meas.subset(np.arange(4)), 5)
     rng = np.random.default_rng(6)
     z2 = z + rng.normal(0, 0.01, z.shape)
     v = gtsam.Values()
     for k in range(5):
         v.insert(slip_key(k), z2[k].copy())
-    want = wheel_count_residuals(z2[:-1], z2[1:], m)[0]
-    got = [f.error(v) for f in factors]
+    rho = np.array([-0.01, -0.013])
+    fixed = wheel_count_factors(m, z, rho)
+    want = wheel_count_residuals(z2[:-1], z2[1:], m, rho=rho)[0]
+    got = [f.error(v) for f in fixed]
+    np.testing.assert_allclose(got, 0.5 * np.sum(want**2, axis=1), rtol=1e-9)
+    latent = wheel_count_factors(m, z, rho, latent=True)
+    rho2 = rho + np.array([0.004, -0.002])
+    v.insert(RADIUS_KEY, rho2)
+    want = wheel_count_residuals(z2[:-1], z2[1:], m, rho=rho2)[0]
+    got = [f.error(v) for f in latent]
     np.testing.assert_allclose(got, 0.5 * np.sum(want**2, axis=1), rtol=1e-9)
 
 

@@ -42,7 +42,10 @@ def test_husky_gnss_holdout_fused_beats_wheel_odometry(data_root):
     assert ate_fused <= 0.3 * ate_odo
     # the held-out fixes are themselves ~1.24 m noisy: the fused track cannot beat that much
     assert ate_fused > 0.8
-    # travel reduction of the run: a few percent, with a sigma well below it
+    # travel reduction of the run: a few percent, with a statistical sigma well below it;
+    # uncalibrated, the total sigma carries the rolling-radius prior (2 %)
     assert 0.0 < res.travel_reduction < 0.1
-    assert 0.0 < res.travel_reduction_std < 0.01
+    assert 0.0 < res.travel_reduction_std_stat < 0.01
+    assert res.travel_reduction_std >= 0.005 and not res.calibrated
+    assert res.travel_reduction_std_sys == pytest.approx(0.02, rel=0.1)
     assert np.all(np.isfinite(res.slip_std))

@@ -108,8 +108,10 @@ def test_level_adaptive_slip_walk_beats_the_run_wide_walk(mixed):
     assert f["slip_rmse_keyframe"] < 0.5 * f_rw["slip_rmse_keyframe"]
     assert f["patch_rmse_fused"] < 0.8 * f_rw["patch_rmse_fused"]
     # on firm ground the run-wide walk's sigma (0.85 %) is ten times the error; adaptive 0.085 %
-    assert np.median(res.slip_std) < 0.25 * np.median(rw.slip_std)
-    assert np.median(res.slip_std) > f["slip_rmse_keyframe"]  # still not over-confident
+    # (the statistical part: the rolling-radius prior's 2 % is the same in both)
+    assert np.median(res.slip_std_stat) < 0.25 * np.median(rw.slip_std_stat)
+    assert np.median(res.slip_std_stat) > f["slip_rmse_keyframe"]  # still not over-confident
+    assert np.all(res.slip_std >= res.slip_std_stat)
 
 
 @pytest.mark.parametrize("which", ["high_slip", "mixed"])
@@ -126,7 +128,8 @@ def test_dropped_vo_frames_widen_slip_sigma(which, request):
     span = np.zeros(len(res_gap), bool)
     for i in np.flatnonzero(lost):
         span |= (res_gap.t_ns >= vo.t0_ns[i]) & (res_gap.t_ns < vo.t1_ns[i])
-    assert np.median(res_gap.slip_std[span]) > 1.3 * np.median(res.slip_std[span])
+    stat_gap, stat = res_gap.slip_std_stat[span], res.slip_std_stat[span]
+    assert np.median(stat_gap) > 1.3 * np.median(stat)
 
 
 @pytest.mark.parametrize("which", ["high_slip_no_gnss", "mixed_no_gnss"])

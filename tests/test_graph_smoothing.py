@@ -181,7 +181,7 @@ def test_travel_reduction_sigma_matches_joint_marginal():
     from furrow.graph.smoothers import _linear_system, _travel_weights, _weighted_slip_variance
 
     syn = synthetic_run(20.0, seed=1)
-    problem = build_problem(syn.run, FurrowConfig(), syn.vo)
+    problem = build_problem(syn.run, FurrowConfig(), syn.vo).with_fixed_radius()
     kf = np.arange(len(problem))
     v = problem.values()
     gfg = _linear_system(problem.graph(), WheelSlipBlock(problem.wheel), v, kf)
@@ -201,7 +201,7 @@ def linearised():
     from furrow.graph.smoothers import _linear_system
 
     syn = synthetic_run(15.0, seed=2, gnss_hz=1.0)
-    problem = build_problem(syn.run, FurrowConfig(), syn.vo)
+    problem = build_problem(syn.run, FurrowConfig(), syn.vo).with_fixed_radius()
     kf = np.arange(len(problem))
     v = problem.values()
     return _linear_system(problem.graph(), WheelSlipBlock(problem.wheel), v, kf), kf, v
@@ -219,6 +219,65 @@ def test_selected_inverse_matches_gtsam_marginals(linearised):
     for k in (0, 7, len(kf) // 2, len(kf) - 1):
         assert std[k] == pytest.approx(np.sqrt(m.marginalCovariance(slip_key(k))[0, 0]), rel=1e-7)
         np.testing.assert_allclose(cov[k], m.marginalCovariance(pose_key(k)), rtol=1e-6, atol=1e-15)
+
+
+def test_latent_constants_posterior_matches_gtsam_marginals():
+    """With the rolling radii and the VO scale in (a GNSS-free run: both are consider
+    parameters), the selected inverse's cross-covariances of every slip with the constants
+    and the constants' own covariance match gtsam.Marginals; the systematic part of a slip's
+    variance is Sigma_St Sigma_tt^-1 Sigma_tS, and what is left is the variance with the
+    constants known (the marginal of the same graph with them clamped)."""
+    import gtsam
+
+    from furrow.graph.factors import WheelSlipBlock
+    from furrow.graph.keys import RADIUS_KEY, slip_key
+    from furrow.graph.smoothers import _linear_system, _posterior, constants_prior_factor
+    from furrow.graph.voscale import VO_SCALE_KEY, CombinedBlock, VOScaleBlock
+
+    syn = synthetic_run(15.0, seed=2)
+    problem = build_problem(syn.run, FurrowConfig(), syn.vo)
+    assert problem.latent_radius and problem.vo_scale is not None
+    kf = np.arange(len(problem))
+    tail = (RADIUS_KEY, VO_SCALE_KEY)
+    v = problem.values()
+    v.insert(RADIUS_KEY, np.zeros(2))
+    v.insert(VO_SCALE_KEY, np.zeros(1))
+    g = problem.graph(exclude=("vo",))
+    g.add(constants_prior_factor(problem, tail))
+    block = CombinedBlock(WheelSlipBlock(problem.wheel), VOScaleBlock(problem.vo_scale))
+    gfg = _linear_system(g, block, v, kf)
+    std, _, _, post = _posterior(gfg, kf, kf, False, None, tail)
+    m = gtsam.Marginals(gfg, v)
+    keys = gtsam.KeyVector([RADIUS_KEY, VO_SCALE_KEY])
+    J = m.jointMarginalCovariance(keys)
+    C = np.block([[J.at(a, b) for b in keys] for a in keys])
+    np.testing.assert_allclose(post.cov, C, rtol=1e-6, atol=1e-14)
+    # uncalibrated: the radius prior dominates, about 2 % on each side
+    assert np.sqrt(np.diag(C))[:2] == pytest.approx([0.0206, 0.0206], rel=0.05)
+    for k in (0, 5, len(kf) // 2, len(kf) - 2):
+        Jk = m.jointMarginalCovariance(gtsam.KeyVector([slip_key(k), RADIUS_KEY, VO_SCALE_KEY]))
+        cross = np.concatenate(
+            [Jk.at(slip_key(k), RADIUS_KEY)[0], Jk.at(slip_key(k), VO_SCALE_KEY)[0]]
+        )
+        np.testing.assert_allclose(post.slip_cov[k], cross, rtol=1e-6, atol=1e-12)
+    sys = post.keyframe_sys_std()
+    # the constants known: clamp them with a very tight prior and take the marginal again
+    tight = gtsam.GaussianFactorGraph()
+    tight.push_back(gfg)
+    tight.push_back(
+        gtsam.JacobianFactor(
+            RADIUS_KEY, np.eye(2) * 1e7, np.zeros(2), gtsam.noiseModel.Unit.Create(2)
+        )
+    )
+    tight.push_back(
+        gtsam.JacobianFactor(
+            VO_SCALE_KEY, np.eye(1) * 1e7, np.zeros(1), gtsam.noiseModel.Unit.Create(1)
+        )
+    )
+    std_known = _posterior(tight, kf, kf, False, None, tail)[0]
+    np.testing.assert_allclose(np.sqrt(std**2 - sys**2), std_known, rtol=1e-4)
+    # uncalibrated: both priors are in every slip's sigma, sqrt(0.0206^2 + 0.01^2) = 2.3 %
+    assert np.all((sys > 0.018) & (sys < 0.025))
 
 
 class _Steps:

@@ -276,14 +276,21 @@ def test_husky_bag_without_camera(data_root, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     m = json.loads((out / "metrics.json").read_text())
     k = m["key_figures"]
-    # bench/graph_husky.py: travel reduction 3.86 +- 0.19 % with half the fixes held out
-    assert 0.02 < k["travel_reduction"] < 0.06 and 0 < k["travel_reduction_std"] < 0.01
+    # bench/graph_husky.py: travel reduction 3.86 +- 0.19 % (statistical) with half the fixes
+    # held out; uncalibrated, its total sigma carries the rolling-radius prior (2 %), and the
+    # run says so
+    assert 0.02 < k["travel_reduction"] < 0.06 and 0 < k["travel_reduction_std_stat"] < 0.01
+    assert k["travel_reduction_std"] >= 0.005 and k["travel_reduction_std_sys"] > 0.015
+    assert m["calibrated"] is False and k["calibrated"] is False
+    assert m["calibration_sha256"] is None
     assert 330 < k["distance_m"] < 420  # GNSS path about 394 m, wheel odometry 359 m
     assert any("odometry" in n for n in m["notes"])
     traj = np.loadtxt(out / "trajectory_tum.txt")
     states = pd.read_csv(out / "states.csv")
     assert len(traj) == len(states) == k["keyframes"] > 1000
     assert np.isfinite(states[["slip", "slip_std"]].to_numpy()).all()
+    tr = states[["travel_reduction", "travel_reduction_std_stat", "travel_reduction_std_sys"]]
+    assert np.isfinite(tr.to_numpy()).all() and (states["slip_eq22"] == states["slip"]).all()
     # travel reduction S = 1 - V / (omega r) < 1; per keyframe it swings by tens of percent
     # on this bag (consumer GNSS at 2.5 Hz, skid-steer turns), the run's mean is a few percent
     assert states["slip"].between(-1, 1).all() and (states["slip_std"] > 0).all()

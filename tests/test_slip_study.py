@@ -62,3 +62,42 @@ def test_cluster_bootstrap_coverage():
         lo, hi = cluster_bootstrap_ci(a, g, n_boot=500, seed=int(rng.integers(1 << 30)))
         hits += lo <= 0.01 <= hi
     assert 88 <= hits <= 100  # nominal 95 %
+
+
+def test_systematic_part_is_kept_apart_and_cancels_in_differences(tmp_path):
+    """Runs calibrated the same way share one systematic error: it stays in each class's
+    total CI (it does not average down over runs) and cancels in the class difference."""
+    import json
+
+    rng = np.random.default_rng(11)
+    dirs = []
+    for lab, s in (("dirt_road", 0.0021), ("ploughed", 0.0057)):
+        for r in range(3):
+            d = tmp_path / f"{lab}_{r}"
+            _write(d, lab, s, 40, rng)
+            df = pd.read_csv(d / "patches.csv")
+            df["travel_reduction_std_sys"] = 0.0015
+            df.to_csv(d / "patches.csv", index=False)
+            (d / "metrics.json").write_text(
+                json.dumps({"calibrated": True, "calibration_sha256": "abc"})
+            )
+            dirs.append(d)
+    st = slip_study(dirs)
+    t = st.table.set_index("label")
+    for lab in ("dirt_road", "ploughed"):
+        row = t.loc[lab]
+        assert row.sys_std == pytest.approx(0.0015)
+        assert row.ci_high_total - row.ci_low_total > 2 * 1.96 * 0.0015  # wider than stat
+        assert row.ci_high - row.ci_low < 0.002  # the statistical CI alone is narrow
+    d = st.differences.iloc[0]
+    assert d["from"] == "dirt_road" and d["to"] == "ploughed"
+    assert d.sys_std == pytest.approx(0.0, abs=1e-12)  # one calibration: it cancels
+    assert d.difference == pytest.approx(0.0036, abs=0.0005)
+    assert d.z_score > 5
+    # two classes from two different calibrations: the systematic parts add instead
+    for r in range(3):
+        m = tmp_path / f"ploughed_{r}" / "metrics.json"
+        m.write_text(json.dumps({"calibrated": True, "calibration_sha256": "other"}))
+    d2 = slip_study(dirs).differences.iloc[0]
+    assert d2.sys_std == pytest.approx(np.hypot(0.0015, 0.0015))
+    assert "sys_std" in st.to_markdown()

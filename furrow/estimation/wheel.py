@@ -44,10 +44,18 @@ class TheoreticalSpeed:
     yaw_rate_rad_s: np.ndarray
     source: str
     samples: Literal["interval_mean", "instant"] = "interval_mean"
+    v_side_m_s: np.ndarray | None = None
+    """(N, 2) theoretical speed of the left and right sides (omega r); None: both are V_t."""
 
     def travel_m(self, t0_ns: np.ndarray, t1_ns: np.ndarray) -> np.ndarray:
         """Integral of V_t over each interval [t0, t1] in m (keyframe wheel travel)."""
         return interval_integrals(self.t_ns, self.v_m_s, t0_ns, t1_ns, self.samples)
+
+    def side_travel_m(self, t0_ns: np.ndarray, t1_ns: np.ndarray) -> np.ndarray:
+        """(M, 2) integral of the left and right sides' omega r over each interval in m (the
+        odometry twist has no sides: both are its forward travel)."""
+        v = self.v_side_m_s if self.v_side_m_s is not None else np.repeat(self.v_m_s[:, None], 2, 1)
+        return interval_integrals(self.t_ns, v, t0_ns, t1_ns, self.samples)
 
     def yaw_change_rad(self, t0_ns: np.ndarray, t1_ns: np.ndarray) -> np.ndarray:
         """Integral of the wheel yaw rate over each interval in rad."""
@@ -102,6 +110,7 @@ def theoretical_speed(
             yaw_rate_rad_s=yaw_rate_from_wheels_rad_s(wheels, radius_m, track_m),
             source="encoders",
             samples=samples,
+            v_side_m_s=side_speeds_m_s(wheels, radius_m),
         )
     if odom is not None:
         return TheoreticalSpeed(

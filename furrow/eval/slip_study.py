@@ -1,6 +1,14 @@
 """Travel reduction across runs: slip per terrain class (and per speed bin) from the
 ``patches.csv`` of many ``furrow run`` output folders, with bootstrap confidence intervals
-that respect the correlation of patches within a run."""
+that respect the correlation of patches within a run.
+
+The systematic part of each patch's sigma (``travel_reduction_std_sys``: the rolling radii's
+and the VO scale's uncertainty) is shared by every patch of every run calibrated the same way
+(the same calibration checksum in the runs' metrics.json, or all uncalibrated runs of one
+vehicle), so it does not average down over patches or runs. The study keeps it apart: per
+class ``sys_std`` beside the statistical CI and a total CI that adds it; and the differences
+between classes, where a shared systematic part cancels (a terrain-to-terrain comparison is
+known better than either terrain's travel reduction)."""
 
 from __future__ import annotations
 
@@ -24,13 +32,23 @@ class SlipStudy:
     table: pd.DataFrame
     by: str
     patches: pd.DataFrame
+    differences: pd.DataFrame | None = None
 
     def to_markdown(self) -> str:
-        t = self.table.copy()
-        for c in ("mean", "std", "ci_low", "ci_high", "true_mean"):
-            if c in t:
-                t[c] = (100 * t[c]).map(lambda v: f"{v:.3f} %")
-        return to_markdown(t)
+        pct = (
+            "mean", "std", "ci_low", "ci_high", "true_mean", "sys_std", "ci_low_total",
+            "ci_high_total", "difference", "stat_std", "total_std", "true_difference",
+        )  # fmt: skip
+        parts = []
+        for t in (self.table, self.differences):
+            if t is None or not len(t):
+                continue
+            t = t.copy()
+            for c in pct:
+                if c in t:
+                    t[c] = (100 * t[c]).map(lambda v: f"{v:.3f} %")
+            parts.append(to_markdown(t))
+        return "\n\n".join(parts)
 
 
 def load_patch_tables(out_dirs: Sequence[str | Path]) -> pd.DataFrame:
@@ -48,10 +66,26 @@ def load_patch_tables(out_dirs: Sequence[str | Path]) -> pd.DataFrame:
         if "slip_mean" not in df.columns:
             raise FurrowError(f"{f}: no slip_mean column; the run had no slip estimate")
         df["run"] = d.name
+        df["calibration"] = _calibration_of(d)
         frames.append(df)
     if not frames:
         raise FurrowError("slip study: no output folders given")
     return pd.concat(frames, ignore_index=True)
+
+
+def _calibration_of(out_dir: Path) -> str:
+    """The run's calibration group: its calibration checksum, or "uncalibrated"."""
+    import json
+
+    f = out_dir / "metrics.json"
+    if f.is_file():
+        try:
+            m = json.loads(f.read_text())
+        except (OSError, ValueError):
+            return "unknown"
+        if m.get("calibrated") and m.get("calibration_sha256"):
+            return str(m["calibration_sha256"])
+    return "uncalibrated"
 
 
 def cluster_bootstrap_ci(
@@ -119,23 +153,78 @@ def slip_study(
     if speed_bins_m_s is not None:
         df = df.assign(speed_bin=pd.cut(df["speed_mean"], list(speed_bins_m_s)).astype(str))
         keys.append("speed_bin")
+    from scipy.stats import norm
+
+    z = float(norm.ppf(0.5 + level / 2))
     rows = []
+    sys_parts: dict[tuple, dict[str, float]] = {}
     for key, g in df.groupby(keys, sort=True):
         key = key if isinstance(key, tuple) else (key,)
         lo, hi = cluster_bootstrap_ci(
             g["slip_mean"].to_numpy(), g["run"].to_numpy(), n_boot, level, seed
         )
-        rows.append(
-            {
-                **dict(zip(keys, key, strict=True)),
-                "mean": g["slip_mean"].mean(),
-                "std": g["slip_mean"].std(ddof=1) if len(g) > 1 else 0.0,
-                "ci_low": lo,
-                "ci_high": hi,
-                "n_patches": len(g),
-                "n_runs": g["run"].nunique(),
-                **({"true_mean": g["slip_true"].mean()} if "slip_true" in g else {}),
+        mean = g["slip_mean"].mean()
+        row = {
+            **dict(zip(keys, key, strict=True)),
+            "mean": mean,
+            "std": g["slip_mean"].std(ddof=1) if len(g) > 1 else 0.0,
+            "ci_low": lo,
+            "ci_high": hi,
+            "n_patches": len(g),
+            "n_runs": g["run"].nunique(),
+            **({"true_mean": g["slip_true"].mean()} if "slip_true" in g else {}),
+        }
+        if "travel_reduction_std_sys" in g and g["travel_reduction_std_sys"].notna().any():
+            # per calibration group, the patches' systematic sigmas are one error: the mean
+            # of them weighs in with the group's share of the patches; groups are independent
+            share = {
+                c: (len(gg) / len(g), float(gg["travel_reduction_std_sys"].mean()))
+                for c, gg in g.groupby("calibration")
             }
-        )
+            sys_parts[key] = {c: w * s_ for c, (w, s_) in share.items()}
+            sys = float(np.sqrt(sum(v**2 for v in sys_parts[key].values())))
+            half_lo, half_hi = mean - lo, hi - mean
+            row.update(
+                {
+                    "sys_std": sys,
+                    "ci_low_total": mean - float(np.hypot(half_lo, z * sys)),
+                    "ci_high_total": mean + float(np.hypot(half_hi, z * sys)),
+                    "calibrated": bool((g["calibration"] != "uncalibrated").all()),
+                }
+            )
+        rows.append(row)
     table = pd.DataFrame(rows).sort_values("mean", ignore_index=True)
-    return SlipStudy(table=table, by=by, patches=df)
+    diffs = _differences(table, keys, sys_parts, z) if sys_parts else None
+    return SlipStudy(table=table, by=by, patches=df, differences=diffs)
+
+
+def _differences(
+    table: pd.DataFrame, keys: list[str], sys_parts: dict[tuple, dict[str, float]], z: float
+) -> pd.DataFrame:
+    """Neighbouring classes (in order of mean travel reduction): their difference, its
+    statistical sigma (from the two CIs), and its systematic sigma, in which the part that
+    both classes share through one calibration cancels."""
+    rows = []
+    for i in range(len(table) - 1):
+        a, b = table.iloc[i], table.iloc[i + 1]
+        ka = tuple(a[k] for k in keys)
+        kb = tuple(b[k] for k in keys)
+        stat = float(
+            np.hypot((a["ci_high"] - a["ci_low"]) / (2 * z), (b["ci_high"] - b["ci_low"]) / (2 * z))
+        )
+        pa, pb = sys_parts.get(ka, {}), sys_parts.get(kb, {})
+        sys = float(np.sqrt(sum((pb.get(c, 0.0) - pa.get(c, 0.0)) ** 2 for c in set(pa) | set(pb))))
+        d = float(b["mean"] - a["mean"])
+        row = {
+            "from": " / ".join(map(str, ka)),
+            "to": " / ".join(map(str, kb)),
+            "difference": d,
+            "stat_std": stat,
+            "sys_std": sys,
+            "total_std": float(np.hypot(stat, sys)),
+            "z_score": d / max(float(np.hypot(stat, sys)), 1e-12),
+        }
+        if "true_mean" in table:
+            row["true_difference"] = float(b["true_mean"] - a["true_mean"])
+        rows.append(row)
+    return pd.DataFrame(rows)

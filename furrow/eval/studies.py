@@ -126,6 +126,9 @@ def write_slip_study(
         res.table.to_csv(o / "slip_study.csv", index=False)
         (o / "slip_study.md").write_text(res.to_markdown())
         files += [o / "slip_study.csv", o / "slip_study.md"]
+        if res.differences is not None:
+            res.differences.to_csv(o / "slip_study_differences.csv", index=False)
+            files.append(o / "slip_study_differences.csv")
         pct = res.patches.assign(slip_pct=100 * res.patches["slip_mean"])
         files.append(_boxplot(pct, ["slip_pct"], res.by, o / "slip_study.png"))
     return res, files

@@ -57,6 +57,15 @@ keyframe sigmas over the patch: an upper bound of ``slip_sigma``), sample counts
 ``valid_proprio``. IMU samples are rotated into the body frame with
 ``SensorConfig.imu_rpy_deg`` first.
 
+Travel reduction (ASABE S296, against the zero-condition rolling radius r0 of a calibration,
+DESIGN.md): ``travel_reduction`` (= ``slip_mean``), ``travel_reduction_std`` (its total
+sigma: ``slip_sigma`` when the joint posterior gave it, else ``slip_sigma_mean``),
+``travel_reduction_std_sys`` (the share of the rolling radii's and VO scale's uncertainty,
+common to every run calibrated the same way), ``travel_reduction_std_stat`` (the rest), and
+``slip_eq22`` (the paper's Eq. 22 against the undeformed radius). With a calibration's
+drivetrain loss current (``calibration.loss_current_a``), ``fr_net`` is f_r with the loss
+current taken off the motor current first (the paper's ``fr`` keeps it).
+
 The ``proprio_ext`` set (:data:`PROPRIO_EXT_FEATURES`) adds what earned its place in the
 classifier bench: see its docstring.
 """
@@ -151,6 +160,9 @@ class VehicleStates:
     slip: np.ndarray | None = None
     slip_sigma: np.ndarray | None = None
     slip_sum_std: Any = None  # (keyframe indices, weights) list -> sigma of each sum, or None
+    slip_sigma_sys: np.ndarray | None = None
+    slip_sum_sys_std: Any = None  # the same for the systematic part
+    slip_eq22: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t_ns)
@@ -161,6 +173,8 @@ class VehicleStates:
             ("roll_pitch_rad", 2),
             ("slip", None),
             ("slip_sigma", None),
+            ("slip_sigma_sys", None),
+            ("slip_eq22", None),
         ):
             a = getattr(self, name)
             if a is None:
@@ -183,7 +197,14 @@ class VehicleStates:
             slip=np.asarray(smoothed.slip, dtype=np.float64),
             slip_sigma=np.asarray(smoothed.slip_std, dtype=np.float64),
             slip_sum_std=getattr(smoothed, "slip_weighted_sum_std", None),
+            slip_sigma_sys=_opt(getattr(smoothed, "slip_std_sys", None)),
+            slip_sum_sys_std=getattr(smoothed, "slip_weighted_sum_sys_std", None),
+            slip_eq22=_opt(getattr(smoothed, "slip_eq22", None)),
         )
+
+
+def _opt(a: Any) -> np.ndarray | None:
+    return None if a is None else np.asarray(a, dtype=np.float64)
 
 
 def travelled_distance_m(t_ns: np.ndarray, speed_m_s: np.ndarray) -> np.ndarray:
@@ -339,6 +360,7 @@ def proprio_feature_table(
 
     feats: dict[str, np.ndarray] = {}
     feats.update(_motion_resistance_features(run, veh, fcfg, tilt_wheel, accel_lp, gw, n_p))
+    feats.update(_fr_net_features(run, cfg, tilt_wheel, accel_lp, gw, n_p))
     feats.update(_slip_features(imu.t_ns, states, gi, n_p, fcfg.joint_patch_slip_sigma))
 
     # vibration: vertical acceleration with gravity removed through the attitude
@@ -421,6 +443,44 @@ def _motion_resistance_features(
     return out
 
 
+def _fr_net_features(
+    run: Run,
+    cfg: FurrowConfig,
+    tilt_wheel: np.ndarray,
+    accel_lp: np.ndarray,
+    gw: np.ndarray,
+    n_p: int,
+) -> dict[str, np.ndarray]:
+    """``fr_net``: Eq. 13's f_r from the motor current less the calibrated drivetrain loss
+    current I0 + k |v| per side (v = omega r0, the sign of the rotation), with the configured
+    load compensation; empty without a calibration's loss current or motor currents."""
+    cal, veh = cfg.calibration, cfg.vehicle
+    wheels = run.wheels
+    if not cal.calibrated or cal.loss_current_a is None or wheels.current_a is None:
+        return {}
+    i0 = np.asarray(cal.loss_current_a, np.float64)
+    k = np.asarray(cal.loss_current_a_per_m_s or [0.0, 0.0], np.float64)
+    r0 = np.array(
+        [
+            cal.rolling_radius_left_m or veh.wheel_radius_m,
+            cal.rolling_radius_right_m or veh.wheel_radius_m,
+        ]
+    )
+    v = wheels.side_omega_rad_s() * r0
+    loss = np.tanh(v / 0.02) * (i0 + k * np.abs(v))
+    cur = _side_torque_current(wheels.current_a) - loss
+    loads = wheel_loads(tilt_wheel[:, 0], tilt_wheel[:, 1], veh)
+    load = loads.sum(axis=1)
+    if cfg.features.load_compensation == "none":
+        load = np.full(load.shape, veh.weight_n)
+    if cfg.features.load_compensation == "extended":
+        per_amp = veh.gear_ratio * veh.torque_constant_nm_a / veh.wheel_radius_m
+        fx = _interp(wheels.t_ns, run.imu.t_ns, accel_lp[:, 0])
+        cur = cur - (veh.mass_kg * fx / 2 / per_amp)[:, None]
+    fr = motion_resistance(cur.sum(axis=1), load, veh)
+    return {"fr_net": grouped_stats(fr, gw, n_p)["mean"]}
+
+
 def _slip_features(
     imu_t_ns: np.ndarray,
     states: VehicleStates | None,
@@ -436,10 +496,47 @@ def _slip_features(
     if states.slip_sigma is not None:
         sig = _interp(imu_t_ns, states.t_ns, states.slip_sigma)
         out["slip_sigma_mean"] = grouped_stats(sig, gi, n_p)["mean"]
+    weights = None
     if joint_sigma and states.slip_sum_std is not None:
-        s = states.slip_sum_std(patch_mean_weights(imu_t_ns, states.t_ns, gi, n_p))
+        weights = patch_mean_weights(imu_t_ns, states.t_ns, gi, n_p)
+        s = states.slip_sum_std(weights)
         if s is not None:
             out["slip_sigma"] = np.asarray(s, np.float64)
+    out.update(travel_reduction_columns(imu_t_ns, states, gi, n_p, out, weights))
+    return out
+
+
+def travel_reduction_columns(
+    t_ns: np.ndarray,
+    states: VehicleStates,
+    gi: np.ndarray,
+    n_p: int,
+    slip: dict[str, np.ndarray],
+    weights: list[tuple[np.ndarray, np.ndarray]] | None = None,
+) -> dict[str, np.ndarray]:
+    """The per-patch travel-reduction columns (module docstring) from the patch's slip
+    columns ``slip`` (``slip_mean``, ``slip_sigma`` or ``slip_sigma_mean``), the keyframe
+    states and the samples' patch index ``gi`` at ``t_ns``; the systematic part from the
+    joint posterior when ``weights`` (patch mean weights) and the states carry it, else the
+    patch mean of the keyframes' systematic sigmas (they are nearly constant)."""
+    out: dict[str, np.ndarray] = {"travel_reduction": slip["slip_mean"]}
+    total = slip.get("slip_sigma", slip.get("slip_sigma_mean"))
+    if total is None:
+        return out
+    out["travel_reduction_std"] = total
+    sys = None
+    if weights is not None and states.slip_sum_sys_std is not None:
+        sys = states.slip_sum_sys_std(weights)
+    if sys is None and states.slip_sigma_sys is not None:
+        sys = grouped_stats(_interp(t_ns, states.t_ns, states.slip_sigma_sys), gi, n_p)["mean"]
+    if sys is not None:
+        sys = np.minimum(np.asarray(sys, np.float64), total)
+        out["travel_reduction_std_sys"] = sys
+        out["travel_reduction_std_stat"] = np.sqrt(np.maximum(total**2 - sys**2, 0.0))
+    if states.slip_eq22 is not None:
+        out["slip_eq22"] = grouped_stats(_interp(t_ns, states.t_ns, states.slip_eq22), gi, n_p)[
+            "mean"
+        ]
     return out
 
 

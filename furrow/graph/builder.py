@@ -71,6 +71,13 @@ class GraphProblem:
     ``wheel_only`` (N, 4, 4) dead-reckons wheel travel (slip 0) and the gyro; ``vo_only``
     chains the VO steps (:func:`vo_dead_reckoning`), or None without VO. ``vo_scale``: the VO
     steps for the batch smoother's scale estimate (``graph.vo_scale``), or None.
+    ``constants_mean`` (3,) / ``constants_cov`` (3, 3): the prior of the latent constants
+    [rho_left, rho_right, lambda] (rolling-radius scales, VO scale; the calibration's, or the
+    wide uncalibrated one). The VO steps are already scaled by 1 + lambda's prior mean, so
+    the graph's lambda (``VO_SCALE_KEY``) is the departure from it. With ``latent_radius`` the
+    count factors act on ``RADIUS_KEY`` (batch), else they hold rho at its prior mean
+    (fixed-lag). ``estimate_vo_scale``: lambda is optimised (GNSS observes it); else it is,
+    like rho, a consider parameter of the covariances only.
     """
 
     t_ns: np.ndarray
@@ -91,6 +98,12 @@ class GraphProblem:
     vo_scale: VOScaleSteps | None = None
     initial_vo_scale: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
+    constants_mean: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    constants_cov: np.ndarray = field(default_factory=lambda: np.diag([4e-4, 4e-4, 1e-4]))
+    latent_radius: bool = False
+    initial_radius: np.ndarray | None = None
+    calibrated: bool = False
+    estimate_vo_scale: bool = False
 
     def __len__(self) -> int:
         return int(self.t_ns.size)
@@ -157,16 +170,51 @@ class GraphProblem:
         )
 
     def warm_started(
-        self, poses: np.ndarray, z: np.ndarray, vo_scale: float | None = None
+        self,
+        poses: np.ndarray,
+        z: np.ndarray,
+        vo_scale: float | None = None,
+        radius: np.ndarray | None = None,
     ) -> GraphProblem:
         """A copy whose initial guess is ``poses`` (N, 4, 4), ``z`` (N, 6) and, when given,
-        the VO scale ``vo_scale``."""
+        the VO scale ``vo_scale`` and the radius scales ``radius`` (2,)."""
         return replace(
             self,
             initial_poses=np.array(poses),
             initial_z=np.array(z),
             initial_vo_scale=self.initial_vo_scale if vo_scale is None else float(vo_scale),
+            initial_radius=self.initial_radius if radius is None else np.array(radius, float),
         )
+
+    def with_fixed_radius(self) -> GraphProblem:
+        """A copy whose wheel-count factors hold the rolling-radius scales at their prior
+        mean instead of acting on ``RADIUS_KEY`` (for the fixed-lag smoother)."""
+        if not self.latent_radius:
+            return self
+        keep = self.kinds != "wheel_count"
+        factors = [f for f, k in zip(self.factors, keep, strict=True) if k]
+        kinds = list(self.kinds[keep])
+        spans = [self.span[keep]]
+        fixed = wheel_count_factors(self.wheel, self.initial_z, self.constants_mean[:2], False)
+        for i, f in enumerate(fixed):
+            factors.append(f)
+            kinds.append("wheel_count")
+            spans.append(np.array([[int(self.wheel.i0[i]), int(self.wheel.i1[i])]], np.int64))
+        return replace(
+            self,
+            factors=factors,
+            kinds=np.array(kinds),
+            span=np.concatenate(spans).reshape(-1, 2),
+            latent_radius=False,
+            info={**self.info, "radius_estimated": False},
+        )
+
+    @property
+    def radius_start(self) -> np.ndarray:
+        """(2,) the radius scales the optimiser starts from."""
+        if self.initial_radius is not None:
+            return np.asarray(self.initial_radius, np.float64)
+        return np.asarray(self.constants_mean[:2], np.float64)
 
     def wheel_mask(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
         """Wheel intervals wholly inside keyframes [lo, hi)."""
@@ -362,13 +410,19 @@ def build_problem(
     sig[:, 3] = FORWARD_MODEL_SIGMA_M
     sig[:, 4:] = (gc.wheel_sigma_floor_m + gc.nonholonomic_sigma_frac * aw)[:, None]
     count = np.concatenate([[0.0], np.cumsum(travel)])
+    side_travel = speed.side_travel_m(t0, t1)
+    count_side = np.vstack([np.zeros((1, 2)), np.cumsum(side_travel, axis=0)])
+    c_mean, c_cov = cfg.calibration.constants_prior(veh, gc.vo_scale_prior_sigma)
+    latent_radius = gc.smoother == "batch"
+    # the travel in zero-condition metres at the prior's radii (the start, or the fixed value)
+    travel_r0 = 0.5 * side_travel @ (1.0 + c_mean[:2])
     rate = aw / np.maximum(dt, 1e-6)  # wheel speed per interval; at a keyframe, its neighbours'
     speed_kf = np.concatenate([rate[:1], 0.5 * (rate[:-1] + rate[1:]), rate[-1:]])
     count_sig = np.maximum(speed_kf * gc.wheel_count_jitter_s, COUNT_SIGMA_FLOOR_M)
     travel_sig = np.maximum(gc.wheel_travel_sigma_frac * aw, COUNT_SIGMA_FLOOR_M)
     idx = np.arange(n - 1)
     wheel = WheelSlipMeasurements(
-        idx, idx + 1, travel, R_gyro, dt, sig, count[1:], count_sig[1:], travel_sig
+        idx, idx + 1, travel, R_gyro, dt, sig, count[1:], count_sig[1:], travel_sig, count_side[1:]
     )
 
     factors: list[gtsam.NonlinearFactor] = []
@@ -415,14 +469,19 @@ def build_problem(
         a_c, b_c = np.minimum(a, n - 1), np.minimum(b, n - 1)
         ok &= (t_kf[a_c] == vo_used.t0_ns) & (t_kf[b_c] == vo_used.t1_ns)
         rows = []
+        # the camera's translation at the calibrated VO scale (lambda's prior mean); the
+        # graph's lambda is then the departure from it
+        vo_gain = 1.0 + float(c_mean[2])
         for i in np.flatnonzero(ok):
             ka, kb = int(a[i]), int(b[i])
+            T_rel = vo_used.T_rel[i].copy()
+            T_rel[:3, 3] *= vo_gain
             Tb_pose, cov_b = vo_measurement_in_body(
-                vo_used.T_rel[i], vo_used.cov_6x6[i] * gc.vo_covariance_scale, T_bc
+                T_rel, vo_used.cov_6x6[i] * gc.vo_covariance_scale, T_bc
             )
             f_vo = vo_body_factor(ka, kb, Tb_pose, cov_b, gc.robust_kernel, gc.robust_quantile)
             Tb = Tb_pose.matrix()  # the step in the body frame
-            u = T_bc[:3, :3] @ vo_used.T_rel[i][:3, 3]
+            u = T_bc[:3, :3] @ T_rel[:3, 3]
             scale_steps.append((ka, kb, Tb, u, cov_b))
             add(f_vo, "vo", ka, kb)
             rows.append((ka, kb))
@@ -460,7 +519,8 @@ def build_problem(
 
     have_gnss = g_t.size > 0
     vo_scale = None
-    if scale_steps and (gc.vo_scale == "always" or (gc.vo_scale == "with_gnss" and have_gnss)):
+    estimate_vo_scale = gc.vo_scale == "always" or (gc.vo_scale == "with_gnss" and have_gnss)
+    if scale_steps and gc.vo_scale != "off":
         i0, i1, Tb, u, cov = zip(*scale_steps, strict=True)
         vo_scale = VOScaleSteps(
             np.array(i0),
@@ -480,7 +540,7 @@ def build_problem(
 
     # --- dead reckoning: wheel-only, VO-only, initial guess
     chord = jl_so3(log_so3(R_gyro)) @ np.array([1.0, 0.0, 0.0])
-    wheel_steps = _steps(R_gyro, travel[:, None] * chord)
+    wheel_steps = _steps(R_gyro, travel_r0[:, None] * chord)
     wheel_only = compose_chain(T_start, wheel_steps)
     init_steps = wheel_steps.copy()
     vo_only = None
@@ -520,7 +580,7 @@ def build_problem(
         [gc.slip_prior_sigma, *([gc.gyro_bias_prior_rad_s] * 3), float(count_sig[0]), 1.0]
     )
     z0 = np.zeros(Z_DIM)
-    z0[Z_TRAVEL] = travel[0]
+    z0[Z_TRAVEL] = travel_r0[0]
     add(
         gtsam.PriorFactorVector(slip_key(0), z0, gtsam.noiseModel.Diagonal.Sigmas(z_sig)),
         "prior",
@@ -528,10 +588,10 @@ def build_problem(
         0,
     )
     init_z = np.zeros((n, Z_DIM))
-    init_z[:, Z_COUNT] = count
-    init_z[:-1, Z_TRAVEL] = travel
-    init_z[-1, Z_TRAVEL] = travel[-1]
-    for k, f in enumerate(wheel_count_factors(wheel, init_z)):
+    init_z[:, Z_COUNT] = np.concatenate([[0.0], np.cumsum(travel_r0)])
+    init_z[:-1, Z_TRAVEL] = travel_r0
+    init_z[-1, Z_TRAVEL] = travel_r0[-1]
+    for k, f in enumerate(wheel_count_factors(wheel, init_z, c_mean[:2], latent_radius)):
         add(f, "wheel_count", k, k + 1)
 
     info = {
@@ -540,7 +600,9 @@ def build_problem(
         "rotation_source": rot_source,
         "attitude_source": None if att is None else att.source,
         "vo_factors": int(vo_idx.shape[0]),
-        "vo_scale_estimated": vo_scale is not None,
+        "vo_scale_estimated": vo_scale is not None and estimate_vo_scale,
+        "radius_estimated": latent_radius,
+        "calibrated": bool(cfg.calibration.calibrated),
         "gnss_factors": int(g_t.size),
         "wheel_travel_m": float(np.sum(travel)),
         "duration_s": float((t_kf[-1] - t_kf[0]) * 1e-9),
@@ -570,5 +632,10 @@ def build_problem(
         slip_walk_travel_m=d_mid[: n - 1].copy(),
         bias_walk_sigma=bias_walk,
         vo_scale=vo_scale,
+        estimate_vo_scale=bool(estimate_vo_scale and vo_scale is not None),
         info=info,
+        constants_mean=c_mean,
+        constants_cov=c_cov,
+        latent_radius=latent_radius,
+        calibrated=bool(cfg.calibration.calibrated),
     )

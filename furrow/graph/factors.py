@@ -28,13 +28,19 @@ are zero up to the noise (non-holonomic motion).
 Wheel-count factor (2 rows, Z_k and Z_k+1) for interval k, linear:
 
     e_step  = (c_k+1 - c_k - a_k) / sigma_acc     the step travel is the counted one's increment
-    e_count = (c_k+1 - C_k+1) / sigma_count       the count at k+1 as measured
+    e_count = (c_k+1 - [(1 + rho_L) C^L_k+1 + (1 + rho_R) C^R_k+1] / 2) / sigma_count
+                                                  the count at k+1 as measured
 
-with C_k+1 the measured wheel travel integrated up to keyframe k+1, sigma_acc the encoders'
-accumulating noise over the step and sigma_count their non-accumulating error at the keyframe
-(speed x the latch's timing jitter): a latch error moves one count, and so two neighbouring
-steps in opposite directions, but never the travel over a longer stretch. Modelled as white
-per step instead, it would grow as the square root of the number of steps.
+with C^L, C^R the measured wheel travel of each side (omega r with the undeformed radius r)
+integrated up to keyframe k+1, rho = r0 / r - 1 each side's zero-condition rolling radius
+(the latent constants, key ``RADIUS_KEY``, or fixed at their prior mean), sigma_acc the
+encoders' accumulating noise over the step and sigma_count their non-accumulating error at the
+keyframe (speed x the latch's timing jitter): a latch error moves one count, and so two
+neighbouring steps in opposite directions, but never the travel over a longer stretch. Modelled
+as white per step instead, it would grow as the square root of the number of steps. The
+counted travel c and step travel a are therefore in true metres of zero-condition rolling, and
+the slip S of the wheel-slip factor is the travel reduction against r0 (ASABE S296); the
+paper's Eq. 22 slip against r is 1 - (1 - S)(1 + rho).
 """
 
 from __future__ import annotations
@@ -45,7 +51,16 @@ from functools import lru_cache
 import gtsam
 import numpy as np
 
-from furrow.graph.keys import Z_BIAS, Z_COUNT, Z_DIM, Z_SLIP, Z_TRAVEL, pose_key, slip_key
+from furrow.graph.keys import (
+    RADIUS_KEY,
+    Z_BIAS,
+    Z_COUNT,
+    Z_DIM,
+    Z_SLIP,
+    Z_TRAVEL,
+    pose_key,
+    slip_key,
+)
 from furrow.graph.lie import exp_so3, jl_inv_so3, jl_so3, jr_inv_so3, log_so3, skew
 
 __all__ = [
@@ -79,7 +94,9 @@ class WheelSlipMeasurements:
     integrated from the raw gyro; ``dt_s`` (K,) interval length; ``sigma`` (K, 6) standard
     deviations of [e_rot (rad), e_trans (m)]; ``count_m`` (K,) the measured wheel travel
     integrated up to keyframe i1 (from the run's first keyframe); ``count_sigma_m`` (K,) its
-    non-accumulating error there; ``travel_sigma_m`` (K,) the accumulating error of W.
+    non-accumulating error there; ``travel_sigma_m`` (K,) the accumulating error of W;
+    ``count_side_m`` (K, 2) the left and right sides' measured travel up to keyframe i1
+    (their mean is ``count_m``; None: both sides are ``count_m``).
     """
 
     i0: np.ndarray
@@ -91,6 +108,7 @@ class WheelSlipMeasurements:
     count_m: np.ndarray
     count_sigma_m: np.ndarray
     travel_sigma_m: np.ndarray
+    count_side_m: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.i0.size)
@@ -112,7 +130,21 @@ class WheelSlipMeasurements:
             self.count_m[mask],
             self.count_sigma_m[mask],
             self.travel_sigma_m[mask],
+            None if self.count_side_m is None else self.count_side_m[mask],
         )
+
+    @property
+    def sides(self) -> np.ndarray:
+        """(K, 2) the sides' counted travel up to keyframe i1 (``count_m`` on both when the
+        log has no sides)."""
+        if self.count_side_m is not None:
+            return self.count_side_m
+        return np.repeat(np.asarray(self.count_m, np.float64)[:, None], 2, axis=1)
+
+    def counted_m(self, rho: np.ndarray) -> np.ndarray:
+        """(K,) the counted travel up to keyframe i1 in zero-condition metres for the radius
+        scales ``rho`` = [rho_left, rho_right]: [(1 + rho_L) C^L + (1 + rho_R) C^R] / 2."""
+        return 0.5 * (self.sides @ (1.0 + np.asarray(rho, np.float64).reshape(2)))
 
 
 def relative_motion(T0: np.ndarray, T1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -189,20 +221,23 @@ def wheel_count_residuals(
     meas: WheelSlipMeasurements,
     jacobians: bool = False,
     whiten: bool = True,
+    rho: np.ndarray | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Residuals (K, 2) of the wheel-count factor [e_step, e_count] (linear, see the module
     docstring) and optionally their Jacobians (K, 2, 6) with respect to ``z0`` = Z_i0 and
-    ``z1`` = Z_i1 (each (K, 6)). ``whiten`` divides by [travel_sigma_m, count_sigma_m].
+    ``z1`` = Z_i1 (each (K, 6)) and (K, 2, 2) to the radius scales ``rho`` = [rho_L, rho_R]
+    (0 when None). ``whiten`` divides by [travel_sigma_m, count_sigma_m].
 
     Returns:
-        ``(r,)`` or ``(r, J0, J1)``.
+        ``(r,)`` or ``(r, J0, J1, Jrho)``.
     """
     z0 = np.asarray(z0, np.float64).reshape(-1, Z_DIM)
     z1 = np.asarray(z1, np.float64).reshape(-1, Z_DIM)
+    rho = np.zeros(2) if rho is None else np.asarray(rho, np.float64).reshape(2)
     r = np.column_stack(
         [
             z1[:, Z_COUNT] - z0[:, Z_COUNT] - z0[:, Z_TRAVEL],
-            z1[:, Z_COUNT] - meas.count_m,
+            z1[:, Z_COUNT] - meas.counted_m(rho),
         ]
     )
     s = np.column_stack([meas.travel_sigma_m, meas.count_sigma_m])
@@ -216,23 +251,37 @@ def wheel_count_residuals(
     J1 = np.zeros((k, 2, Z_DIM))
     J1[:, 0, Z_COUNT] = w[:, 0]
     J1[:, 1, Z_COUNT] = w[:, 1]
-    return r * w, J0, J1
+    Jr = np.zeros((k, 2, 2))
+    Jr[:, 1, :] = -0.5 * meas.sides * w[:, 1:2]
+    return r * w, J0, J1, Jr
 
 
-def wheel_count_factors(meas: WheelSlipMeasurements, z: np.ndarray) -> list[gtsam.NonlinearFactor]:
+def wheel_count_factors(
+    meas: WheelSlipMeasurements,
+    z: np.ndarray,
+    rho: np.ndarray | None = None,
+    latent: bool = False,
+) -> list[gtsam.NonlinearFactor]:
     """The wheel-count factors of ``meas`` as native factors, one per interval: the factor is
-    linear, so its JacobianFactor (at ``z`` (N, 6), the Z of every keyframe) is wrapped once in
-    a ``gtsam.LinearContainerFactor``, which GTSAM relinearises exactly in C++."""
+    linear, so its JacobianFactor (at ``z`` (N, 6), the Z of every keyframe, and the radius
+    scales ``rho``) is wrapped once in a ``gtsam.LinearContainerFactor``, which GTSAM
+    relinearises exactly in C++. With ``latent`` the factor also acts on ``RADIUS_KEY``;
+    without, ``rho`` (default 0) is held fixed."""
     z = np.asarray(z, np.float64)
-    r, J0, J1 = wheel_count_residuals(z[meas.i0], z[meas.i1], meas, jacobians=True)
+    rho = np.zeros(2) if rho is None else np.asarray(rho, np.float64).reshape(2)
+    r, J0, J1, Jr = wheel_count_residuals(z[meas.i0], z[meas.i1], meas, jacobians=True, rho=rho)
     unit = gtsam.noiseModel.Unit.Create(2)
     out: list[gtsam.NonlinearFactor] = []
     for i in range(len(meas)):
         k0, k1 = slip_key(int(meas.i0[i])), slip_key(int(meas.i1[i]))
-        jf = gtsam.JacobianFactor(k0, J0[i], k1, J1[i], -r[i], unit)
         lin = gtsam.Values()
         lin.insert(k0, z[meas.i0[i]].copy())
         lin.insert(k1, z[meas.i1[i]].copy())
+        if latent:
+            jf = gtsam.JacobianFactor(k0, J0[i], k1, J1[i], RADIUS_KEY, Jr[i], -r[i], unit)
+            lin.insert(RADIUS_KEY, rho.copy())
+        else:
+            jf = gtsam.JacobianFactor(k0, J0[i], k1, J1[i], -r[i], unit)
         out.append(gtsam.LinearContainerFactor(jf, lin))
     return out
 

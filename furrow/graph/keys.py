@@ -14,10 +14,12 @@
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import S, X
 
 __all__ = [
+    "RADIUS_KEY",
     "POSE_CHAR",
     "SLIP_CHAR",
     "Z_BIAS",
@@ -38,6 +40,9 @@ Z_BIAS = slice(1, 4)
 Z_COUNT = 4
 Z_TRAVEL = 5
 POSE_CHAR = "x"
+RADIUS_KEY = int(gtsam.Symbol("r", 0).key())
+"""Key of [rho_left, rho_right] (a 2-vector): each side's zero-condition rolling radius r0 =
+(1 + rho) x vehicle.wheel_radius_m, a latent constant of the run (batch smoother)."""
 SLIP_CHAR = "s"
 
 

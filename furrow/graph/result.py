@@ -31,9 +31,16 @@ STATES_COLUMNS = (
     "yaw_rad",
     "slip",
     "slip_std",
+    "travel_reduction",
+    "travel_reduction_std",
+    "travel_reduction_std_stat",
+    "travel_reduction_std_sys",
+    "slip_eq22",
 )
-"""Columns of ``states.csv`` (DESIGN.md: t, pose, speed, roll, pitch, slip, slip_std; the
-terrain features f_r and a_z statistics are added per patch by furrow.features)."""
+"""Columns of ``states.csv`` (DESIGN.md: t, pose, speed, roll, pitch, travel reduction with its
+total, statistical and systematic sigmas, the paper's Eq. 22 slip; ``slip`` / ``slip_std`` are
+the travel reduction and its total sigma under their older names; the terrain features f_r and
+a_z statistics are added per patch by furrow.features)."""
 
 
 def forward_speed_m_s(t_ns: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -83,9 +90,25 @@ class SmoothedRun:
     stats: dict[str, Any] = field(default_factory=dict)
     slip_posterior: Any = field(default=None, repr=False, compare=False)
     latent_z: np.ndarray | None = field(default=None, repr=False, compare=False)
+    slip_std_stat: np.ndarray | None = None
+    slip_std_sys: np.ndarray | None = None
+    slip_eq22: np.ndarray | None = None
+    travel_reduction_std_stat: float | None = None
+    travel_reduction_std_sys: float | None = None
+    calibrated: bool = False
 
     def __len__(self) -> int:
         return int(self.t_ns.size)
+
+    def slip_weighted_sum_sys_std(
+        self, combos: list[tuple[np.ndarray, np.ndarray]]
+    ) -> np.ndarray | None:
+        """Systematic part (the latent constants': rolling radii, VO scale) of the standard
+        deviation of sum_k w_k slip_k for each ``(keyframe indices, weights)``; None without
+        a joint posterior."""
+        if self.slip_posterior is None:
+            return None
+        return self.slip_posterior.weighted_sum_sys_std(combos)
 
     def slip_weighted_sum_std(
         self, combos: list[tuple[np.ndarray, np.ndarray]]
@@ -167,6 +190,11 @@ class SmoothedRun:
             "yaw_rad": rpy[:, 2],
             "slip": self.slip,
             "slip_std": self.slip_std,
+            "travel_reduction": self.slip,
+            "travel_reduction_std": self.slip_std,
+            "travel_reduction_std_stat": _or_nan(self.slip_std_stat, len(self)),
+            "travel_reduction_std_sys": _or_nan(self.slip_std_sys, len(self)),
+            "slip_eq22": _or_nan(self.slip_eq22, len(self)),
         }
 
     def write_states_csv(self, path: str | Path) -> Path:
@@ -218,6 +246,10 @@ def read_states_csv(path: str | Path) -> dict[str, np.ndarray]:
         col = [r[j] for r in body]
         out[name] = np.array(col, np.int64) if name == "t_ns" else np.array(col, np.float64)
     return out
+
+
+def _or_nan(a: np.ndarray | None, n: int) -> np.ndarray:
+    return np.full(n, np.nan) if a is None else np.asarray(a, np.float64)
 
 
 def _write_text(path: Path, text: str) -> None:

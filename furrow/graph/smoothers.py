@@ -27,7 +27,7 @@ from furrow.config import FurrowConfig
 from furrow.errors import EstimationError
 from furrow.graph.builder import GraphProblem, slip_walk_sigmas
 from furrow.graph.factors import WheelSlipBlock, extract_state
-from furrow.graph.keys import Z_BIAS, Z_DIM, Z_SLIP, pose_key, slip_key
+from furrow.graph.keys import RADIUS_KEY, Z_BIAS, Z_DIM, Z_SLIP, pose_key, slip_key
 from furrow.graph.result import SmoothedRun, forward_speed_m_s
 from furrow.graph.voscale import VO_SCALE_KEY, CombinedBlock, VOScaleBlock
 
@@ -135,19 +135,25 @@ def _linear_system(
     return gfg
 
 
-def _selected_inverse(bn: gtsam.GaussianBayesNet) -> dict[tuple[int, int], np.ndarray]:
+def _selected_inverse(
+    bn: gtsam.GaussianBayesNet, tail: tuple[int, ...] = ()
+) -> dict[tuple[int, int], np.ndarray]:
     """Covariance blocks of a Bayes net with one frontal variable per conditional, on the
     pattern of its square-root information R (Takahashi's recursion, last variable first):
 
         Sigma_fP = -R^-1 S Sigma_PP,   Sigma_ff = R^-1 R^-T - Sigma_fP (R^-1 S)^T
 
     with P the conditional's parents (a clique of later variables, so Sigma_PP is known).
+    The ``tail`` keys (eliminated last: the run's latent constants) also get their
+    cross-covariance with every variable, parent or not: x_f = R^-1 (d - S x_P) + noise that
+    is independent of every later variable, so Sigma_ft = -R^-1 S Sigma_Pt.
     Used instead of gtsam.Marginals, whose COLAMD-ordered Cholesky can report a long run
     without GNSS (metres of absolute uncertainty next to micro-radian steps) as indeterminate,
     while the time-ordered elimination of the smoother stays well conditioned.
     """
     sig: dict[tuple[int, int], np.ndarray] = {}
     dims: dict[int, int] = {}
+    done_tail: list[int] = []
     for i in reversed(range(bn.size())):
         c = bn.at(i)
         keys = list(c.keys())
@@ -163,23 +169,56 @@ def _selected_inverse(bn: gtsam.GaussianBayesNet) -> dict[tuple[int, int], np.nd
         dims[f] = R.shape[1]
         if not parents:
             sig[(f, f)] = Rinv @ Rinv.T
-            continue
-        S = np.asarray(c.S())
-        if w is not None and not np.allclose(w, 1.0):
-            S = w[:, None] * S
-        G = Rinv @ S
-        offs = np.cumsum([0] + [dims[p] for p in parents])
-        SPP = np.empty((offs[-1], offs[-1]))
-        for a, pa in enumerate(parents):
-            for b, pb in enumerate(parents):
-                SPP[offs[a] : offs[a + 1], offs[b] : offs[b + 1]] = sig[(pa, pb)]
-        S_fP = -G @ SPP
-        sig[(f, f)] = Rinv @ Rinv.T - S_fP @ G.T
-        for a, pa in enumerate(parents):
-            blk = S_fP[:, offs[a] : offs[a + 1]]
-            sig[(f, pa)] = blk
-            sig[(pa, f)] = blk.T
+            G = np.zeros((dims[f], 0))
+        else:
+            S = np.asarray(c.S())
+            if w is not None and not np.allclose(w, 1.0):
+                S = w[:, None] * S
+            G = Rinv @ S
+            offs = np.cumsum([0] + [dims[p] for p in parents])
+            SPP = np.empty((offs[-1], offs[-1]))
+            for a, pa in enumerate(parents):
+                for b, pb in enumerate(parents):
+                    SPP[offs[a] : offs[a + 1], offs[b] : offs[b + 1]] = sig[(pa, pb)]
+            S_fP = -G @ SPP
+            sig[(f, f)] = Rinv @ Rinv.T - S_fP @ G.T
+            for a, pa in enumerate(parents):
+                blk = S_fP[:, offs[a] : offs[a + 1]]
+                sig[(f, pa)] = blk
+                sig[(pa, f)] = blk.T
+        for t in done_tail:
+            if (f, t) in sig:
+                continue
+            blk = -G @ np.vstack([sig[(p, t)] for p in parents]) if parents else None
+            if blk is None:
+                blk = np.zeros((dims[f], dims[t]))
+            sig[(f, t)] = blk
+            sig[(t, f)] = blk.T
+        if f in tail:
+            done_tail.append(f)
     return sig
+
+
+@dataclass(frozen=True)
+class TailPosterior:
+    """The run's latent constants (tail keys) in the posterior: ``cov`` (d, d) their joint
+    covariance, and ``slip_cov`` (N, d) each keyframe's slip's covariance with them. The
+    systematic part of any linear combination w of slips is sqrt(g C^-1 g^T), g = w slip_cov:
+    what its variance would lose if the constants were known exactly."""
+
+    keys: tuple[int, ...]
+    cov: np.ndarray
+    slip_cov: np.ndarray
+
+    def sys_std(self, w: np.ndarray) -> float:
+        """Systematic standard deviation of sum_k w_k S_k over all keyframes."""
+        g = np.asarray(w, np.float64) @ self.slip_cov
+        return math.sqrt(max(float(g @ np.linalg.solve(self.cov, g)), 0.0))
+
+    def keyframe_sys_std(self) -> np.ndarray:
+        """(N,) systematic standard deviation of each keyframe's slip."""
+        X = np.linalg.solve(self.cov, self.slip_cov.T).T
+        return np.sqrt(np.maximum(np.einsum("nd,nd->n", self.slip_cov, X), 0.0))
 
 
 def _posterior(
@@ -189,14 +228,15 @@ def _posterior(
     poses: bool,
     weights: np.ndarray | None = None,
     tail: tuple[int, ...] = (),
-) -> tuple[np.ndarray, np.ndarray | None, float | None, list[float]]:
-    """Slip sigma (and pose covariance) at keyframes ``want``, and Var(sum_k w_k S_k) over
-    ``kf`` when ``weights`` are given, from one time-ordered sequential elimination.
+) -> tuple[np.ndarray, np.ndarray | None, float | None, TailPosterior | None]:
+    """Slip sigma (and pose covariance) at keyframes ``want``, Var(sum_k w_k S_k) over ``kf``
+    when ``weights`` are given, and the tail constants' posterior, from one time-ordered
+    sequential elimination.
 
     The weighted variance is w^T H^-1 w = ||R^-T w||^2 (GTSAM's transpose back-substitution).
     """
     bn = gfg.eliminateSequential(time_ordering(kf, tail=tail))
-    sig = _selected_inverse(bn)
+    sig = _selected_inverse(bn, tail)
     std = np.sqrt(np.maximum([sig[(slip_key(k), slip_key(k))][0, 0] for k in want], 0.0))
     cov = np.stack([sig[(pose_key(k), pose_key(k))] for k in want]) if poses else None
     var = None
@@ -209,10 +249,43 @@ def _posterior(
             gx.insert(slip_key(int(k)), e)
             gx.insert(pose_key(int(k)), zero6)
         for key in tail:
-            gx.insert(key, np.zeros(1))
+            gx.insert(key, np.zeros(sig[(key, key)].shape[0]))
         var = float(bn.backSubstituteTranspose(gx).squaredNorm())
-    tail_std = [math.sqrt(max(float(sig[(key, key)][0, 0]), 0.0)) for key in tail]
-    return std, cov, var, tail_std
+    post = None
+    if tail and len(want):
+        C = np.block([[sig[(a, b)] for b in tail] for a in tail])
+        slip_cov = np.stack(
+            [np.concatenate([sig[(slip_key(int(k)), t)][Z_SLIP] for t in tail]) for k in want]
+        )
+        post = TailPosterior(tuple(tail), 0.5 * (C + C.T), slip_cov)
+    return std, cov, var, post
+
+
+def constants_prior_factor(problem: GraphProblem, tail: tuple[int, ...]) -> gtsam.NonlinearFactor:
+    """The prior of the latent constants in ``tail`` (RADIUS_KEY: [rho_L, rho_R],
+    VO_SCALE_KEY: [lambda]) from the problem's joint prior (calibration or uncalibrated): one
+    linear factor U (x - mean), U^T U the prior information of the keys present (the others
+    marginalised out), as a LinearContainerFactor at the mean. lambda is the departure from
+    its prior mean (the VO steps carry the mean already), so its mean here is 0."""
+    cols = {RADIUS_KEY: [0, 1], VO_SCALE_KEY: [2]}
+    idx = [i for t in tail for i in cols[t]]
+    mean = np.append(problem.constants_mean[:2], 0.0)[idx]
+    C = problem.constants_cov[np.ix_(idx, idx)]
+    U = np.linalg.cholesky(np.linalg.inv(0.5 * (C + C.T))).T
+    lin = gtsam.Values()
+    blocks, o = [], 0
+    for t in tail:
+        d = len(cols[t])
+        blocks.append((t, U[:, o : o + d]))
+        lin.insert(t, np.array(mean[o : o + d]))
+        o += d
+    unit = gtsam.noiseModel.Unit.Create(len(idx))
+    b = np.zeros(len(idx))
+    if len(blocks) == 1:
+        jf = gtsam.JacobianFactor(blocks[0][0], blocks[0][1], b, unit)
+    else:
+        jf = gtsam.JacobianFactor(blocks[0][0], blocks[0][1], blocks[1][0], blocks[1][1], b, unit)
+    return gtsam.LinearContainerFactor(jf, lin)
 
 
 class SlipPosterior:
@@ -221,10 +294,34 @@ class SlipPosterior:
     keyframes' slips are correlated through the VO steps and the random walk.
     """
 
-    def __init__(self, gfg: gtsam.GaussianFactorGraph, kf: np.ndarray, tail: tuple[int, ...] = ()):
+    def __init__(
+        self,
+        gfg: gtsam.GaussianFactorGraph,
+        kf: np.ndarray,
+        tail: tuple[int, ...] = (),
+        constants: TailPosterior | None = None,
+    ):
         self._gfg = gfg
         self._kf = np.asarray(kf, np.int64)
         self._tail = tuple(tail)
+        self.constants = constants
+
+    def weighted_sum_sys_std(self, combos: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """Systematic standard deviation of sum_k w_k S_k for each ``(keyframe indices,
+        weights)``: the part the run's latent constants (rolling radii, VO scale) carry
+        (:class:`TailPosterior`); 0 without them, NaN for an empty combination."""
+        out = np.full(len(combos), np.nan)
+        for i, (idx, w) in enumerate(combos):
+            idx = np.asarray(idx, np.int64)
+            if idx.size == 0:
+                continue
+            if self.constants is None:
+                out[i] = 0.0
+                continue
+            full = np.zeros(self._kf.size)
+            np.add.at(full, np.searchsorted(self._kf, idx), np.asarray(w, np.float64))
+            out[i] = self.constants.sys_std(full)
+        return out
 
     def weighted_sum_std(self, combos: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         """Standard deviation of sum_k w_k S_k for each ``(keyframe indices, weights)``.
@@ -312,9 +409,18 @@ def _result(
     tr_std: float | None,
     smoother: str,
     stats: dict,
+    slip_std_sys: np.ndarray | None = None,
+    tr_std_sys: float | None = None,
+    rho: np.ndarray | None = None,
 ) -> SmoothedRun:
     travel = np.zeros(len(problem))
     travel[problem.wheel.i0] = problem.wheel.travel_m
+    rho = problem.constants_mean[:2] if rho is None else np.asarray(rho, np.float64)
+    slip = z[:, Z_SLIP]
+    sys = np.zeros(len(problem)) if slip_std_sys is None else np.asarray(slip_std_sys)
+    stat = np.sqrt(np.maximum(slip_std**2 - sys**2, 0.0))
+    tr_sys = 0.0 if tr_std_sys is None else float(tr_std_sys)
+    tr_stat = None if tr_std is None else math.sqrt(max(tr_std**2 - tr_sys**2, 0.0))
     return SmoothedRun(
         t_ns=problem.t_ns.copy(),
         T_world_body=poses,
@@ -331,6 +437,12 @@ def _result(
         smoother=smoother,
         stats={**problem.info, **stats},
         latent_z=z.copy(),
+        slip_std_stat=stat,
+        slip_std_sys=sys,
+        slip_eq22=1.0 - (1.0 - slip) * (1.0 + float(np.mean(rho))),
+        travel_reduction_std_stat=tr_stat,
+        travel_reduction_std_sys=None if tr_std is None else tr_sys,
+        calibrated=problem.calibrated,
     )
 
 
@@ -342,24 +454,24 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     """
     gc = (config or FurrowConfig()).graph
     kf = np.arange(len(problem))
-    tail: tuple[int, ...] = ()
-    values0 = problem.values()
-    if problem.vo_scale is None:
-        graph = problem.graph()
-        block = WheelSlipBlock(problem.wheel)
-    else:
-        # the VO factors leave the native graph for the block that scales them
-        graph = problem.graph(exclude=("vo",))
-        graph.add(
-            gtsam.PriorFactorVector(
-                VO_SCALE_KEY,
-                np.zeros(1),
-                gtsam.noiseModel.Isotropic.Sigma(1, gc.vo_scale_prior_sigma),
-            )
-        )
+    # --- optimise: the constants a single run cannot observe stay at their prior mean (the
+    # rolling radii always: a run's travel reduction and its r0 are degenerate; the VO scale
+    # unless GNSS observes it). Optimised with only a weak prior they are biased: every
+    # translation residual shrinks with the scale (on a synthetic run without GNSS lambda went
+    # to -7 % against a 1 % prior), so they are Schmidt "consider" parameters instead, in the
+    # covariances below.
+    opt = problem.with_fixed_radius()
+    values0 = opt.values()
+    lam_key: tuple[int, ...] = ()
+    if problem.vo_scale is not None and problem.estimate_vo_scale:
+        graph = opt.graph(exclude=("vo",))
         block = CombinedBlock(WheelSlipBlock(problem.wheel), VOScaleBlock(problem.vo_scale))
         values0.insert(VO_SCALE_KEY, np.array([problem.initial_vo_scale]))
-        tail = (VO_SCALE_KEY,)
+        lam_key = (VO_SCALE_KEY,)
+        graph.add(_vo_scale_prior(problem))
+    else:
+        graph = opt.graph()
+        block = WheelSlipBlock(problem.wheel)
     values, st = gauss_newton(
         graph,
         block,
@@ -367,28 +479,50 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
         kf,
         gc.max_iterations,
         gc.relative_tolerance,
-        time_ordering(kf, tail=tail),
+        time_ordering(kf, tail=lam_key),
     )
     poses, z = extract_state(values)
-    vo_scale = float(values.atVector(VO_SCALE_KEY)[0]) if tail else None
+    dlam = float(values.atVector(VO_SCALE_KEY)[0]) if lam_key else 0.0
     slip = z[:, Z_SLIP]
     t0 = time.perf_counter()
     std = np.full(kf.size, np.nan)
     cov = None
     tr_std = None
+    tr_sys = None
+    sys = None
     w, wsum = _travel_weights(problem, kf)
     tr = float(w @ slip / wsum) if wsum > 0 else float("nan")
     posterior = None
-    vo_scale_std = None
+    tail_post = None
     if gc.covariances != "none":
-        gfg = _linear_system(graph, block, values, kf)
-        std, cov, var, tail_std = _posterior(
+        # --- covariances with the constants in, at their prior (or estimate)
+        tail: tuple[int, ...] = ()
+        vals = gtsam.Values(values)
+        if problem.latent_radius:
+            tail += (RADIUS_KEY,)
+            vals.insert(RADIUS_KEY, problem.constants_mean[:2].copy())
+        if problem.vo_scale is not None:
+            tail += (VO_SCALE_KEY,)
+            if not lam_key:
+                vals.insert(VO_SCALE_KEY, np.zeros(1))
+            graph_c = problem.graph(exclude=("vo",))
+            block_c = CombinedBlock(WheelSlipBlock(problem.wheel), VOScaleBlock(problem.vo_scale))
+        else:
+            graph_c = problem.graph()
+            block_c = WheelSlipBlock(problem.wheel)
+        if tail:
+            graph_c.add(constants_prior_factor(problem, tail))
+        gfg = _linear_system(graph_c, block_c, vals, kf)
+        std, cov, var, tail_post = _posterior(
             gfg, kf, kf, gc.covariances == "slip+pose", w / wsum if wsum > 0 else None, tail
         )
-        vo_scale_std = tail_std[0] if tail else None
         if var is not None:
             tr_std = math.sqrt(max(var, 0.0))
-        posterior = SlipPosterior(gfg, kf, tail)
+        if tail_post is not None:
+            sys = tail_post.keyframe_sys_std()
+            if wsum > 0:
+                tr_sys = tail_post.sys_std(w / wsum)
+        posterior = SlipPosterior(gfg, kf, tail, tail_post)
 
     stats = {
         "iterations": st.iterations,
@@ -398,9 +532,8 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
         "optimise_s": st.seconds,
         "marginals_s": time.perf_counter() - t0,
     }
-    if vo_scale is not None:
-        stats["vo_scale"] = vo_scale
-        stats["vo_scale_std"] = vo_scale_std
+    lam = float(problem.constants_mean[2]) + dlam if problem.vo_scale is not None else None
+    stats.update(_constants_stats(problem, lam, dlam if lam_key else None, tail_post))
     log.info(
         "batch: %d iterations, error %.4g -> %.4g in %.2f s",
         st.iterations,
@@ -408,9 +541,52 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
         st.final_error,
         st.seconds,
     )
-    res = _result(problem, poses, z, std, cov, tr, tr_std, "batch", stats)
+    res = _result(problem, poses, z, std, cov, tr, tr_std, "batch", stats, sys, tr_sys)
     res.slip_posterior = posterior
     return res
+
+
+def _vo_scale_prior(problem: GraphProblem) -> gtsam.NonlinearFactor:
+    """Prior of lambda's departure from its prior mean while the radii are held at theirs:
+    the conditional N(0, C_ll - C_lr C_rr^-1 C_rl) of the joint prior."""
+    C = problem.constants_cov
+    var = float(C[2, 2] - C[2, :2] @ np.linalg.solve(C[:2, :2], C[:2, 2]))
+    return gtsam.PriorFactorVector(
+        VO_SCALE_KEY, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(max(var, 1e-16)))
+    )
+
+
+def _constants_stats(
+    problem: GraphProblem,
+    vo_scale: float | None,
+    vo_scale_departure: float | None,
+    post: TailPosterior | None,
+) -> dict:
+    """The latent constants for ``SmoothedRun.stats``: the rolling-radius scales (held at
+    their prior mean) and the VO scale (estimated when ``vo_scale_departure`` is given), with
+    their posterior sigmas (the prior's without a posterior)."""
+    out: dict = {}
+    C = problem.constants_cov
+    std = {"rho": np.sqrt(np.diag(C)[:2]), "lambda": math.sqrt(C[2, 2])}
+    if post is not None:
+        o = 0
+        for key in post.keys:
+            d = 2 if key == RADIUS_KEY else 1
+            s_ = np.sqrt(np.maximum(np.diag(post.cov)[o : o + d], 0.0))
+            if key == RADIUS_KEY:
+                std["rho"] = s_
+            else:
+                std["lambda"] = float(s_[0])
+            o += d
+    out["rolling_radius_scale"] = [float(v) for v in problem.constants_mean[:2]]
+    out["rolling_radius_scale_std"] = [float(v) for v in std["rho"]]
+    if vo_scale is not None:
+        out["vo_scale"] = vo_scale
+        out["vo_scale_std"] = std["lambda"]
+        out["vo_scale_estimated"] = vo_scale_departure is not None
+        if vo_scale_departure is not None:
+            out["vo_scale_departure"] = vo_scale_departure
+    return out
 
 
 def fixed_lag_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> SmoothedRun:
@@ -421,6 +597,7 @@ def fixed_lag_smooth(problem: GraphProblem, config: FurrowConfig | None = None) 
         EstimationError: a window's system is singular.
     """
     gc = (config or FurrowConfig()).graph
+    problem = problem.with_fixed_radius()
     n = len(problem)
     t = problem.t_ns
     lag_ns = int(gc.fixed_lag_s * 1e9)
@@ -480,13 +657,25 @@ def fixed_lag_smooth(problem: GraphProblem, config: FurrowConfig | None = None) 
         lo = mid
     tr = float(w_all @ z[:, 0] / wsum_all) if wsum_all > 0 else float("nan")
     tr_std = math.sqrt(tr_var) if gc.covariances != "none" and wsum_all > 0 else None
+    # the rolling radii are held at their prior mean: their prior sigma (and the VO's scale
+    # prior, when VO alone carries the speed) is the systematic part, added in quadrature
+    C = problem.constants_cov
+    sys_var = 0.25 * float(C[:2, :2].sum())
+    if problem.info.get("vo_factors", 0) and not problem.info.get("gnss_factors", 0):
+        sys_var += float(C[2, 2])
+    sys_k = np.full(n, math.sqrt(sys_var))
+    std = np.sqrt(std**2 + sys_var)
+    tr_sys = math.sqrt(sys_var)
+    if tr_std is not None:
+        tr_std = math.sqrt(tr_std**2 + sys_var)
     stats = {
         "iterations": iters,
         "windows": windows,
         "optimise_s": time.perf_counter() - t_start,
         "travel_reduction_std_note": "sum of per-window variances (ignores cross-window terms)",
     }
-    return _result(problem, poses, z, std, cov, tr, tr_std, "fixed_lag", stats)
+    stats.update(_constants_stats(problem, None, None, None))
+    return _result(problem, poses, z, std, cov, tr, tr_std, "fixed_lag", stats, sys_k, tr_sys)
 
 
 def _marginalise(
@@ -607,7 +796,11 @@ def smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> Smoothe
     sig = level_adaptive_slip_sigmas(problem, first.slip, cfg)
     second = problem.with_slip_walk(sig, cfg.graph.slip_random_walk_kernel)
     res = once(
-        second.warm_started(first.T_world_body, first.latent_z, first.stats.get("vo_scale")),
+        second.warm_started(
+            first.T_world_body,
+            first.latent_z,
+            first.stats.get("vo_scale_departure"),
+        ),
         cfg,
     )
     res.stats["first_pass_s"] = float(first.stats.get("optimise_s", 0.0))

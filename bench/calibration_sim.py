@@ -1,0 +1,336 @@
+"""Travel reduction on a simulated vehicle that does not share the estimator's assumptions.
+
+furrow.sim's realism (on by default): each side's zero-condition rolling radius r0 lies below
+the config's undeformed 0.165 m by the tyre's deflection (1 %, sides 0.3 % apart, varying
+with load and sinkage), the stereo rig's true baseline is 0.2 % off the calibration in the bag
+and its disparity has an offset, and the motor currents carry the drivetrain's losses. For
+each seed: the ``reference`` preset (straight legs and gentle turns on concrete, RTK GNSS) is
+calibrated with ``furrow calibrate`` (with its RTK, and once with VO alone), and the four
+``train-*`` presets (the paper's terrains) are smoothed calibrated (with and without their RTK
+GNSS) and uncalibrated. Figures, against the simulator's truth (sim_truth.json, the ground
+truth's travel_reduction):
+
+- calibration with RTK: r0 per side minus the truth (% of r), |error| < 2 sigma on how many
+  seeds; from VO alone: the wheel/VO ratio (1 + lambda) / (1 + rho) minus the truth's;
+- travel reduction per terrain (each train run is one terrain: its travel-weighted mean),
+  mean absolute error in percentage points: calibrated with RTK, calibrated without GNSS,
+  uncalibrated (with its bias: about the radius error) and whether its 2-sigma covers the
+  truth; the class order pooled over seeds and each neighbouring pair's separation in sigmas
+  of the difference (statistical: the calibration's share cancels between runs calibrated the
+  same way);
+- per keyframe, calibrated with RTK: the truth within 2 sigma;
+- fr_net (f_r net of the calibrated drivetrain loss) per terrain against the simulator's true
+  motion resistance.
+
+Rendering and VO are cached (``--cache``, default /tmp/furrow_calibration_sim).
+
+Run: ``.venv/bin/python bench/calibration_sim.py [--seeds 1-10] [--resolution 320x240]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import pickle
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from furrow.config import CalibrationConfig, FurrowConfig
+from furrow.graph import RelativeMotions, build_problem, smooth
+from furrow.run import Run
+
+TRAIN = ("train-dirt-road", "train-unploughed", "train-gravel", "train-ploughed")
+"""The paper's terrains in its order of slip (0.21 / 0.29 / 0.41 / 0.57 %)."""
+
+
+def sim_graph_config(base: FurrowConfig) -> FurrowConfig:
+    """The graph settings for furrow.sim's sensors (as bench/graph_sim.py)."""
+    cfg = base.model_copy(deep=True)
+    g = cfg.graph
+    g.gyro_noise_rad_s_sqrt_hz = math.radians(0.03) * 1.5
+    g.attitude_sigma_deg = 0.3
+    g.attitude_correlation_s = 10.0
+    g.wheel_travel_sigma_frac = 0.0005
+    g.wheel_count_jitter_s = 0.001
+    g.wheel_sigma_floor_m = 0.0005
+    return cfg
+
+
+def simulated(route: str, seed: int, cache: Path, resolution: tuple[int, int]) -> dict[str, Any]:
+    """A rendered run's streams (images dropped), its VO, the simulator's truth; cached."""
+    path = cache / f"{route}_{seed}_{resolution[0]}x{resolution[1]}.pkl"
+    if path.is_file():
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    from furrow.estimation.vo import run_vo
+    from furrow.sim.simulate import build_run
+
+    t0 = time.perf_counter()
+    sim = build_run(route, seed=seed, images=True, resolution=resolution)
+    vo = run_vo(sim.run.stereo, sim.config.vo)
+    r = sim.run
+    out = {
+        "run": Run(
+            name=r.name,
+            wheels=r.wheels,
+            imu=r.imu,
+            gnss=r.gnss,
+            wheel_odom=r.wheel_odom,
+            ground_truth=r.ground_truth,
+            label=r.label,
+        ),
+        "vo_result": vo,
+        "vo": RelativeMotions.from_vo_result(vo),
+        "config": sim.config,
+        "truth": sim.truth,
+        "seconds": time.perf_counter() - t0,
+    }
+    cache.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as f:
+        pickle.dump(out, f)
+    return out
+
+
+def true_vo_scale(d: dict[str, Any]) -> float:
+    """lambda of the run's VO: the true path length over the VO's (body positions at the VO
+    keyframes), minus 1."""
+    vo = d["vo_result"]
+    cfg = d["config"]
+    p_vo = vo.T_world_body(cfg.sensors.T_body_cam())[:, :3, 3]
+    gt = d["run"].ground_truth
+    t = vo.t_ns.astype(float)
+    p_gt = np.column_stack([np.interp(t, gt.t_ns.astype(float), c) for c in gt.position_xyz_m.T])
+    ok = np.ones(len(t) - 1, bool)
+    seg = np.asarray(vo.segment)
+    ok &= seg[1:] == seg[:-1]
+    l_vo = np.linalg.norm(np.diff(p_vo, axis=0), axis=1)[ok].sum()
+    l_gt = np.linalg.norm(np.diff(p_gt, axis=0), axis=1)[ok].sum()
+    return float(l_gt / l_vo - 1.0)
+
+
+def run_truth(res, run: Run) -> tuple[float, np.ndarray]:
+    """The truth's travel reduction, travel-weighted as the estimate's, and per keyframe."""
+    gt = run.ground_truth
+    s = np.interp(res.t_ns.astype(float), gt.t_ns.astype(float), gt.slip)
+    w = np.abs(res.wheel_travel_m)
+    return float(w @ s / w.sum()), s
+
+
+def smooth_one(d: dict[str, Any], cfg: FurrowConfig, gnss: bool):
+    c = cfg.model_copy(deep=True)
+    c.graph.use_gnss = gnss
+    return smooth(build_problem(d["run"], c, d["vo"]), c)
+
+
+def fr_net_figures(d: dict[str, Any], res, cfg: FurrowConfig) -> tuple[float, float, float]:
+    """(mean fr_net, mean fr, true f_r) over the run's valid patches."""
+    from furrow.features.proprio import VehicleStates, proprio_feature_table
+
+    tab = proprio_feature_table(d["run"], cfg, VehicleStates.from_smoothed(res))
+    gt = d["run"].ground_truth
+    fr_true = float(np.mean(gt.extra["f_r"])) if "f_r" in gt.extra else float("nan")
+    ok = tab["valid_proprio"].to_numpy(bool)
+    net = float(np.nanmean(tab.loc[ok, "fr_net"])) if "fr_net" in tab else float("nan")
+    return net, float(np.nanmean(tab.loc[ok, "fr"])), fr_true
+
+
+def parse_seeds(text: str) -> list[int]:
+    if "-" in text:
+        a, b = text.split("-")
+        return list(range(int(a), int(b) + 1))
+    return [int(x) for x in text.split(",")]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="1-10")
+    ap.add_argument("--resolution", default="320x240")
+    ap.add_argument("--cache", default="/tmp/furrow_calibration_sim")
+    args = ap.parse_args()
+    from furrow.calibration import calibrate
+    from furrow.sim.simulate import parse_resolution
+
+    res_px = parse_resolution(args.resolution)
+    cache = Path(args.cache)
+    seeds = parse_seeds(args.seeds)
+    rows: list[dict[str, Any]] = []
+    cal_rows = []
+    kf_cover = []
+    for seed in seeds:
+        t0 = time.perf_counter()
+        ref = simulated("reference", seed, cache, res_px)
+        cfg0 = sim_graph_config(ref["config"])
+        truth = ref["truth"]
+        r = truth.r_undeformed_m
+        cal = calibrate([ref["run"]], cfg0, vo_results=[ref["vo_result"]]).calibration
+        C = np.asarray(cal.covariance)
+        sd = np.sqrt(np.diag(C))
+        e_l = cal.rolling_radius_left_m / truth.r0_left_m - 1.0
+        e_r = cal.rolling_radius_right_m / truth.r0_right_m - 1.0
+        lam_true = true_vo_scale(ref)
+        rho_true = 0.5 * (truth.r0_left_m + truth.r0_right_m) / r - 1.0
+        q_true = (1 + lam_true) / (1 + rho_true)
+        no_gnss = Run(
+            name=ref["run"].name,
+            wheels=ref["run"].wheels,
+            imu=ref["run"].imu,
+            ground_truth=ref["run"].ground_truth,
+            label=ref["run"].label,
+        )
+        cal_vo = calibrate([no_gnss], cfg0, vo_results=[ref["vo_result"]]).calibration
+        q_vo = (1 + cal_vo.vo_scale) / (1 + 0.0) if cal_vo.vo_scale is not None else float("nan")
+        cal_rows.append(
+            {
+                "seed": seed,
+                "err_left": e_l,
+                "err_right": e_r,
+                "sd_left": sd[0] * r / truth.r0_left_m,
+                "sd_right": sd[1] * r / truth.r0_right_m,
+                "lambda": cal.vo_scale,
+                "lambda_true": lam_true,
+                "lambda_sd": sd[2],
+                "ratio_err_vo_only": q_vo / q_true - 1.0,
+                "track": cal.effective_track_m,
+            }
+        )
+        print(
+            f"seed {seed}: r0 error left {100 * e_l:+.4f} % (sigma {100 * sd[0]:.4f} %), right "
+            f"{100 * e_r:+.4f} % ({100 * sd[1]:.4f} %); lambda {100 * (cal.vo_scale or 0):+.3f} % "
+            f"(true {100 * lam_true:+.3f} %, sigma {100 * sd[2]:.3f} %); VO-alone ratio error "
+            f"{100 * (q_vo / q_true - 1):+.4f} %; track {cal.effective_track_m}",
+            flush=True,
+        )
+        cfg_cal = cfg0.model_copy(deep=True)
+        cfg_cal.calibration = cal
+        cfg_unc = cfg0.model_copy(deep=True)
+        cfg_unc.calibration = CalibrationConfig()
+        for route in TRAIN:
+            d = simulated(route, seed, cache, res_px)
+            for name, cfg, gnss in (
+                ("cal_rtk", cfg_cal, True),
+                ("cal_nognss", cfg_cal, False),
+                ("uncal_rtk", cfg_unc, True),
+                ("uncal_nognss", cfg_unc, False),
+            ):
+                c = cfg.model_copy(deep=True)
+                c.sensors = d["config"].sensors
+                c.vo = d["config"].vo
+                res = smooth_one(d, c, gnss)
+                tr_true, s_true = run_truth(res, d["run"])
+                row = {
+                    "seed": seed,
+                    "route": route,
+                    "mode": name,
+                    "tr": res.travel_reduction,
+                    "tr_true": tr_true,
+                    "std": res.travel_reduction_std,
+                    "stat": res.travel_reduction_std_stat,
+                    "sys": res.travel_reduction_std_sys,
+                }
+                if name == "cal_rtk":
+                    moving = np.abs(res.wheel_travel_m) > 1e-3
+                    kf_cover.append(
+                        float(
+                            np.mean(np.abs(res.slip - s_true)[moving] <= 2 * res.slip_std[moving])
+                        )
+                    )
+                    net, fr, fr_true = fr_net_figures(d, res, c)
+                    row.update({"fr_net": net, "fr": fr, "fr_true": fr_true})
+                rows.append(row)
+        print(f"  seed {seed} done in {time.perf_counter() - t0:.0f} s", flush=True)
+    import pandas as pd
+
+    df = pd.DataFrame(rows)
+    cr = pd.DataFrame(cal_rows)
+    n = len(cr)
+    print("\n== calibration with RTK (reference preset) ==")
+    for side in ("left", "right"):
+        e, s = cr[f"err_{side}"], cr[f"sd_{side}"]
+        print(
+            f"r0 {side}: |error| max {100 * e.abs().max():.4f} %, "
+            f"mean {100 * e.abs().mean():.4f} % "
+            f"(target within 0.03 %); within 2 sigma on {(e.abs() < 2 * s).sum()} of {n} seeds "
+            f"(target >= 9 of 10); sigma {100 * s.mean():.4f} %"
+        )
+    print(
+        f"VO alone, wheel/VO ratio: |error| max {100 * cr['ratio_err_vo_only'].abs().max():.4f} % "
+        "(target within 0.1 %)"
+    )
+    print(
+        "VO scale with RTK: lambda - truth "
+        f"{100 * (cr['lambda'] - cr['lambda_true']).abs().max():.4f} "
+        f"% max (sigma {100 * cr['lambda_sd'].mean():.4f} %)"
+    )
+    print("\n== travel reduction per terrain (each train run's travel-weighted mean) ==")
+    df["err"] = df["tr"] - df["tr_true"]
+    for mode, target in (
+        ("cal_rtk", 0.05),
+        ("cal_nognss", 0.1),
+        ("uncal_rtk", None),
+        ("uncal_nognss", None),
+    ):
+        g = df[df["mode"] == mode]
+        cover = float(np.mean(np.abs(g["err"]) <= 2 * g["std"]))
+        line = (
+            f"{mode:>13}: MAE {100 * g['err'].abs().mean():.3f} pp, "
+            f"bias {100 * g['err'].mean():+.3f} "
+            f"pp, 2-sigma covers {100 * cover:.0f} % (sigma {100 * g['std'].mean():.3f} %: stat "
+            f"{100 * g['stat'].mean():.3f}, sys {100 * g['sys'].mean():.3f})"
+        )
+        if target is not None:
+            line += f" (target MAE <= {target} pp)"
+        print(line)
+        for route in TRAIN:
+            gr = g[g["route"] == route]
+            print(
+                f"    {route:<17} est {100 * gr['tr'].mean():.3f} %  "
+                f"true {100 * gr['tr_true'].mean():.3f} %"
+                f"  MAE {100 * gr['err'].abs().mean():.3f} pp"
+            )
+    g = df[df["mode"] == "cal_rtk"]
+    means = [g[g["route"] == r]["tr"].mean() for r in TRAIN]
+    stats = [
+        np.sqrt((g[g["route"] == r]["stat"] ** 2).sum()) / max(len(g[g["route"] == r]), 1)
+        for r in TRAIN
+    ]
+    order = all(means[i] < means[i + 1] for i in range(3))
+    print(
+        f"\npaper's order (pooled over {n} seeds, calibrated with RTK): {'yes' if order else 'NO'}"
+    )
+    for i in range(3):
+        diff = means[i + 1] - means[i]
+        sig = math.hypot(stats[i], stats[i + 1])
+        print(
+            f"  {TRAIN[i]} -> {TRAIN[i + 1]}: {100 * diff:+.3f} pp = {diff / sig:.1f} sigma of the "
+            "difference (target > 2)"
+        )
+    per_seed_ok = 0
+    for seed in seeds:
+        gs = g[g["seed"] == seed].set_index("route").loc[list(TRAIN)]
+        ok = all(
+            gs["tr"].iloc[i + 1] - gs["tr"].iloc[i]
+            > 2 * math.hypot(gs["stat"].iloc[i], gs["stat"].iloc[i + 1])
+            for i in range(3)
+        )
+        per_seed_ok += ok
+    print(f"  per seed, all three pairs in order and > 2 sigma: {per_seed_ok} of {n}")
+    print(
+        "\nper keyframe, calibrated with RTK: truth within 2 sigma for "
+        f"{100 * np.mean(kf_cover):.1f} % "
+        f"(runs {100 * min(kf_cover):.1f}-{100 * max(kf_cover):.1f} %; target 90-99 %)"
+    )
+    print("\n== fr_net (net of the calibrated drivetrain loss) against the true f_r ==")
+    for route in TRAIN:
+        gr = g[g["route"] == route]
+        rel = (gr["fr_net"] / gr["fr_true"] - 1.0).abs().mean()
+        print(
+            f"  {route:<17} fr_net {gr['fr_net'].mean():.4f}  fr (gross) {gr['fr'].mean():.4f}  "
+            f"true {gr['fr_true'].mean():.4f}  |rel. error| {100 * rel:.1f} % (target <= 10 %)"
+        )
+
+
+if __name__ == "__main__":
+    main()

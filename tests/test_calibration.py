@@ -1,0 +1,254 @@
+"""``furrow calibrate``: the zero-condition rolling radii, VO scale, track and loss current
+recovered from synthetic reference runs with known errors, and each refusal."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from furrow.calibration import CalibrationError, calibrate, write_calibration
+from furrow.config import FurrowConfig, load_config
+from furrow.run import GnssData, ImuData, Run, WheelData
+
+R = 0.165
+TRACK_TRUE = 0.60  # a skid-steer's effective track is wider than the geometric 0.54 m
+
+
+def reference_run(
+    rho=(-0.011, -0.008),
+    legs: int = 4,
+    leg_m: float = 25.0,
+    seed: int = 0,
+    gnss_white_m: float = 0.01,
+    gnss_drift_m: float = 0.01,
+    gnss_jumps_m: float = 0.0,
+    label: str | None = "concrete",
+    with_gnss: bool = True,
+    loss=((2.0, 1.5), (2.2, 1.3)),
+) -> Run:
+    """Straight legs joined by 180 deg turns of 3 m radius at 0.5 m/s on level hard ground
+    (travel reduction 0): wheel rates from each side's r0 = r (1 + rho), a gyro with a
+    bias, RTK GNSS with white noise and a Gauss-Markov drift (30 s), side currents of a
+    drivetrain loss I0 + k v plus 1.5 % rolling resistance."""
+    rng = np.random.default_rng(seed)
+    v, hz = 0.5, 100.0
+    seg = []
+    for k in range(legs):
+        seg.append(("straight", leg_m / v, 0.0))
+        if k < legs - 1:
+            seg.append(("turn", math.pi * 3.0 / v, v / 3.0 * (1 if k % 2 == 0 else -1)))
+    rates = np.concatenate([np.full(int(d * hz), w) for _, d, w in seg])
+    rates = np.concatenate([np.zeros(int(2 * hz)), rates, np.zeros(int(2 * hz))])
+    speed = np.concatenate(
+        [np.zeros(int(2 * hz)), np.full(rates.size - int(4 * hz), v), np.zeros(int(2 * hz))]
+    )
+    # smooth starts and stops (1 s ramps)
+    kern = np.ones(int(hz)) / hz
+    speed = np.convolve(speed, kern, "same")
+    rates = np.convolve(rates, kern, "same")
+    n = speed.size
+    t = np.arange(n) / hz
+    t_ns = (t * 1e9).astype(np.int64) + 1_000_000_000_000
+    yaw = np.concatenate([[0.0], np.cumsum(rates[:-1] / hz)])
+    pos = np.concatenate(
+        [
+            [[0.0, 0.0]],
+            np.cumsum(
+                np.column_stack([speed[:-1] * np.cos(yaw[:-1]), speed[:-1] * np.sin(yaw[:-1])])
+                / hz,
+                axis=0,
+            ),
+        ]
+    )
+    vl = speed - rates * TRACK_TRUE / 2
+    vr = speed + rates * TRACK_TRUE / 2
+    om_l, om_r = vl / (R * (1 + rho[0])), vr / (R * (1 + rho[1]))
+    tw = np.arange(5, n, 5)  # 20 Hz, each the mean over the period ending at its stamp
+    mean5 = lambda x: x[: (n // 5) * 5].reshape(-1, 5).mean(axis=1)[: tw.size]  # noqa: E731
+    om = np.column_stack([mean5(om_l), mean5(om_l), mean5(om_r), mean5(om_r)])
+    om = om + rng.normal(0, 0.002, om.shape)
+    cur_side = []
+    per_amp = 78.71 * 0.044 / R
+    for side, vs in ((0, vl), (1, vr)):
+        i0, k = loss[side]
+        cur_side.append(
+            np.tanh(vs / 0.02) * (i0 + k * np.abs(vs))
+            + 0.015 * 313.6 / 2 / per_amp * np.tanh(vs / 0.02)
+        )
+    cur = np.column_stack([cur_side[0] / 2, cur_side[0] / 2, cur_side[1] / 2, cur_side[1] / 2])
+    wheels = WheelData(t_ns[tw], om, cur[tw] + rng.normal(0, 0.02, (tw.size, 4)))
+    bias = 0.003
+    gyro = np.column_stack(
+        [rng.normal(0, 0.002, n), rng.normal(0, 0.002, n), rates + bias + rng.normal(0, 0.003, n)]
+    )
+    acc = np.column_stack([np.gradient(speed, t), speed * rates, np.full(n, 9.80665)])
+    acc = acc + rng.normal(0, 0.02, acc.shape)
+    imu = ImuData(t_ns, gyro, acc)
+    gnss = None
+    if with_gnss:
+        tg = np.arange(0, n, 20)  # 5 Hz
+        phi = math.exp(-0.2 / 30.0)
+        drift = np.zeros((tg.size, 2))
+        e = rng.normal(0, gnss_drift_m * math.sqrt(1 - phi**2), (tg.size, 2))
+        drift[0] = rng.normal(0, gnss_drift_m, 2)
+        for i in range(1, tg.size):
+            drift[i] = phi * drift[i - 1] + e[i]
+        p = pos[tg] + drift + rng.normal(0, gnss_white_m, (tg.size, 2))
+        if gnss_jumps_m:
+            p[tg.size // 3 : tg.size // 3 + 15] += gnss_jumps_m
+        xyz = np.column_stack([p, rng.normal(0, 0.02, tg.size)])
+        cov = np.tile(np.diag([gnss_white_m**2, gnss_white_m**2, 0.02**2]), (tg.size, 1, 1))
+        gnss = GnssData(t_ns[tg], xyz, cov, (40.0, 18.0, 80.0))
+    truth = {"t_ns": t_ns[::10], "xy": pos[::10]}
+    return Run(name=f"ref-{seed}", wheels=wheels, imu=imu, gnss=gnss, label=label, metadata=truth)
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    run = reference_run()
+    return run, calibrate([run], FurrowConfig())
+
+
+def test_recovers_each_sides_rolling_radius_within_its_sigma(calibrated):
+    _, res = calibrated
+    c = res.calibration
+    assert c.calibrated and c.reference == "rtk_gnss"
+    sd = np.sqrt(np.diag(np.asarray(c.covariance)))
+    for got, rho, s in (
+        (c.rolling_radius_left_m, -0.011, sd[0]),
+        (c.rolling_radius_right_m, -0.008, sd[1]),
+    ):
+        err = got / R - 1 - rho
+        assert abs(err) < 3 * s, (err, s)
+        assert s < 3e-4  # 0.03 % on 100 m of straight legs with RTK
+    assert len(res.legs) == 4
+    # the sides are strongly correlated (the common part is the GNSS's)
+    C = np.asarray(c.covariance)
+    assert C[0, 1] / (sd[0] * sd[1]) > 0.5
+
+
+def test_effective_track_and_loss_current(calibrated):
+    _, res = calibrated
+    c = res.calibration
+    assert c.effective_track_m == pytest.approx(
+        TRACK_TRUE, abs=max(3 * c.effective_track_std_m, 0.01)
+    )
+    # at the legs' 0.5 m/s, and its growth from the speed-ups and slow-downs
+    at = np.array(c.loss_current_a) + 0.5 * np.array(c.loss_current_a_per_m_s)
+    np.testing.assert_allclose(at, [2.75, 2.85], atol=0.05)
+    np.testing.assert_allclose(c.loss_current_a_per_m_s, [1.5, 1.3], atol=0.4)
+
+
+def test_overlay_round_trips_and_feeds_the_graph_prior(calibrated, tmp_path):
+    _, res = calibrated
+    files = write_calibration(res, tmp_path / "calibration.yaml")
+    assert files["html"].is_file() and "furrow calibration" in files["html"].read_text()
+    extra = tmp_path / "other.yaml"
+    extra.write_text("graph:\n  max_iterations: 9\n")
+    cfg = load_config([files["calibration"], extra])
+    assert cfg.graph.max_iterations == 9
+    assert cfg.calibration == res.calibration
+    mean, cov = cfg.calibration.constants_prior(cfg.vehicle, cfg.graph.vo_scale_prior_sigma)
+    assert mean[0] == pytest.approx(res.calibration.rolling_radius_left_m / R - 1)
+    assert np.sqrt(cov[0, 0]) < 3e-4  # against 2 % uncalibrated
+    un = FurrowConfig().calibration.constants_prior(FurrowConfig().vehicle, 0.01)[1]
+    assert np.sqrt(un[0, 0]) == pytest.approx(math.hypot(0.02, 0.005))
+    assert cfg.calibration.sha256 and cfg.calibration.runs[0].name == "ref-0"
+
+
+def test_with_a_surveyed_distance_instead_of_gnss():
+    run = reference_run(with_gnss=False, legs=2)
+    # marker to marker: the two legs (each from or to rest) have the same length; take it
+    # from the RTK fixes of the same drive
+    legs = calibrate([reference_run(legs=2)], FurrowConfig()).legs
+    d = float(
+        np.mean(0.5 * (legs["wheel_left_m"] * (1 - 0.011) + legs["wheel_right_m"] * (1 - 0.008)))
+    )
+    res = calibrate([run], FurrowConfig(), distance_m=d, distance_sigma_m=0.005)
+    c = res.calibration
+    assert c.reference == "distance"
+    assert c.rolling_radius_left_m / R - 1 == pytest.approx(-0.011, abs=1e-3)
+
+
+def test_refuses_too_little_straight_travel():
+    with pytest.raises(CalibrationError, match=r"m of straight travel, a calibration needs >= 20"):
+        calibrate([reference_run(legs=1, leg_m=12.0)], FurrowConfig())
+
+
+def test_refuses_without_an_absolute_reference():
+    with pytest.raises(CalibrationError, match="no absolute reference.*RTK GNSS.*--distance-m"):
+        calibrate([reference_run(with_gnss=False)], FurrowConfig())
+
+
+def test_refuses_soft_ground_and_an_unknown_surface():
+    with pytest.raises(CalibrationError, match="not hard ground"):
+        calibrate([reference_run(label="ploughed")], FurrowConfig())
+    with pytest.raises(CalibrationError, match="surface is not known.*--surface concrete"):
+        calibrate([reference_run(label=None)], FurrowConfig())
+    res = calibrate([reference_run(label=None)], FurrowConfig(), surface="asphalt")
+    assert res.calibration.calibrated
+
+
+def test_refuses_residuals_too_large():
+    with pytest.raises(CalibrationError, match="residuals .* RMS"):
+        calibrate([reference_run(gnss_jumps_m=0.8)], FurrowConfig())
+
+
+def test_vo_scale_relative_and_absolute(monkeypatch):
+    """A VO 0.4 % short (a baseline 0.4 % too short in the calibration) against wheels on a
+    1.1 % small rolling radius: the ratio and, with RTK, lambda itself."""
+    import furrow.estimation.vo as vo_mod
+
+    run = reference_run()
+    lam_true = 0.004
+
+    class FakeVO:
+        def __init__(self, t_ns, T):
+            self.t_ns, self._T = t_ns, T
+
+        def T_world_body(self, T_bc):
+            return self._T
+
+    def fake_run_vo(stereo, cfg):
+        # the truth's positions shrunk by 1 + lambda (what a short baseline does)
+        t_ns, xy = stereo
+        T = np.tile(np.eye(4), (len(t_ns), 1, 1))
+        T[:, :2, 3] = xy / (1 + lam_true)
+        return FakeVO(t_ns, T)
+
+    monkeypatch.setattr(vo_mod, "run_vo", fake_run_vo)
+    run = replace(run, stereo=(run.metadata["t_ns"], run.metadata["xy"]))
+    res = calibrate([run], FurrowConfig())
+    c = res.calibration
+    sd = np.sqrt(np.diag(np.asarray(c.covariance)))
+    assert c.vo_scale == pytest.approx(lam_true, abs=max(3 * sd[2], 5e-4))
+    assert "vo_m" in res.legs
+
+
+def test_real_vulpi_concrete_runs_are_refused_with_what_to_add(data_root):
+    """The six real Vulpi CONCRETE runs are a natural reference, but they log no GNSS and no
+    camera: calibrate says what an absolute reference would take."""
+    folder = data_root / "vulpi_husky" / "CONCRETE"
+    with pytest.raises(CalibrationError, match="no absolute reference.*RTK GNSS.*--distance-m"):
+        calibrate([folder], FurrowConfig())
+
+
+def test_cli_calibrate_refusal_is_one_line(data_root, tmp_path):
+    import subprocess
+    import sys
+
+    folder = data_root / "vulpi_husky" / "CONCRETE"
+    out = tmp_path / "calib.yaml"
+    proc = subprocess.run(
+        [sys.executable, "-m", "furrow.cli", "calibrate", str(folder), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 1
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and "reading" not in ln]
+    assert len(lines) == 1 and "no absolute reference" in lines[0]
+    assert "Traceback" not in proc.stderr and not out.exists()
