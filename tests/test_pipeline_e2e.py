@@ -290,7 +290,8 @@ def test_husky_bag_without_camera(data_root, tmp_path):
     assert len(traj) == len(states) == k["keyframes"] > 1000
     assert np.isfinite(states[["slip", "slip_std"]].to_numpy()).all()
     tr = states[["travel_reduction", "travel_reduction_std_stat", "travel_reduction_std_sys"]]
-    assert np.isfinite(tr.to_numpy()).all() and (states["slip_eq22"] == states["slip"]).all()
+    assert np.isfinite(tr.to_numpy()).all()
+    np.testing.assert_allclose(states["slip_eq22"], states["slip"], atol=1e-12)  # r0 prior = r
     # travel reduction S = 1 - V / (omega r) < 1; per keyframe it swings by tens of percent
     # on this bag (consumer GNSS at 2.5 Hz, skid-steer turns), the run's mean is a few percent
     assert states["slip"].between(-1, 1).all() and (states["slip_std"] > 0).all()
