@@ -146,6 +146,7 @@ def test_route_presets():
         "mixed",
         "olive-grove",
         "high-slip",
+        "reference",
     }
     for name in ROUTE_PRESETS:
         r = load_route(name)
@@ -156,6 +157,7 @@ def test_route_presets():
             assert all(s.turn_deg == 0 and s.grade_deg == 0 for s in r.segments)
     assert [s.terrain for s in load_route("mixed").segments] == ["dirt_road", "gravel"]
     assert {s.terrain for s in load_route("olive-grove").segments} == {"unploughed"}
+    assert {s.terrain for s in load_route("reference").segments} == {"concrete"}
 
 
 def test_speed_profile_starts_and_stops():

@@ -3,6 +3,7 @@ ground truth (no images here: see test_sim_render.py)."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -12,7 +13,8 @@ from furrow.config import VehicleConfig
 from furrow.estimation.attitude import rpy_from_quat_wxyz
 from furrow.io import read_run
 from furrow.io.trajectory import read_tum
-from furrow.sim import default_catalogue, simulate
+from furrow.sim import default_catalogue, load_route, simulate
+from furrow.sim.sensors import drivetrain_loss_current
 from furrow.sim.vehicle import GRAVITY_M_S2, rotation_rpy
 
 VEH = VehicleConfig()
@@ -37,6 +39,7 @@ def test_outputs_and_reader_round_trip(mixed):
         "ground_truth_tum.txt",
         "label_map.npz",
         "route.yaml",
+        "sim_truth.json",
     }
     assert run.wheels.omega_rad_s.shape[1] == 4 and run.wheels.current_a.shape[1] == 4
     assert run.imu.quat_wxyz is not None and run.gnss is not None and run.stereo is None
@@ -55,20 +58,26 @@ def test_outputs_and_reader_round_trip(mixed):
 
 
 def test_encoders_integrate_to_the_true_path_length(mixed):
-    _, run = mixed
+    res, run = mixed
     truth, w = run.ground_truth, run.wheels
+    st = json.loads(res.sim_truth.read_text())
+    r0 = np.array([st["r0_left_m"]] * 2 + [st["r0_right_m"]] * 2)  # FL, RL, FR, RR
     dt = 0.05  # each sample is the count difference over the previous wheel period
-    slip = np.interp(w.t_ns, truth.t_ns, truth.slip)
-    travelled = np.sum(w.mean_omega_rad_s() * VEH.wheel_radius_m * (1.0 - slip) * dt)
+    slip = np.interp(w.t_ns, truth.t_ns, truth.slip)  # the travel reduction, against r0
+    travelled = np.sum((w.omega_rad_s * r0).mean(1) * (1.0 - slip) * dt)
     start_ns, end_ns = w.t_ns[0] - int(dt * 1e9), w.t_ns[-1]
     sel = (truth.t_ns >= start_ns) & (truth.t_ns <= end_ns)
     path = np.sum(np.linalg.norm(np.diff(truth.position_xyz_m[sel], axis=0), axis=1))
     assert path > 15.0
     assert travelled == pytest.approx(path, rel=0.005)  # the issue's bound
     assert travelled == pytest.approx(path, rel=2e-4)  # what quantisation and noise leave
-    # the slip is what makes it close: omega * r alone overshoots by the mean slip (~0.3 %)
-    free_rolling = np.sum(w.mean_omega_rad_s() * VEH.wheel_radius_m * dt)
+    # the slip is what makes it close: omega * r0 alone overshoots by the mean slip (~0.3 %)
+    free_rolling = np.sum((w.omega_rad_s * r0).mean(1) * dt)
     assert free_rolling / path - 1 > 0.0015
+    # and against the undeformed radius, the paper's Eq. 22 slip closes it
+    eq22 = np.interp(w.t_ns, truth.t_ns, truth.extra["slip_eq22"])
+    travelled_r = np.sum(w.mean_omega_rad_s() * VEH.wheel_radius_m * (1.0 - eq22) * dt)
+    assert travelled_r == pytest.approx(path, rel=2e-4)
     d = truth.extra["distance"]
     assert d[sel][-1] - d[sel][0] == pytest.approx(path, rel=1e-3)
 
@@ -78,7 +87,11 @@ def test_currents_follow_eq13(mixed):
     truth, w = run.ground_truth, run.wheels
     k = VEH.gear_ratio * VEH.torque_constant_nm_a
     torque = np.column_stack([_at(w.t_ns, truth, f"T{i}") for i in range(1, 5)])
-    resid = w.current_a - torque / k  # Eq. 13: T = tau k_t I
+    omega = np.column_stack([_at(w.t_ns, truth, f"omega{i}") for i in range(1, 5)])
+    loss = drivetrain_loss_current(omega, load_route("mixed").settings)
+    assert 1.2 < loss[omega[:, 0] > 2.5].mean() < 1.7  # half a side's, per wheel (A)
+    current = w.current_a - loss  # the drivetrain's losses removed
+    resid = current - torque / k  # Eq. 13: T = tau k_t I
     assert abs(resid.mean()) < 0.003
     assert 0.012 < resid.std() < 0.03  # the sensor noise (0.02 A) and ADC step
     # on the move, Eq. 13 with the grade and inertial force removed gives back f_r
@@ -89,7 +102,7 @@ def test_currents_follow_eq13(mixed):
     f_body = np.einsum("nji,j->ni", rotation_rpy(rpy), [0.0, 0.0, GRAVITY_M_S2])
     accel_x = np.gradient(speed, w.t_ns * 1e-9)
     traction = VEH.mass_kg * (f_body[:, 0] + accel_x)
-    drive = k * w.current_a.sum(1) / VEH.wheel_radius_m
+    drive = k * current.sum(1) / VEH.wheel_radius_m
     f_r_est = (drive - traction)[moving].sum() / loads.sum(1)[moving].sum()
     f_r_true = (_at(w.t_ns, truth, "f_r") * loads.sum(1))[moving].sum() / loads.sum(1)[moving].sum()
     assert f_r_est == pytest.approx(f_r_true, rel=0.03)

@@ -3,6 +3,12 @@
 Columns: ``t_ns`` (int64), optional pose ``x,y,z,qw,qx,qy,qz`` (T_world_body, m), optional
 ``slip`` (fraction) and ``label`` (terrain class name); every other numeric column (speed,
 roll, pitch, loads, f_r, ...) goes into ``GroundTruth.extra`` under its own name.
+
+Slip (issue 14): ``slip`` is the travel reduction (ASABE S296, against the zero-condition
+rolling radius r0), what the graph's latent slip estimates; ``extra["travel_reduction"]``
+repeats it and ``extra["slip_eq22"]`` is the paper's Eq. 22 (against the undeformed radius r).
+Files written before issue 14 have ``slip`` alone; they were simulated with r0 = r, where the
+three coincide, so both extras are filled from ``slip`` when a file has neither.
 """
 
 from __future__ import annotations
@@ -70,6 +76,10 @@ def read_ground_truth(path: str | Path) -> GroundTruth:
         *(_POSE[3:] if has_rot else []),
     }
     extra = {c: df[c].to_numpy() for c in df.columns if c not in known}
+    if "slip" in df.columns and not ({"travel_reduction", "slip_eq22"} & set(extra)):
+        # an older file (r0 = r): travel reduction and Eq. 22 are both its slip
+        extra["travel_reduction"] = df["slip"].to_numpy()
+        extra["slip_eq22"] = df["slip"].to_numpy()
     return GroundTruth(
         t_ns=df["t_ns"].to_numpy(np.int64),
         position_xyz_m=df[_POSE[:3]].to_numpy() if has_pos else None,

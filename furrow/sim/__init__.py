@@ -3,15 +3,17 @@
 Public API:
 
 - :func:`simulate` (route, seed, out_dir, ...) writes ``run.mcap``, ``ground_truth.csv``,
-  ``label_map.npz`` and ``route.yaml``; :func:`build_run` makes the same run in memory.
+  ``sim_truth.json``, ``label_map.npz`` and ``route.yaml``; :func:`build_run` makes the same
+  run in memory (its hidden parameters in :class:`SimTruth`, ``SimulatedRun.truth``).
 - :func:`load_route` / :data:`ROUTE_PRESETS`; :func:`load_catalogue` / :func:`default_catalogue`.
-- :class:`SimSettings`: sensor rates and noise (a route's ``settings:``).
+- :class:`SimSettings`: sensor rates and noise, and the realism effects (a route's
+  ``settings:``; ``realism: false`` turns them all off).
 """
 
 from furrow.sim.catalogue import Catalogue, TerrainClass, default_catalogue, load_catalogue
 from furrow.sim.route import ROUTE_PRESETS, Route, Segment, Stop, Undulation, load_route
 from furrow.sim.settings import SimSettings
-from furrow.sim.simulate import SimResult, SimulatedRun, build_run, simulate
+from furrow.sim.simulate import SimResult, SimTruth, SimulatedRun, build_run, simulate
 
 __all__ = [
     "ROUTE_PRESETS",
@@ -20,6 +22,7 @@ __all__ = [
     "Segment",
     "SimResult",
     "SimSettings",
+    "SimTruth",
     "SimulatedRun",
     "Stop",
     "TerrainClass",

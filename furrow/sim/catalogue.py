@@ -2,8 +2,11 @@
 
 A catalogue is a YAML file of classes (``classes: {name: {...}}``). furrow ships one
 (``furrow/sim/catalogue.yaml``) with the paper's four classes (ploughed, unploughed, dirt road,
-gravel) anchored to its slip means and vertical-acceleration standard deviations, and one
-high-slip class (soft ploughed soil). Users load their own with :func:`load_catalogue`; every
+gravel) anchored to its slip means and vertical-acceleration standard deviations, one
+high-slip class (soft ploughed soil) and a hard reference class (concrete: travel reduction
+about 0, for calibration runs). A class's ``slip`` is its travel reduction against the
+zero-condition radius r0 (ASABE S296); ``sinkage_m`` changes the effective rolling radius on
+soft ground (:mod:`furrow.sim.vehicle`). Users load their own with :func:`load_catalogue`; every
 model forbids unknown keys, so a misspelt key fails with its name.
 
 Units are in the field names; slip and motion resistance are fractions (0.0021 = 0.21 %).
@@ -98,8 +101,11 @@ class TerrainClass(_Model):
     """One terrain class: contact behaviour, profile and appearance."""
 
     description: str = ""
-    slip: RandomField
+    slip: RandomField = Field(description="travel reduction against r0 (ASABE S296)")
     motion_resistance: RandomField
+    sinkage_m: float = Field(
+        0.0, ge=0, le=0.2, description="static sinkage of a wheel under W/4 (m): soft classes"
+    )
     profile: Profile
     appearance: Appearance
 

@@ -13,6 +13,14 @@
 # - slip.std: the paper gives means only; soil strength varies by tens of percent within a
 #   field, and travel reduction follows it, so std = 40 % of the mean. corr_length_m 1.5 m:
 #   about two 0.7 m patches, the scale at which the paper's per-patch slip still varies.
+# - slip is the travel reduction (ASABE S296) against the zero-condition radius r0 (the
+#   rolling radius on hard level ground, no drawbar pull: concrete), not the paper's Eq. 22
+#   against the undeformed radius; the paper's means are taken as travel-reduction means.
+# - sinkage_m: static sinkage of a wheel under W/4 = 78 N. The 13x5-6 tyre's ground pressure
+#   is about 13 kPa (78 N on some 10 x 6 cm); Bekker's z = (p / (k_c / b + k_phi))^(1/n) with
+#   Wong's soil values (Theory of Ground Vehicles, Table 2.3) gives 1 mm and less on firm
+#   sandy loam and clay, about 1 cm on loose loam. It raises the effective rolling radius a
+#   little (the soil takes part of the tyre's deflection; SimSettings.sinkage_radius_ratio).
 # - slip is the zero-draught value; the simulator adds the draught term
 #   (grade + inertia) / C with the class's slip stiffness C = motion_resistance.mean / slip.mean.
 # - motion_resistance (f_r, Eq. 12): rolling-resistance coefficients of tyres on soils
@@ -33,6 +41,7 @@ classes:
     description: farmland broken and turned over by a plough; furrows and ridges (vineyard)
     slip: {mean: 0.0057, std: 0.0023, corr_length_m: 1.5}
     motion_resistance: {mean: 0.15, std: 0.015, corr_length_m: 2.0}  # tilled soil, Wong 0.1-0.2
+    sinkage_m: 0.010  # loose tilled loam: about 1 cm
     profile:
       az_std_m_s2: 0.084
       psd_exponent: 2.0
@@ -54,6 +63,7 @@ classes:
     description: unbroken, compact and relatively hard agricultural land (olive grove)
     slip: {mean: 0.0029, std: 0.0012, corr_length_m: 1.5}
     motion_resistance: {mean: 0.07, std: 0.007, corr_length_m: 2.0}  # firm soil, Wong 0.04-0.08
+    sinkage_m: 0.002  # firm untilled soil
     profile: {az_std_m_s2: 0.053, psd_exponent: 2.0}
     appearance:
       base_rgb: [168, 138, 104]     # light brown, a few DN from dirt road
@@ -72,6 +82,7 @@ classes:
     description: unpaved road of well-packed, compacted soil
     slip: {mean: 0.0021, std: 0.0008, corr_length_m: 1.5}
     motion_resistance: {mean: 0.05, std: 0.005, corr_length_m: 2.0}  # packed soil, low end
+    sinkage_m: 0.001  # well-packed soil
     profile: {az_std_m_s2: 0.026, psd_exponent: 2.0}
     appearance:
       base_rgb: [176, 146, 112]     # light brown
@@ -89,6 +100,7 @@ classes:
     # loose gravel sits between packed and tilled soil for a small tyre (sinkage and
     # bulldozing of the pebbles), and the paper's slip places it there too
     motion_resistance: {mean: 0.09, std: 0.009, corr_length_m: 2.0}
+    sinkage_m: 0.004  # pebbles displaced under the tyre
     profile: {az_std_m_s2: 0.063, psd_exponent: 2.0}
     appearance:
       base_rgb: [118, 112, 104]     # shadowed gaps between pebbles
@@ -106,6 +118,7 @@ classes:
     # a climb through the draught term (C = 0.22 / 0.08 = 2.75: +3 % at a 5 deg climb)
     slip: {mean: 0.08, std: 0.02, corr_length_m: 2.0}
     motion_resistance: {mean: 0.22, std: 0.025, corr_length_m: 2.0}  # soft soil, Wong 0.15-0.3
+    sinkage_m: 0.025  # moist freshly tilled soil: Bekker at 13 kPa on soft loam, 2-3 cm
     profile:
       # soft soil absorbs short bumps but the ridges are rougher than packed ground: between
       # unploughed and ploughed (a reasoned guess, no measurement)
@@ -121,3 +134,30 @@ classes:
       elements:
         - {kind: clods, rgb: [66, 48, 37], rgb_jitter: 8, cell_m: 0.06, fill: 1.0,
            radius_m: [0.02, 0.035], relief: 0.4}
+
+  concrete:
+    description: hard level concrete slab; the zero condition of ASABE S296 (calibration runs)
+    # a hard surface: no shear of the ground, the tyre's own creep alone; 0.03 % with a small
+    # spread (slip stiffness C = 0.015 / 0.0003 = 50: +0.06 % at 0.3 m/s^2 of acceleration)
+    slip: {mean: 0.0003, std: 0.0001, corr_length_m: 1.5}
+    # tyre hysteresis alone: Wong, Theory of Ground Vehicles, Table 1.1 (coefficient of rolling
+    # resistance): car tyres on concrete 0.013, tractor tyres on concrete 0.02; 0.015 for the
+    # small knobbed 13x5-6 tyre, std 5 % (one slab, little variation)
+    motion_resistance: {mean: 0.015, std: 0.00075, corr_length_m: 2.0}
+    sinkage_m: 0.0  # no sinkage
+    profile:
+      # a floated slab is smoother than the packed dirt road (ISO 8608 class A): about half its
+      # body-acceleration std (a reasoned guess; the IMU's own noise is 0.0055 m/s^2)
+      az_std_m_s2: 0.012
+      psd_exponent: 2.0
+    appearance:
+      base_rgb: [166, 165, 160]     # light grey
+      variation: 0.05
+      hue_variation: 0.01
+      grain: 0.12                   # fine texture of the float finish
+      elements:
+        # fine aggregate and pores showing through: small darker and lighter specks
+        - {kind: spots, rgb: [128, 126, 122], rgb_jitter: 10, cell_m: 0.02, fill: 0.35,
+           radius_m: [0.002, 0.004], elongation: 1.2, relief: 0.0}
+        - {kind: spots, rgb: [196, 195, 190], rgb_jitter: 8, cell_m: 0.03, fill: 0.25,
+           radius_m: [0.002, 0.005], elongation: 1.3, relief: 0.0}

@@ -13,8 +13,11 @@ at the level of the pixel's ground footprint, so distant ground does not alias),
 a large-scale brightness/chroma field, shaded by the ground's slope for the run's sun, and
 faded into haze with distance; rays that miss the ground see the sky. Both cameras render
 the same world-fixed scene from centres one baseline apart, so a ground point projects with
-the disparity fx B / Z of its true depth. The left image is RGB, the right one grey, each
-with sensor noise drawn per frame.
+the disparity fx B / Z of its true depth. The rig may be off its calibration (issue 14):
+the true baseline ``baseline_m`` differs from the calibration's, and the right camera's
+principal point sits ``disparity_offset_px`` to the left of the calibrated one, so that the
+rendered disparity is exactly fx B_true / Z + offset while the calibration stays nominal.
+The left image is RGB, the right one grey, each with sensor noise drawn per frame.
 
 Occlusion is handled only as far as the first root found goes: on this ground (slopes of a
 few degrees, furrows parallel to the route) the camera, 0.8 m up and 20 deg down, sees no
@@ -86,6 +89,8 @@ class StereoRenderer:
         seed: the run's seed: textures per class, and per-frame image noise (frame i is the
             same whenever it is rendered).
         noise_dn: std of the sensor noise in digital numbers.
+        baseline_m: the rig's true baseline (m; default: the calibration's).
+        disparity_offset_px: rendered disparity minus fx B_true / Z (px; default 0).
     """
 
     def __init__(
@@ -96,14 +101,26 @@ class StereoRenderer:
         lighting: Lighting,
         seed: int,
         noise_dn: float = 1.5,
+        baseline_m: float | None = None,
+        disparity_offset_px: float = 0.0,
     ) -> None:
         self.terrain, self.cal, self.lighting = terrain, calibration, lighting
+        self.baseline_m = float(calibration.baseline_m if baseline_m is None else baseline_m)
+        self.disparity_offset_px = float(disparity_offset_px)
         self.T_body_cam = np.asarray(T_body_cam, float)
         self.seed, self.noise_dn = int(seed), float(noise_dn)
         w, h = calibration.width, calibration.height
         u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
         # normalised image coordinates of every pixel (the ray is (u', v', 1) in the camera)
         self.u_n = ((u - calibration.cx) / calibration.fx).ravel().astype(np.float32)
+        # the right camera: its principal point offset_px to the left (u_R = u_R,ideal - off)
+        self.u_n_right = self.u_n
+        if self.disparity_offset_px != 0.0:
+            self.u_n_right = (
+                ((u - calibration.cx + self.disparity_offset_px) / calibration.fx)
+                .ravel()
+                .astype(np.float32)
+            )
         self.v_n = ((v - calibration.cy) / calibration.fy).ravel().astype(np.float32)
         # every second pixel and row (and the last ones), and maps back to full resolution
         ys = np.unique(np.r_[np.arange(0, h, 2), h - 1])
@@ -148,16 +165,21 @@ class StereoRenderer:
         self._hue = np.array([a.hue_variation for a in apps], np.float32)
 
     # ------------------------------------------------------------------ geometry
-    def _rays(self, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """World ray directions (dx, dy, dz) of every pixel, float32 (d = R (u', v', 1))."""
+    def _rays(
+        self, T_world_cam: np.ndarray, camera: int = 0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World ray directions (dx, dy, dz) of every pixel of camera 0 (left) or 1 (right),
+        float32 (d = R (u', v', 1))."""
         R = T_world_cam[:3, :3].astype(np.float32)
-        u, v = self.u_n, self.v_n
+        u, v = (self.u_n_right if camera == 1 else self.u_n), self.v_n
         return tuple(u * R[i, 0] + v * R[i, 1] + R[i, 2] for i in range(3))
 
-    def raycast(self, T_world_cam: np.ndarray, T_world_body: np.ndarray) -> dict[str, np.ndarray]:
-        """Intersect every pixel's ray with the ground: depth ``t`` (m, along the optical
-        axis), world ``x``, ``y`` of the hit, ground slopes ``zx``, ``zy``, ray directions
-        ``dx``, ``dy``, ``dz`` and the ``hit`` mask (False: sky).
+    def raycast(
+        self, T_world_cam: np.ndarray, T_world_body: np.ndarray, camera: int = 0
+    ) -> dict[str, np.ndarray]:
+        """Intersect every pixel's ray of camera 0 (left) or 1 (right) with the ground: depth
+        ``t`` (m, along the optical axis), world ``x``, ``y`` of the hit, ground slopes ``zx``,
+        ``zy``, ray directions ``dx``, ``dy``, ``dz`` and the ``hit`` mask (False: sky).
 
         The depth is solved on every second pixel and row first (from the vehicle's ground
         plane) and bilinearly upsampled with the ground slopes. Where the coarse depth's
@@ -167,7 +189,7 @@ class StereoRenderer:
         """
         f32 = np.float32
         c = T_world_cam[:3, 3]
-        dx, dy, dz = self._rays(T_world_cam)
+        dx, dy, dz = self._rays(T_world_cam, camera)
         n_b = T_world_body[:3, 2].astype(f32)
         h0 = f32(n_b @ (T_world_body[:3, 3] - c).astype(f32))
         sub = self._sub
@@ -294,16 +316,17 @@ class StereoRenderer:
     def depth(self, T_world_body: np.ndarray, camera: int = 0) -> np.ndarray:
         """(H, W) true depth (m along the optical axis) seen by camera 0 (left) or 1 (right);
         NaN where the ray sees sky."""
-        r = self.raycast(self.T_world_cam(T_world_body, camera), T_world_body)
+        r = self.raycast(self.T_world_cam(T_world_body, camera), T_world_body, camera)
         out = np.where(r["hit"], r["t"], np.nan)
         return out.reshape(self.cal.height, self.cal.width)
 
     def T_world_cam(self, T_world_body: np.ndarray, camera: int = 0) -> np.ndarray:  # noqa: N802
-        """4x4 pose of camera 0 (left) or 1 (right, +baseline along the optical x axis)."""
+        """4x4 pose of camera 0 (left) or 1 (right, the true baseline along the optical x
+        axis)."""
         T = np.asarray(T_world_body, float) @ self.T_body_cam
         if camera == 1:
             T = T.copy()
-            T[:3, 3] = T[:3, 3] + T[:3, 0] * self.cal.baseline_m
+            T[:3, 3] = T[:3, 3] + T[:3, 0] * self.baseline_m
         return T
 
     # ------------------------------------------------------------------ shading
@@ -418,7 +441,7 @@ class StereoRenderer:
     def _camera_image(self, T_world_body: np.ndarray, cam: int, frame: int) -> np.ndarray:
         """Camera ``cam``'s uint8 image (0: left RGB (H, W, 3), 1: right grey (H, W))."""
         h, w = self.cal.height, self.cal.width
-        r = self.raycast(self.T_world_cam(T_world_body, cam), T_world_body)
+        r = self.raycast(self.T_world_cam(T_world_body, cam), T_world_body, cam)
         img = self._shade(r, grey=cam == 1)
         n = img.size
         off = int(

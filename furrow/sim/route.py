@@ -47,6 +47,7 @@ ROUTE_PRESETS = (
     "mixed",
     "olive-grove",
     "high-slip",
+    "reference",
 )
 """Route presets shipped in ``furrow/sim/routes/<name>.yaml``."""
 

@@ -15,6 +15,7 @@ from furrow.sim.settings import SimSettings
 from furrow.sim.vehicle import VehicleMotion, ou_along, rotation_rpy
 
 __all__ = [
+    "drivetrain_loss_current",
     "gnss_fixes",
     "imu_samples",
     "stereo_calibration",
@@ -84,6 +85,22 @@ def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
     return q * np.where(q[:, :1] < 0, -1.0, 1.0)
 
 
+def drivetrain_loss_current(omega_wheel_rad_s: np.ndarray, s: SimSettings) -> np.ndarray:
+    """(N, 4) drivetrain loss current of each wheel's joint (A) at wheel rates
+    ``omega_wheel_rad_s`` (N, 4; FL, RL, FR, RR; rad/s): half of its side motor's
+    I_loss = tanh(omega / omega_s) (I_0 + c_v |omega|) (the no-load current and the
+    speed-dependent friction of motor and gearhead, SimSettings.drivetrain_*), with the
+    sign of the rotation (the motor overcomes friction that opposes it) and zero at rest.
+    Zero when the losses are off."""
+    w = np.asarray(omega_wheel_rad_s, float)
+    if not s.drivetrain_losses_on:
+        return np.zeros_like(w)
+    left = np.array([True, True, False, False])
+    i0 = np.where(left, *s.drivetrain_noload_current_a)
+    cv = np.where(left, *s.drivetrain_viscous_a_per_rad_s)
+    return 0.5 * np.tanh(w / s.drivetrain_smoothing_rad_s) * (i0 + cv * np.abs(w))
+
+
 def wheel_samples(
     motion: VehicleMotion,
     t0_ns: int,
@@ -96,7 +113,8 @@ def wheel_samples(
     Encoders count the wheel angle (pulses_per_m * r pulses per radian); each sample is the
     count difference since the previous one, latched with a small timing jitter, over the
     nominal period: rates integrate back to the counted angle. Currents are Eq. 13,
-    I = T / (tau k_t), with white noise and the ADC step. Returns the data and the sample
+    I = T / (tau k_t), plus the drivetrain losses (:func:`drivetrain_loss_current`, at the
+    true wheel rate), with white noise and the ADC step. Returns the data and the sample
     times on the motion grid (s), for the ground truth.
     """
     t = motion.t_s
@@ -116,6 +134,9 @@ def wheel_samples(
     rate += rng.standard_normal(rate.shape) * s.encoder_noise_rad_s
     torque = np.column_stack([np.interp(tw, t, motion.torque_nm[:, i]) for i in range(4)])
     current = torque / (vehicle.gear_ratio * vehicle.torque_constant_nm_a)
+    if s.drivetrain_losses_on:
+        w_true = np.column_stack([np.interp(tw, t, omega[:, i]) for i in range(4)])
+        current += drivetrain_loss_current(w_true, s)
     current += rng.standard_normal(current.shape) * s.current_noise_a
     if s.current_step_a > 0:
         current = np.rint(current / s.current_step_a) * s.current_step_a

@@ -14,7 +14,8 @@ __all__ = ["SimSettings"]
 
 
 class SimSettings(BaseModel):
-    """Sensor rates and noise models, and the vehicle's contact extras (SI units)."""
+    """Sensor rates and noise models, the vehicle's contact extras and the realism effects
+    (issue 14) that the estimator's config does not assume (SI units)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -56,6 +57,85 @@ class SimSettings(BaseModel):
     lateral_friction: float = Field(
         0.3, ge=0, description="skid-steer lateral friction coefficient mu_lat of the tyres"
     )
+    # --- realism: what a real vehicle does that the estimator's config does not assume ------
+    # (issue 14). Each effect is on by default and turned off by its own switch; ``realism:
+    # false`` turns all of them off at once, which gives the simulator of before issue 14
+    # exactly (r0 = r, nominal stereo rig, currents of Eq. 13 alone).
+    realism: bool = Field(True, description="False: every realism effect below off")
+    # Effective rolling radius. The tyre (13x5-6, undeformed r = vehicle.wheel_radius_m =
+    # 0.165 m) deflects under its static load W/4 = 78.4 N by delta = W/4 / k_w = 7.8 mm with
+    # the paper's vertical wheel stiffness k_w = 10 kN/m (4.8 % of r). A free-rolling tyre's
+    # effective radius lies between the loaded and the undeformed radius: about r - delta/3
+    # for a bias-ply tyre (Jazar, Vehicle Dynamics, Sect. 3.3), less where a stiff tread band
+    # keeps the travel per revolution (radial ply, lugs on hard ground). 1 % (1.65 mm, 0.21
+    # delta) sits in that span and inside the 0.5-3 % the issue cites. The drop is linear in
+    # the wheel's load (the deflection is, with k_w): r_eff,i = r_side (1 - drop F_z,i / (W/4))
+    # + sinkage_radius_ratio z_i; on hard level ground at rest r_eff = r0_side.
+    rolling_radius: bool = Field(True, description="False: every wheel rolls on r exactly")
+    rolling_radius_drop_frac: float = Field(
+        0.01, ge=0, lt=0.2, description="r0 below r under the static load W/4 (fraction)"
+    )
+    # Left and right tyres differ by inflation pressure and tread wear: 0.1 bar on a low-
+    # pressure tyre, or 0.5 mm of tread, changes the rolling radius by about 0.3 %. The left
+    # side is the larger: r0_left = r0 (1 + d/2), r0_right = r0 (1 - d/2).
+    rolling_radius_side_diff_frac: float = Field(
+        0.003, gt=-0.1, lt=0.1, description="(r0_left - r0_right) / r0"
+    )
+    # On soft ground the tyre deflects less: the soil takes part of the deformation (Wong,
+    # Theory of Ground Vehicles, Sect. 2.1: on soft terrain a tyre tends to the rigid-wheel
+    # mode), so its effective radius rises by a fraction of its sinkage z_i (the class's
+    # sinkage_m in the catalogue, linear in the wheel's load). 0.02 is a reasoned guess, no
+    # measurement: +0.12 % on ploughed soil (10 mm), below each class's travel reduction, so the
+    # paper's order of the four classes stays.
+    sinkage_radius_ratio: float = Field(
+        0.02, ge=0, le=1, description="rise of r_eff per metre of sinkage (m/m)"
+    )
+    # Stereo rig error: the rig's true baseline and a disparity offset (a residual of the
+    # rectification: the principal points' horizontal difference), while the calibration
+    # written into the bag (CameraInfo) stays nominal. VO scale errors of 0.02-0.7 % per run
+    # were measured on the simulated runs of the graph issue; +0.2 % is a typical residual of
+    # a checkerboard calibration of a 0.24 m rig. 0.2 px is near what the VO finds on KITTI.
+    stereo_rig_error: bool = Field(True, description="False: the renderer uses the nominal rig")
+    baseline_error_frac: float = Field(
+        0.002, gt=-0.1, lt=0.1, description="(B_true - B_nominal) / B_nominal"
+    )
+    disparity_offset_px: float = Field(
+        0.2, ge=-5, le=5, description="rendered disparity minus f B_true / Z (px)"
+    )
+    # Drivetrain losses in the motor current (one motor per side drives both wheels of the
+    # side; each wheel's joint reports half of the side's loss current):
+    # I_loss,side = tanh(omega / omega_s) (I_0 + c_v |omega|), against the rotation.
+    # Fitted to the six real Vulpi CONCRETE runs (../shared/data/vulpi_husky, pro_N.csv at
+    # 15 Hz; bench/drivetrain_sim.py redoes the fit): steady straight samples (|velL - velR|
+    # < 3 cm/s, |dv/dt| < 0.2 m/s^2, v > 5 cm/s; 715 left, 717 right), a straight line of
+    # the side current against omega = v / r at the runs' two speeds (0.30 and 0.57 m/s):
+    # left 2.71 A + 0.088 A/(rad/s), right 3.26 A + 0.022 A/(rad/s); minus the rolling
+    # resistance the simulator already draws on concrete (f_r 0.015: 0.11 A per side), so
+    # I_0 = 2.60 A left and 3.15 A right.
+    drivetrain_losses: bool = Field(True, description="False: currents are Eq. 13 alone")
+    drivetrain_noload_current_a: tuple[float, float] = Field(
+        (2.60, 3.15), description="I_0 per side (left, right), A"
+    )
+    drivetrain_viscous_a_per_rad_s: tuple[float, float] = Field(
+        (0.088, 0.022), description="c_v per side (left, right), A per rad/s of wheel rate"
+    )
+    # tanh width: the loss current reaches 76 % of I_0 at 0.2 rad/s (3 cm/s), zero at rest
+    drivetrain_smoothing_rad_s: float = Field(0.2, gt=0)
+
+    @property
+    def rolling_radius_on(self) -> bool:
+        """Whether the wheels roll on their effective radii (realism and rolling_radius)."""
+        return self.realism and self.rolling_radius
+
+    @property
+    def stereo_rig_error_on(self) -> bool:
+        """Whether the renderer uses the erroneous rig (realism and stereo_rig_error)."""
+        return self.realism and self.stereo_rig_error
+
+    @property
+    def drivetrain_losses_on(self) -> bool:
+        """Whether the currents carry the drivetrain losses (realism and drivetrain_losses)."""
+        return self.realism and self.drivetrain_losses
 
     @property
     def accel_noise_std_m_s2(self) -> float:

@@ -5,10 +5,17 @@ rendered on demand, so memory stays flat); :func:`simulate` writes it:
 
     DIR/run.mcap          IMU, wheel joint states (omega, current), GNSS fix, stereo images
                           (CompressedImage PNG or JPEG) and camera info
-    DIR/ground_truth.csv  per IMU sample: t_ns, pose x y z qw qx qy qz (T_world_body), slip,
-                          label, speed (m/s), roll pitch yaw (rad), F1..F4 (N), f_r, T1..T4
-                          (N m), a_z (m/s^2, quarter-vehicle body acceleration), distance (m);
-                          slip at standstill is the model's value (undefined physically)
+    DIR/ground_truth.csv  per IMU sample: t_ns, pose x y z qw qx qy qz (T_world_body), slip
+                          (= travel_reduction), label, speed (m/s), roll pitch yaw (rad),
+                          F1..F4 (N), f_r, T1..T4 (N m), a_z (m/s^2, quarter-vehicle body
+                          acceleration), distance (m), omega1..omega4 (true wheel rates,
+                          rad/s), travel_reduction (ASABE S296: 1 - V /
+                          (mean_i omega_i r0_side(i))), slip_eq22 (paper Eq. 22: 1 - V /
+                          (mean_i omega_i r)); at standstill both are the model's limit
+                          (undefined physically)
+    DIR/sim_truth.json    what the simulator did that the estimator's config does not know
+                          (:class:`SimTruth`): rolling radii r0 per side, the stereo rig's true
+                          baseline and disparity offset, the drivetrain loss parameters
     DIR/ground_truth_tum.txt  the same poses as a TUM trajectory (t x y z qx qy qz qw)
     DIR/label_map.npz     class of every ground cell (labels [ix, iy], class_names,
                           cell_size_m, origin_xy_m = centre of cell [0, 0])
@@ -21,6 +28,7 @@ image settings.
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,10 +44,19 @@ from furrow.sim.catalogue import Catalogue, load_catalogue
 from furrow.sim.route import Route, centreline, load_route, speed_profile
 from furrow.sim.seeding import stream
 from furrow.sim.sensors import gnss_fixes, imu_samples, stereo_calibration, wheel_samples
+from furrow.sim.settings import SimSettings
 from furrow.sim.terrain import Terrain
-from furrow.sim.vehicle import VehicleMotion, drive, rotation_rpy
+from furrow.sim.vehicle import RollingRadius, VehicleMotion, drive, rotation_rpy
 
-__all__ = ["SimResult", "SimulatedRun", "build_run", "parse_resolution", "simulate"]
+__all__ = [
+    "SIM_TRUTH_FILE",
+    "SimResult",
+    "SimTruth",
+    "SimulatedRun",
+    "build_run",
+    "parse_resolution",
+    "simulate",
+]
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +65,7 @@ T0_NS = 1_600_000_000_000_000_000
 CAMERA_OFFSET_S = 0.005
 LABEL_MAP_CELL_M = 0.05
 TUM_FILE = "ground_truth_tum.txt"
+SIM_TRUTH_FILE = "sim_truth.json"
 
 
 def parse_resolution(text: str) -> tuple[int, int]:
@@ -66,6 +84,90 @@ def parse_resolution(text: str) -> tuple[int, int]:
     return w, h
 
 
+@dataclass(frozen=True)
+class SimTruth:
+    """The simulator's hidden parameters of one run (issue 14), as in ``sim_truth.json``.
+
+    Radii in m: ``r_undeformed_m`` (the config's ``vehicle.wheel_radius_m``), ``r0_left_m``,
+    ``r0_right_m`` (zero-condition rolling radius per side: static load, hard level ground);
+    stereo rig: ``baseline_nominal_m`` (in the bag's CameraInfo), ``baseline_true_m`` (what
+    the renderer used), ``baseline_error_frac``, ``disparity_offset_px`` (rendered disparity
+    minus fx B_true / Z); ``track_m`` (the wheels' track, as the config's); drivetrain loss
+    current per side (left, right): ``drivetrain_noload_current_a`` (I_0, A) and
+    ``drivetrain_viscous_a_per_rad_s`` (c_v), smoothed by tanh(omega /
+    ``drivetrain_smoothing_rad_s``), zero when off; ``realism``: which effects were on.
+    """
+
+    r_undeformed_m: float
+    r0_left_m: float
+    r0_right_m: float
+    baseline_nominal_m: float
+    baseline_true_m: float
+    baseline_error_frac: float
+    disparity_offset_px: float
+    track_m: float
+    drivetrain_noload_current_a: tuple[float, float]
+    drivetrain_viscous_a_per_rad_s: tuple[float, float]
+    drivetrain_smoothing_rad_s: float
+    realism: dict[str, bool]
+
+    @classmethod
+    def of(
+        cls, settings: SimSettings, radius: RollingRadius, baseline_nominal_m: float, track_m: float
+    ) -> SimTruth:
+        """The truth of a run simulated with ``settings`` and the rolling-radius model
+        ``radius``, the rig's nominal baseline and the vehicle's track (m)."""
+        rig = settings.stereo_rig_error_on
+        frac = settings.baseline_error_frac if rig else 0.0
+        losses = settings.drivetrain_losses_on
+        zero = (0.0, 0.0)
+        return cls(
+            r_undeformed_m=float(radius.r_undeformed_m),
+            r0_left_m=float(radius.r0_left_m),
+            r0_right_m=float(radius.r0_right_m),
+            baseline_nominal_m=float(baseline_nominal_m),
+            baseline_true_m=float(baseline_nominal_m * (1.0 + frac)),
+            baseline_error_frac=float(frac),
+            disparity_offset_px=float(settings.disparity_offset_px if rig else 0.0),
+            track_m=float(track_m),
+            drivetrain_noload_current_a=tuple(
+                map(float, settings.drivetrain_noload_current_a if losses else zero)
+            ),
+            drivetrain_viscous_a_per_rad_s=tuple(
+                map(float, settings.drivetrain_viscous_a_per_rad_s if losses else zero)
+            ),
+            drivetrain_smoothing_rad_s=float(settings.drivetrain_smoothing_rad_s),
+            realism={
+                "rolling_radius": settings.rolling_radius_on,
+                "stereo_rig_error": rig,
+                "drivetrain_losses": losses,
+            },
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready mapping (tuples as lists)."""
+        from dataclasses import asdict
+
+        d = asdict(self)
+        for k in ("drivetrain_noload_current_a", "drivetrain_viscous_a_per_rad_s"):
+            d[k] = list(d[k])
+        return d
+
+
+def rolling_radius_model(settings: SimSettings, r_m: float, weight_n: float) -> RollingRadius:
+    """The tyres' rolling-radius model of ``settings`` for the undeformed radius ``r_m`` and
+    the vehicle's weight ``weight_n`` (N; the static load of r0 is a quarter of it)."""
+    if not settings.rolling_radius_on:
+        return RollingRadius.off(r_m)
+    return RollingRadius.from_fractions(
+        r_m,
+        settings.rolling_radius_drop_frac,
+        settings.rolling_radius_side_diff_frac,
+        settings.sinkage_radius_ratio,
+        weight_n / 4.0,
+    )
+
+
 @dataclass
 class SimulatedRun:
     """A simulated run in memory: the Run, and the models behind it (for tests and tools)."""
@@ -78,6 +180,7 @@ class SimulatedRun:
     config: FurrowConfig
     renderer: Any = None  # furrow.sim.render.StereoRenderer when images are on
     camera_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    truth: SimTruth | None = None  # the hidden parameters (sim_truth.json)
 
     def label_map(self) -> dict[str, np.ndarray]:
         """The ground's class per cell (see :meth:`furrow.sim.terrain.Terrain.label_map`)."""
@@ -151,11 +254,15 @@ def _ground_truth(motion: VehicleMotion, names: list[str]) -> GroundTruth:
         extra[f"T{i + 1}"] = motion.torque_nm[:, i]
     extra["a_z"] = motion.az_body_m_s2
     extra["distance"] = dist
+    for i in range(4):
+        extra[f"omega{i + 1}"] = motion.omega_wheel_rad_s[:, i]
+    extra["travel_reduction"] = motion.travel_reduction
+    extra["slip_eq22"] = motion.slip_eq22
     return GroundTruth(
         t_ns=t_ns,
         position_xyz_m=motion.position_m,
         quat_wxyz=matrix_to_quat_wxyz(motion.R_world_body),
-        slip=motion.slip,
+        slip=motion.travel_reduction,
         labels=np.asarray(names, dtype=object)[motion.label],
         extra=extra,
     )
@@ -203,7 +310,9 @@ def build_run(
     line = centreline(r, stream(seed, "route"))
     profile = speed_profile(r, stream(seed, "speed"), dt, duration_s)
     terrain = Terrain(r, line, cat, cfg.vehicle, seed, settings.accel_noise_std_m_s2)
-    motion = drive(terrain, line, profile, cfg.vehicle, seed, settings.lateral_friction)
+    radius = rolling_radius_model(settings, cfg.vehicle.wheel_radius_m, cfg.vehicle.weight_n)
+    motion = drive(terrain, line, profile, cfg.vehicle, seed, settings.lateral_friction, radius)
+    sim_truth = SimTruth.of(settings, radius, calib.baseline_m, cfg.vehicle.track_m)
     imu = imu_samples(motion, T0_NS, cfg.sensors.R_body_imu(), settings, stream(seed, "imu"))
     wheels, _ = wheel_samples(motion, T0_NS, cfg.vehicle, settings, stream(seed, "wheels"))
     gnss = None
@@ -219,6 +328,7 @@ def build_run(
         terrain=terrain,
         motion=motion,
         config=cfg,
+        truth=sim_truth,
     )
     stereo = None
     if images:
@@ -232,6 +342,8 @@ def build_run(
             lighting,
             seed,
             settings.image_noise_dn,
+            baseline_m=sim_truth.baseline_true_m,
+            disparity_offset_px=sim_truth.disparity_offset_px,
         )
         t_end = float(motion.t_s[-1])
         cam_t = np.arange(CAMERA_OFFSET_S, t_end, 1.0 / settings.camera_rate_hz)
@@ -269,6 +381,7 @@ class SimResult:
     bag: Path
     ground_truth: Path
     ground_truth_tum: Path
+    sim_truth: Path
     label_map: Path
     route_file: Path
     route: str
@@ -319,7 +432,7 @@ def simulate(
         ConfigError: bad route, catalogue or options.
         WriterError: the bag cannot be written.
     """
-    from furrow.io.atomic import atomic_output_dir
+    from furrow.io.atomic import atomic_output_dir, atomic_write_text
     from furrow.io.bagwriter import write_run
     from furrow.io.ground_truth import GROUND_TRUTH_FILE
     from furrow.io.trajectory import Trajectory, write_tum
@@ -334,6 +447,7 @@ def simulate(
         (tmp / "route.yaml").write_text(_route_yaml(sim, seed, duration_s))
         gt = sim.run.ground_truth
         write_tum(tmp / TUM_FILE, Trajectory(gt.t_ns, gt.position_xyz_m, gt.quat_wxyz))
+        atomic_write_text(tmp / SIM_TRUTH_FILE, json.dumps(sim.truth.to_dict(), indent=1) + "\n")
         write_run(
             sim.run, tmp / "run.mcap", fmt="mcap", config=sim.config, image_format=image_format
         )
@@ -348,6 +462,7 @@ def simulate(
         bag=out / "run.mcap",
         ground_truth=out / GROUND_TRUTH_FILE,
         ground_truth_tum=out / TUM_FILE,
+        sim_truth=out / SIM_TRUTH_FILE,
         label_map=out / "label_map.npz",
         route_file=out / "route.yaml",
         route=sim.route.name,

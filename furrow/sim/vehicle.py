@@ -14,9 +14,15 @@ pitch is nose down, positive roll is right side down. Wheel order FL, RL, FR, RR
   grade and inertial force shared equally by the four wheels (the paper's quasi-static
   hypothesis), plus the skid-steer turning differential. Motor current I = T / (tau k_t)
   (Eq. 13) is made by :mod:`furrow.sim.sensors`.
-- Slip: S = S_0 + D / C, with S_0 the class's zero-draught slip (the paper's means), D the
-  draught per unit load (m f_x / sum F_z: grade and inertia) and C = f_r / S_0 the class's
-  slip stiffness. Wheel rates follow omega = V_side / ((1 - S) r) (Eq. 22).
+- Travel reduction: TR = S_0 + D / C, with S_0 the class's zero-draught travel reduction
+  (the paper's means), D the draught per unit load (m f_x / sum F_z: grade and inertia) and
+  C = f_r / S_0 the class's slip stiffness. Wheel rates follow
+  omega_i = V_side,i / ((1 - TR) r_eff,i) with each wheel's effective rolling radius
+  (:class:`RollingRadius`, issue 14): r0 per side (the zero-condition radius: static load,
+  hard level ground), varying with the wheel's load and its sinkage. With the effect off
+  r_eff = r, the undeformed radius, and everything is Eq. 22 as before.
+- Truth (:func:`slip_truth`): ``travel_reduction`` = 1 - V / (mean_i omega_i r0_side(i))
+  (ASABE S296) and ``slip_eq22`` = 1 - V / (mean_i omega_i r) (the paper's Eq. 22).
 """
 
 from __future__ import annotations
@@ -32,11 +38,13 @@ from furrow.sim.seeding import stream
 
 __all__ = [
     "GRAVITY_M_S2",
+    "RollingRadius",
     "VehicleMotion",
     "drive",
     "drive_torques",
     "ou_along",
     "quarter_vehicle_response",
+    "slip_truth",
     "wheel_loads_apparent",
 ]
 
@@ -143,6 +151,110 @@ def drive_torques(
     return r * (rolling + np.asarray(traction_n, float)[:, None] / 4.0 + turn)
 
 
+@dataclass(frozen=True)
+class RollingRadius:
+    """Effective rolling radius model of the four tyres (issue 14).
+
+    ``r_undeformed_m`` is the tyre's undeformed radius r (the estimator's
+    ``vehicle.wheel_radius_m``); ``r0_left_m`` / ``r0_right_m`` the zero-condition radii per
+    side (static load W/4, hard level ground, no drawbar pull); ``drop_frac`` the part of
+    r below r0 (before the side difference) that scales with the wheel's load;
+    ``sinkage_ratio`` the rise of r_eff per metre of sinkage. :meth:`off` is r everywhere.
+    """
+
+    r_undeformed_m: float
+    r0_left_m: float
+    r0_right_m: float
+    drop_frac: float = 0.0
+    sinkage_ratio: float = 0.0
+    static_load_n: float = 1.0
+
+    @classmethod
+    def off(cls, r_m: float) -> RollingRadius:
+        """Every wheel rolls on the undeformed radius ``r_m`` (the model before issue 14)."""
+        return cls(r_m, r_m, r_m)
+
+    @classmethod
+    def from_fractions(
+        cls,
+        r_m: float,
+        drop_frac: float,
+        side_diff_frac: float,
+        sinkage_ratio: float,
+        static_load_n: float,
+    ) -> RollingRadius:
+        """r0 = r (1 - drop_frac); r0_left = r0 (1 + side_diff_frac / 2), r0_right = r0
+        (1 - side_diff_frac / 2); ``static_load_n`` = W / 4 (N), the load of r0."""
+        r0 = r_m * (1.0 - drop_frac)
+        return cls(
+            r_m,
+            r0 * (1.0 + side_diff_frac / 2),
+            r0 * (1.0 - side_diff_frac / 2),
+            drop_frac,
+            sinkage_ratio,
+            static_load_n,
+        )
+
+    @property
+    def is_off(self) -> bool:
+        """True when every wheel rolls on the undeformed radius."""
+        r = self.r_undeformed_m
+        return self.r0_left_m == r and self.r0_right_m == r and self.sinkage_ratio == 0.0
+
+    @property
+    def r0_wheel_m(self) -> np.ndarray:
+        """(4,) zero-condition radius of each wheel (FL, RL, FR, RR), m."""
+        return np.where(WHEEL_Y_SIGN > 0, self.r0_left_m, self.r0_right_m)
+
+    def effective(self, loads_n: np.ndarray, sinkage_m: np.ndarray) -> np.ndarray:
+        """(N, 4) effective rolling radius (m) of each wheel under ``loads_n`` (N, 4; N) with
+        the static sinkage of its ground ``sinkage_m`` (N, 4; m, at the load W/4):
+        r_side (1 - drop F / (W/4)) + sinkage_ratio z (F / (W/4)), r_side = r0_side / (1 - drop)
+        (the tyre's deflection and the sinkage both linear in the load)."""
+        if self.is_off:
+            return np.full(np.shape(loads_n), self.r_undeformed_m)
+        rel = np.asarray(loads_n, float) / self.static_load_n
+        r_side = self.r0_wheel_m / (1.0 - self.drop_frac)
+        return r_side * (1.0 - self.drop_frac * rel) + self.sinkage_ratio * sinkage_m * rel
+
+
+def slip_truth(
+    speed_m_s: np.ndarray,
+    omega_wheel_rad_s: np.ndarray,
+    model_slip: np.ndarray,
+    r_eff_m: np.ndarray,
+    radius: RollingRadius,
+    min_speed_m_s: float = 0.01,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(travel_reduction, slip_eq22), fractions, per sample.
+
+    travel_reduction = 1 - V / (mean_i omega_i r0_side(i)) (ASABE S296, zero-condition radius)
+    and slip_eq22 = 1 - V / (mean_i omega_i r) (paper Eq. 22, undeformed radius), from the
+    forward speed ``speed_m_s`` and the wheel rates ``omega_wheel_rad_s`` (N, 4). Where the
+    wheels' theoretical speed is below ``min_speed_m_s`` (at rest) both take the model's
+    limit with equal side speeds: omega_i = V / ((1 - S) r_eff,i). With the radius model off
+    both are ``model_slip`` exactly.
+    """
+    s = np.asarray(model_slip, float)
+    if radius.is_off:
+        return s.copy(), s.copy()
+    v = np.asarray(speed_m_s, float)
+    w = np.asarray(omega_wheel_rad_s, float)
+    r0 = radius.r0_wheel_m
+    r = radius.r_undeformed_m
+    vt_r0 = (w * r0).mean(axis=1)
+    vt_r = w.mean(axis=1) * r
+    # the limit at rest: V / mean(omega r0) -> (1 - S) / mean(r0 / r_eff)
+    lim_tr = 1.0 - (1.0 - s) / (r0 / r_eff_m).mean(axis=1)
+    lim_eq = 1.0 - (1.0 - s) / (r / r_eff_m).mean(axis=1)
+    moving = np.abs(vt_r) >= min_speed_m_s
+    safe_r0 = np.where(moving, vt_r0, 1.0)
+    safe_r = np.where(moving, vt_r, 1.0)
+    tr = np.where(moving, 1.0 - v / safe_r0, lim_tr)
+    eq = np.where(moving, 1.0 - v / safe_r, lim_eq)
+    return tr, eq
+
+
 def ou_along(rng: np.random.Generator, n: int, step: float, corr_length: float) -> np.ndarray:
     """Unit-variance Ornstein-Uhlenbeck samples on a uniform grid of ``n`` steps of ``step``
     (the same length unit as ``corr_length``), started from its stationary law."""
@@ -162,9 +274,12 @@ class VehicleMotion:
     along the body x axis; ``accel_world_m_s2`` (N, 3); ``specific_force_m_s2`` (N, 3) in the
     body frame (what an accelerometer at the body origin feels, gravity included);
     ``omega_body_rad_s`` (N, 3); per wheel (N, 4): ``loads_n``, ``f_r``, ``torque_nm``,
-    ``omega_wheel_rad_s``; vehicle ``slip`` (N,); ``f_r_vehicle`` (load-weighted); ``label``
-    (N,) catalogue index under the body centre; ``s_m`` arc length; ``az_body_m_s2`` the
-    quarter-vehicle body acceleration (the mean of the corners).
+    ``omega_wheel_rad_s``, ``r_eff_m`` (effective rolling radius); vehicle ``slip`` (N,), the
+    model's travel reduction TR that sets the wheel rates; ``travel_reduction`` and
+    ``slip_eq22`` (N,) the truth from the wheel rates (:func:`slip_truth`; equal to ``slip``
+    with the radius model off); ``f_r_vehicle`` (load-weighted); ``label`` (N,) catalogue index
+    under the body centre; ``s_m`` arc length; ``az_body_m_s2`` the quarter-vehicle body
+    acceleration (the mean of the corners); ``radius`` the rolling-radius model.
     """
 
     t_s: np.ndarray
@@ -184,6 +299,10 @@ class VehicleMotion:
     omega_wheel_rad_s: np.ndarray
     label: np.ndarray
     az_body_m_s2: np.ndarray
+    r_eff_m: np.ndarray
+    travel_reduction: np.ndarray
+    slip_eq22: np.ndarray
+    radius: RollingRadius
 
 
 def rotation_rpy(rpy: np.ndarray) -> np.ndarray:
@@ -210,10 +329,14 @@ def drive(
     vehicle: VehicleConfig,
     seed: int,
     lateral_mu: float = 0.3,
+    radius: RollingRadius | None = None,
 ) -> VehicleMotion:
     """Drive ``vehicle`` along ``line`` with ``profile`` over ``terrain``: the true motion,
     loads, torques, slip and wheel rates on the profile's time grid. ``seed`` draws each
-    class's slip and motion-resistance variation along the path."""
+    class's slip and motion-resistance variation along the path; ``radius`` is the tyres'
+    rolling-radius model (default: the undeformed ``vehicle.wheel_radius_m`` everywhere)."""
+    if radius is None:
+        radius = RollingRadius.off(vehicle.wheel_radius_m)
     t, s, v_h = profile.t_s, profile.s_m, profile.v_m_s
     dt = float(t[1] - t[0])
     n = t.size
@@ -264,6 +387,7 @@ def drive(
     fr_cls = np.zeros((n, 4, n_cls))
     s0_cls = np.zeros((n, 4, n_cls))
     stiff = np.ones(n_cls)
+    sink_cls = np.array([terrain.terrain_class(c).sinkage_m for c in range(n_cls)])
     grid_s = line.s_m
     step = float(grid_s[1] - grid_s[0])
     for c in terrain.classes_used:
@@ -289,7 +413,9 @@ def drive(
     slip = np.clip((s0 + draught[:, None] * inv_c).mean(axis=1), -0.5, 0.9)
     torque = drive_torques(loads, f_r, traction, speed, omega[:, 2], vehicle, lateral_mu)
     side = speed[:, None] - omega[:, 2, None] * (B / 2) * WHEEL_Y_SIGN[None, :]
-    omega_wheel = side / ((1.0 - slip)[:, None] * vehicle.wheel_radius_m)
+    r_eff = radius.effective(loads, weights @ sink_cls)
+    omega_wheel = side / ((1.0 - slip)[:, None] * r_eff)
+    travel_reduction, slip_eq22 = slip_truth(speed, omega_wheel, slip, r_eff, radius)
     f_r_vehicle = (f_r * loads).sum(1) / loads.sum(1)
     label = terrain.label_at(xy[:, 0], xy[:, 1])
     position = np.column_stack([xy, z])
@@ -311,4 +437,8 @@ def drive(
         omega_wheel_rad_s=omega_wheel,
         label=label,
         az_body_m_s2=az,
+        r_eff_m=r_eff,
+        travel_reduction=travel_reduction,
+        slip_eq22=slip_eq22,
+        radius=radius,
     )
