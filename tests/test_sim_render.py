@@ -39,15 +39,18 @@ def test_both_cameras_see_the_same_ground(dirt):
     zl = r.depth(T, 0)
     zr = r.depth(T, 1)
     X = _points_from_depth(dirt, T, zl)
-    Tr = r.T_world_cam(T, 1)
+    Tr = r.T_world_cam(T, 1)  # the rig's true baseline
     Xr = (X - Tr[:3, 3]) @ Tr[:3, :3]  # in the right camera frame
-    ur = cal.fx * Xr[..., 0] / Xr[..., 2] + cal.cx
+    # the right camera's principal point sits the disparity offset left of the calibration's
+    ur = cal.fx * Xr[..., 0] / Xr[..., 2] + cal.cx - r.disparity_offset_px
     vr = cal.fy * Xr[..., 1] / Xr[..., 2] + cal.cy
     u, v = np.meshgrid(np.arange(cal.width), np.arange(cal.height))
     ok = np.isfinite(zl) & (zl > 1.0) & (zl < 15.0) & (ur > 1) & (ur < cal.width - 2)
     assert ok.mean() > 0.4
     np.testing.assert_allclose(vr[ok], v[ok], atol=1e-6)  # rectified: same row
-    np.testing.assert_allclose((u - ur)[ok], cal.fx * cal.baseline_m / zl[ok], rtol=1e-6)
+    np.testing.assert_allclose(
+        (u - ur)[ok], cal.fx * r.baseline_m / zl[ok] + r.disparity_offset_px, rtol=1e-6
+    )
     # the right camera's own ray cast sees the same depth at that point (sub-pixel interp.)
     zr_at = cv2.remap(
         zr.astype(np.float32), ur.astype(np.float32), vr.astype(np.float32), cv2.INTER_LINEAR
@@ -79,7 +82,8 @@ def test_triangulated_ground_points_within_2px_of_disparity(tmp_path):
         disp = sgbm.compute(cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), right).astype(float) / 16
         T = truth.T_world_body(float(truth.camera_t_s[i]))
         z = truth.renderer.depth(T, 0)
-        d_true = cal.fx * cal.baseline_m / z
+        # the rig's true baseline and disparity offset (the bag's calibration is nominal)
+        d_true = cal.fx * truth.truth.baseline_true_m / z + truth.truth.disparity_offset_px
         ok = np.isfinite(z) & (z > 1.0) & (z < 8.0) & (disp > 0)
         ok[:, :64] = False  # no right-image overlap at the left edge
         assert ok.sum() > 0.2 * ok.size
