@@ -100,7 +100,7 @@ def simulate_cmd(
     route: str = typer.Argument(
         ...,
         help="Route YAML or preset: train-ploughed, train-unploughed, train-dirt-road, "
-        "train-gravel, mixed, olive-grove, high-slip.",
+        "train-gravel, mixed, olive-grove, high-slip, reference (concrete, for calibration).",
     ),
     out: Path = typer.Option(..., "--out", help="Output folder (replaced if it exists)."),
     seed: int = typer.Option(0, "--seed", help="Random seed: same seed, same run."),
@@ -113,7 +113,8 @@ def simulate_cmd(
     ),
     config: Path = CONFIG_OPTION,
 ) -> None:
-    """Simulate a field run: DIR/run.mcap, ground_truth.csv, label_map.npz, route.yaml."""
+    """Simulate a field run: DIR/run.mcap, ground_truth.csv, sim_truth.json, label_map.npz,
+    route.yaml."""
     from furrow.config import load_config
     from furrow.sim.simulate import parse_resolution, simulate
 

@@ -61,7 +61,8 @@ class DemoSettings:
     simulated Bumblebee XB3's 0.24 m baseline; 640x480 has four times the pixels to render;
     at 256x192 the VO's ATE grew from 0.01 to 0.19 m on the test route); ``image_format``: JPEG
     (quality 95) rather than PNG, whose encoding took 6 of the 17 s of a 24 s simulation at
-    320x240.
+    320x240; ``realism``: False simulates every run without the realism effects of issue 14
+    (``SimSettings.realism``: r0 = r, nominal stereo rig, no drivetrain losses).
     """
 
     train_duration_s: float = 24.0
@@ -71,6 +72,7 @@ class DemoSettings:
     seed: int = 0
     workers: int = 2
     features: str = "colour+proprio"
+    realism: bool = True
 
 
 def demo_route(settings: DemoSettings | None = None):
@@ -237,6 +239,13 @@ def run_demo(
 
     # the test route first: it is the longest simulation and runs beside the training runs
     routes = {TEST_ROUTE: demo_route(s)} | {name: load_route(name) for name in TRAIN_ROUTES}
+    if not s.realism:
+        routes = {
+            name: r.model_copy(
+                update={"settings": r.settings.model_copy(update={"realism": False})}
+            )
+            for name, r in routes.items()
+        }
     sims = {name: root / "sims" / name for name in routes}
     keys = {
         name: _sim_key(

@@ -28,14 +28,26 @@ CONTRACT = (
 )
 """The files DESIGN.md's output contract promises in every ``furrow run`` folder (with VO)."""
 
-TEST_DEMO = DemoSettings(train_duration_s=16.0, test_segments_m=(8.0, 7.0))
-"""The demo, smaller: about 6 m (9 patches) per training run, 15 m (21 patches) of test route."""
+# realism off: the estimator's latent rolling radius lands with the rest of issue 14
+TEST_DEMO = DemoSettings(train_duration_s=16.0, test_segments_m=(8.0, 7.0), realism=False)
+"""The demo, smaller: about 6 m (9 patches) per training run, 15 m (21 patches) of test route;
+without the simulator's realism effects (issue 14), for the slip and f_r figures against the
+truth until the estimator calibrates the rolling radius and the drivetrain losses."""
 
 TERRAINS = ("dirt_road", "unploughed", "gravel", "ploughed")
 """The catalogue's slip order (0.21, 0.29, 0.41, 0.57 %)."""
 SEEDS_PER_TERRAIN = 6
 
 _cache: dict[str, object] = {}
+
+
+def realism_off(route):
+    """``route`` (preset name, file, mapping or Route) as a Route simulated without the
+    realism effects of issue 14 (``settings.realism: false``)."""
+    from furrow.sim import load_route
+
+    r = load_route(route)
+    return r.model_copy(update={"settings": r.settings.model_copy(update={"realism": False})})
 
 
 def demo(tmp_path_factory) -> DemoResult:
@@ -54,7 +66,8 @@ def _simulate_no_images(args: tuple[str, int, Path]) -> Path:
     from furrow.sim import simulate
 
     route, seed, folder = args
-    return simulate(route, seed, folder, images=False).out_dir
+    # realism off: the estimator's latent rolling radius lands with the rest of issue 14
+    return simulate(realism_off(route), seed, folder, images=False).out_dir
 
 
 def proprio_sims(tmp_path_factory) -> dict[str, Path]:
@@ -85,7 +98,9 @@ def high_slip_sim(tmp_path_factory) -> Path:
         from furrow.sim import simulate
 
         root = tmp_path_factory.mktemp("high_slip")
-        _cache["high_slip"] = simulate("high-slip", 7, root / "high-slip", images=False).out_dir
+        # realism off: the estimator's latent rolling radius lands with the rest of issue 14
+        route = realism_off("high-slip")
+        _cache["high_slip"] = simulate(route, 7, root / "high-slip", images=False).out_dir
     return _cache["high_slip"]  # type: ignore[return-value]
 
 

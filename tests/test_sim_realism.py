@@ -151,7 +151,8 @@ def test_stereo_rig_error_in_the_rendered_disparity(tmp_path):
     assert cal.baseline_m == t.baseline_nominal_m == 0.24
     assert t.baseline_true_m == pytest.approx(0.24 * 1.002, rel=1e-12)
     assert r.baseline_m == t.baseline_true_m and r.disparity_offset_px == t.disparity_offset_px
-    assert t.disparity_offset_px == pytest.approx(0.2)
+    # the setting's 0.2 px at the XB3's 1280 px, scaled to the 160 px rendered here
+    assert t.disparity_offset_px == pytest.approx(0.2 * 160 / 1280) and t.image_width_px == 160
     T = sim.T_world_body(float(sim.camera_t_s[10]))
     Tr = r.T_world_cam(T, 1)
     ray = r.raycast(Tr, T, 1)
@@ -167,8 +168,8 @@ def test_stereo_rig_error_in_the_rendered_disparity(tmp_path):
     assert hit.mean() > 0.3
     np.testing.assert_allclose(d[hit], expect[hit], rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(v_l[hit], v.ravel()[hit], atol=1e-4)  # still rectified
-    # the nominal rig would have been off by 0.2 % of the disparity plus 0.2 px
-    assert np.median(d[hit] - cal.fx * 0.24 / Xl[hit, 2]) > 0.2
+    # the nominal rig would have been off by 0.2 % of the disparity plus the offset
+    assert np.median(d[hit] - cal.fx * 0.24 / Xl[hit, 2]) > t.disparity_offset_px
     # through the bag: CameraInfo stays nominal
     out = tmp_path / "rig"
     simulate(_route(length_m=2.0), 2, out, duration_s=1.0, resolution=(64, 48))

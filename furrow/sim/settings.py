@@ -94,13 +94,19 @@ class SimSettings(BaseModel):
     # rectification: the principal points' horizontal difference), while the calibration
     # written into the bag (CameraInfo) stays nominal. VO scale errors of 0.02-0.7 % per run
     # were measured on the simulated runs of the graph issue; +0.2 % is a typical residual of
-    # a checkerboard calibration of a 0.24 m rig. 0.2 px is near what the VO finds on KITTI.
+    # a checkerboard calibration of a 0.24 m rig. 0.2 px is near what the VO finds on KITTI
+    # (1241 px wide); it is a property of the rig, so it is given at the simulated XB3's full
+    # width (1280 px) and scales with the rendered width (0.05 px at 320x240, where the VO
+    # works): sim_truth.json gives it at the rendered resolution.
     stereo_rig_error: bool = Field(True, description="False: the renderer uses the nominal rig")
     baseline_error_frac: float = Field(
         0.002, gt=-0.1, lt=0.1, description="(B_true - B_nominal) / B_nominal"
     )
     disparity_offset_px: float = Field(
-        0.2, ge=-5, le=5, description="rendered disparity minus f B_true / Z (px)"
+        0.2,
+        ge=-5,
+        le=5,
+        description="disparity minus f B_true / Z (px at 1280 px width; scaled to the images)",
     )
     # Drivetrain losses in the motor current (one motor per side drives both wheels of the
     # side; each wheel's joint reports half of the side's loss current):

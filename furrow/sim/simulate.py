@@ -66,6 +66,8 @@ CAMERA_OFFSET_S = 0.005
 LABEL_MAP_CELL_M = 0.05
 TUM_FILE = "ground_truth_tum.txt"
 SIM_TRUTH_FILE = "sim_truth.json"
+XB3_WIDTH_PX = 1280
+"""Full width of the simulated Bumblebee XB3 (the disparity offset's setting is at it)."""
 
 
 def parse_resolution(text: str) -> tuple[int, int]:
@@ -92,7 +94,8 @@ class SimTruth:
     ``r0_right_m`` (zero-condition rolling radius per side: static load, hard level ground);
     stereo rig: ``baseline_nominal_m`` (in the bag's CameraInfo), ``baseline_true_m`` (what
     the renderer used), ``baseline_error_frac``, ``disparity_offset_px`` (rendered disparity
-    minus fx B_true / Z); ``track_m`` (the wheels' track, as the config's); drivetrain loss
+    minus fx B_true / Z, px of the bag's images, ``image_width_px`` wide: the setting scaled
+    from the XB3's 1280 px); ``track_m`` (the wheels' track, as the config's); drivetrain loss
     current per side (left, right): ``drivetrain_noload_current_a`` (I_0, A) and
     ``drivetrain_viscous_a_per_rad_s`` (c_v), smoothed by tanh(omega /
     ``drivetrain_smoothing_rad_s``), zero when off; ``realism``: which effects were on.
@@ -105,6 +108,7 @@ class SimTruth:
     baseline_true_m: float
     baseline_error_frac: float
     disparity_offset_px: float
+    image_width_px: int
     track_m: float
     drivetrain_noload_current_a: tuple[float, float]
     drivetrain_viscous_a_per_rad_s: tuple[float, float]
@@ -113,10 +117,16 @@ class SimTruth:
 
     @classmethod
     def of(
-        cls, settings: SimSettings, radius: RollingRadius, baseline_nominal_m: float, track_m: float
+        cls,
+        settings: SimSettings,
+        radius: RollingRadius,
+        baseline_nominal_m: float,
+        image_width_px: int,
+        track_m: float,
     ) -> SimTruth:
         """The truth of a run simulated with ``settings`` and the rolling-radius model
-        ``radius``, the rig's nominal baseline and the vehicle's track (m)."""
+        ``radius``, the rig's nominal baseline (m), the images' width (px) and the vehicle's
+        track (m)."""
         rig = settings.stereo_rig_error_on
         frac = settings.baseline_error_frac if rig else 0.0
         losses = settings.drivetrain_losses_on
@@ -128,7 +138,10 @@ class SimTruth:
             baseline_nominal_m=float(baseline_nominal_m),
             baseline_true_m=float(baseline_nominal_m * (1.0 + frac)),
             baseline_error_frac=float(frac),
-            disparity_offset_px=float(settings.disparity_offset_px if rig else 0.0),
+            disparity_offset_px=float(
+                settings.disparity_offset_px * image_width_px / XB3_WIDTH_PX if rig else 0.0
+            ),
+            image_width_px=int(image_width_px),
             track_m=float(track_m),
             drivetrain_noload_current_a=tuple(
                 map(float, settings.drivetrain_noload_current_a if losses else zero)
@@ -312,7 +325,7 @@ def build_run(
     terrain = Terrain(r, line, cat, cfg.vehicle, seed, settings.accel_noise_std_m_s2)
     radius = rolling_radius_model(settings, cfg.vehicle.wheel_radius_m, cfg.vehicle.weight_n)
     motion = drive(terrain, line, profile, cfg.vehicle, seed, settings.lateral_friction, radius)
-    sim_truth = SimTruth.of(settings, radius, calib.baseline_m, cfg.vehicle.track_m)
+    sim_truth = SimTruth.of(settings, radius, calib.baseline_m, width, cfg.vehicle.track_m)
     imu = imu_samples(motion, T0_NS, cfg.sensors.R_body_imu(), settings, stream(seed, "imu"))
     wheels, _ = wheel_samples(motion, T0_NS, cfg.vehicle, settings, stream(seed, "wheels"))
     gnss = None
