@@ -276,7 +276,10 @@ class StereoSequence:
 @dataclass(frozen=True)
 class GroundTruth:
     """Optional truth: poses T_world_body as position + quat_wxyz, and per-sample columns
-    (``slip``, ``label``, ...) on the pose timestamps."""
+    (``slip``, ``label``, ...) on the pose timestamps. ``slip`` is the travel reduction
+    (ASABE S296, against the zero-condition rolling radius r0: what the graph's latent slip
+    estimates); a simulated run also has ``extra["travel_reduction"]`` (the same) and
+    ``extra["slip_eq22"]`` (the paper's Eq. 22, against the undeformed radius)."""
 
     t_ns: np.ndarray
     position_xyz_m: np.ndarray | None = None
