@@ -300,3 +300,24 @@ def test_reference_preset_has_long_straight_legs_and_gentle_turns(reference):
     # near level, RTK-grade GNSS
     assert np.degrees(np.abs(m.rpy_rad[:, :2])).max() < 1.5
     assert route.settings.gnss_noise_h_m <= 0.02
+
+
+def test_ground_truth_files_of_before_still_read(tmp_path):
+    """A ground_truth.csv with ``slip`` alone (written before issue 14, when r0 = r): both
+    travel_reduction and slip_eq22 come back as its slip; new files keep their own."""
+    from furrow.io.ground_truth import read_ground_truth, write_ground_truth
+    from furrow.run import GroundTruth
+
+    t = np.arange(5, dtype=np.int64) * 10_000_000
+    slip = np.linspace(0.001, 0.005, 5)
+    old = read_ground_truth(write_ground_truth(GroundTruth(t, slip=slip), tmp_path / "old.csv"))
+    np.testing.assert_array_equal(old.slip, slip)
+    np.testing.assert_array_equal(old.extra["travel_reduction"], slip)
+    np.testing.assert_array_equal(old.extra["slip_eq22"], slip)
+    extra = {"travel_reduction": slip, "slip_eq22": slip + 0.01}
+    new = read_ground_truth(
+        write_ground_truth(GroundTruth(t, slip=slip, extra=extra), tmp_path / "new.csv")
+    )
+    np.testing.assert_array_equal(new.extra["slip_eq22"], slip + 0.01)
+    no_slip = read_ground_truth(write_ground_truth(GroundTruth(t), tmp_path / "none.csv"))
+    assert no_slip.slip is None and "slip_eq22" not in no_slip.extra

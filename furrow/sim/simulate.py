@@ -92,6 +92,9 @@ class SimTruth:
 
     Radii in m: ``r_undeformed_m`` (the config's ``vehicle.wheel_radius_m``), ``r0_left_m``,
     ``r0_right_m`` (zero-condition rolling radius per side: static load, hard level ground);
+    each wheel's r_eff = r0_side / (1 - drop) (1 - drop F_z / static_load_n) + ratio z (F_z /
+    static_load_n), with ``rolling_radius_drop_frac``, ``sinkage_radius_ratio`` and the
+    class's sinkage z (:class:`furrow.sim.vehicle.RollingRadius`);
     stereo rig: ``baseline_nominal_m`` (in the bag's CameraInfo), ``baseline_true_m`` (what
     the renderer used), ``baseline_error_frac``, ``disparity_offset_px`` (rendered disparity
     minus fx B_true / Z, px of the bag's images, ``image_width_px`` wide: the setting scaled
@@ -104,6 +107,9 @@ class SimTruth:
     r_undeformed_m: float
     r0_left_m: float
     r0_right_m: float
+    rolling_radius_drop_frac: float
+    sinkage_radius_ratio: float
+    static_load_n: float
     baseline_nominal_m: float
     baseline_true_m: float
     baseline_error_frac: float
@@ -135,6 +141,9 @@ class SimTruth:
             r_undeformed_m=float(radius.r_undeformed_m),
             r0_left_m=float(radius.r0_left_m),
             r0_right_m=float(radius.r0_right_m),
+            rolling_radius_drop_frac=float(radius.drop_frac),
+            sinkage_radius_ratio=float(radius.sinkage_ratio),
+            static_load_n=float(radius.static_load_n),
             baseline_nominal_m=float(baseline_nominal_m),
             baseline_true_m=float(baseline_nominal_m * (1.0 + frac)),
             baseline_error_frac=float(frac),
@@ -171,7 +180,7 @@ def rolling_radius_model(settings: SimSettings, r_m: float, weight_n: float) -> 
     """The tyres' rolling-radius model of ``settings`` for the undeformed radius ``r_m`` and
     the vehicle's weight ``weight_n`` (N; the static load of r0 is a quarter of it)."""
     if not settings.rolling_radius_on:
-        return RollingRadius.off(r_m)
+        return RollingRadius.off(r_m, weight_n / 4.0)
     return RollingRadius.from_fractions(
         r_m,
         settings.rolling_radius_drop_frac,

@@ -170,9 +170,9 @@ class RollingRadius:
     static_load_n: float = 1.0
 
     @classmethod
-    def off(cls, r_m: float) -> RollingRadius:
+    def off(cls, r_m: float, static_load_n: float = 1.0) -> RollingRadius:
         """Every wheel rolls on the undeformed radius ``r_m`` (the model before issue 14)."""
-        return cls(r_m, r_m, r_m)
+        return cls(r_m, r_m, r_m, static_load_n=static_load_n)
 
     @classmethod
     def from_fractions(
