@@ -272,7 +272,7 @@ def test_catalogue_concrete_and_sinkage():
         sim = build_run(f"train-{name.replace('_', '-')}", seed=4, images=False)
         moving = sim.motion.speed_m_s > 0.45
         means[name] = sim.motion.travel_reduction[moving].mean()
-        assert abs(means[name] - cat[name].slip.mean) < 0.0015
+        assert abs(means[name] - cat[name].slip.mean) < 0.0015  # the seed's own variation
     assert list(means) == sorted(means, key=means.get)
 
 

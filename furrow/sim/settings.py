@@ -85,8 +85,9 @@ class SimSettings(BaseModel):
     # Theory of Ground Vehicles, Sect. 2.1: on soft terrain a tyre tends to the rigid-wheel
     # mode), so its effective radius rises by a fraction of its sinkage z_i (the class's
     # sinkage_m in the catalogue, linear in the wheel's load). 0.02 is a reasoned guess, no
-    # measurement: +0.12 % on ploughed soil (10 mm), below each class's travel reduction, so the
-    # paper's order of the four classes stays.
+    # measurement: +0.12 % on ploughed soil (10 mm). The class's travel reduction (against
+    # r0) is kept on average: the soil's shear makes up for the static rise, and what shows
+    # is its variation with the load (it offsets part of the tyre's).
     sinkage_radius_ratio: float = Field(
         0.02, ge=0, le=1, description="rise of r_eff per metre of sinkage (m/m)"
     )

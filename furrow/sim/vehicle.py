@@ -17,10 +17,13 @@ pitch is nose down, positive roll is right side down. Wheel order FL, RL, FR, RR
 - Travel reduction: TR = S_0 + D / C, with S_0 the class's zero-draught travel reduction
   (the paper's means), D the draught per unit load (m f_x / sum F_z: grade and inertia) and
   C = f_r / S_0 the class's slip stiffness. Wheel rates follow
-  omega_i = V_side,i / ((1 - TR) r_eff,i) with each wheel's effective rolling radius
+  omega_i = V_side,i / ((1 - TR - e_i) r_eff,i) with each wheel's effective rolling radius
   (:class:`RollingRadius`, issue 14): r0 per side (the zero-condition radius: static load,
-  hard level ground), varying with the wheel's load and its sinkage. With the effect off
-  r_eff = r, the undeformed radius, and everything is Eq. 22 as before.
+  hard level ground), varying with the wheel's load and its sinkage; e_i = ratio z_i / r0
+  is the rise of the radius that the class's sinkage z_i gives at the static load, which
+  the soil's shear makes up for, so that the truth's travel reduction keeps the class's
+  mean and only the sinkage's variation with load shows. With the effect off r_eff = r,
+  the undeformed radius, e_i = 0, and everything is Eq. 22 as before.
 - Truth (:func:`slip_truth`): ``travel_reduction`` = 1 - V / (mean_i omega_i r0_side(i))
   (ASABE S296) and ``slip_eq22`` = 1 - V / (mean_i omega_i r) (the paper's Eq. 22).
 """
@@ -413,8 +416,14 @@ def drive(
     slip = np.clip((s0 + draught[:, None] * inv_c).mean(axis=1), -0.5, 0.9)
     torque = drive_torques(loads, f_r, traction, speed, omega[:, 2], vehicle, lateral_mu)
     side = speed[:, None] - omega[:, 2, None] * (B / 2) * WHEEL_Y_SIGN[None, :]
-    r_eff = radius.effective(loads, weights @ sink_cls)
-    omega_wheel = side / ((1.0 - slip)[:, None] * r_eff)
+    sinkage = weights @ sink_cls  # static sinkage of each wheel's ground (m)
+    r_eff = radius.effective(loads, sinkage)
+    # the class's travel reduction is against r0: where sinkage raises the radius at the
+    # static load, the soil shears that much more (the catalogue's means stay the truth's)
+    shear = 1.0 - slip[:, None]
+    if not radius.is_off:
+        shear = shear - radius.sinkage_ratio * sinkage / radius.r0_wheel_m
+    omega_wheel = side / (shear * r_eff)
     travel_reduction, slip_eq22 = slip_truth(speed, omega_wheel, slip, r_eff, radius)
     f_r_vehicle = (f_r * loads).sum(1) / loads.sum(1)
     label = terrain.label_at(xy[:, 0], xy[:, 1])
