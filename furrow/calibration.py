@@ -467,7 +467,10 @@ def _rho_from_gnss(data: list[_RunData], legs: pd.DataFrame) -> tuple[float, flo
             ys.append(s - (c - c[0]))
             ts.append(tg[m])
             ws.append(np.median(g.cov_3x3[m, 0, 0] + g.cov_3x3[m, 1, 1]) / 2)
-            leg_info.append((d.name, j, leg_col, float(s[-1] - s[0])))
+            # the leg's own slope, for the table: its reference length over the whole leg
+            slope = float(np.polyfit(c - c[0], s, 1)[0])
+            flat = float(d.count_flat_m[b] - d.count_flat_m[a])
+            leg_info.append((d.name, j, leg_col, slope * flat))
             leg_col += 1
         if not As:
             continue
