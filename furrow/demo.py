@@ -1,5 +1,8 @@
 """``furrow demo``: the whole job on simulated data, from nothing to a terrain map.
 
+0. simulate the ``reference`` preset (concrete, straight legs and U-turns, RTK GNSS; no
+   images) and ``furrow calibrate`` the vehicle on it: the zero-condition rolling radii, the
+   track and the drivetrain loss, the overlay every later stage uses (``calibration.yaml``);
 1. simulate the four single-terrain training runs (``train-ploughed``, ``train-unploughed``,
    ``train-dirt-road``, ``train-gravel``, cut to ``train_duration_s``) and a short version of
    the ``mixed`` test route (dirt road then gravel, the turn, the stop and the undulation of the
@@ -12,6 +15,7 @@
 The simulations are tasks on the same cluster as the batch (the long test route first, so it
 runs beside the training runs). Inside ``out`` the layout is::
 
+    calibration.yaml     furrow calibrate on the reference run (+ calibration.html)
     sims/<route>/        furrow simulate output (run.mcap, ground_truth.csv, ...) + demo_sim.json
     runs/<route>/        furrow run output of each training run, summary.csv beside them
     model/               the trained terrain model
@@ -62,7 +66,9 @@ class DemoSettings:
     at 256x192 the VO's ATE grew from 0.01 to 0.19 m on the test route); ``image_format``: JPEG
     (quality 95) rather than PNG, whose encoding took 6 of the 17 s of a 24 s simulation at
     320x240; ``realism``: False simulates every run without the realism effects of issue 14
-    (``SimSettings.realism``: r0 = r, nominal stereo rig, no drivetrain losses).
+    (``SimSettings.realism``: r0 = r, nominal stereo rig, no drivetrain losses);
+    ``calibrate``: False skips the reference run and its calibration (travel reduction then
+    carries the uncalibrated 2 % prior).
     """
 
     train_duration_s: float = 24.0
@@ -73,6 +79,7 @@ class DemoSettings:
     workers: int = 2
     features: str = "colour+proprio"
     realism: bool = True
+    calibrate: bool = True
 
 
 def demo_route(settings: DemoSettings | None = None):
@@ -133,11 +140,25 @@ class DemoResult:
     ate_m: dict[str, float]
     timing_s: dict[str, float] = field(default_factory=dict)
     reused: list[str] = field(default_factory=list)
+    calibration: Any = None  # furrow.config.CalibrationConfig, or None (not calibrated)
+    calibration_truth: Any = None  # furrow.sim.simulate.SimTruth of the reference run
 
     @property
     def report(self) -> Path:
         """The test run's report.html."""
         return self.test.files["report"]
+
+    def _calibration_line(self) -> str:
+        c, t = self.calibration, self.calibration_truth
+        if c is None:
+            return "not calibrated: travel reduction carries the 2 % rolling-radius prior"
+        line = (
+            f"calibrated on the reference run (RTK): r0 left {1000 * c.rolling_radius_left_m:.2f} "
+            f"mm, right {1000 * c.rolling_radius_right_m:.2f} mm"
+        )
+        if t is not None:
+            line += f" (true {1000 * t.r0_left_m:.2f} / {1000 * t.r0_right_m:.2f} mm)"
+        return line
 
     def summary(self) -> str:
         """The few lines ``furrow demo`` prints."""
@@ -146,6 +167,7 @@ class DemoResult:
         lines = [
             f"test route: {k['distance_m']:.1f} m, {k['patches']} patches; trained on "
             f"{len(self.training_runs)} simulated runs ({', '.join(self.training_runs)})",
+            self._calibration_line(),
             "slip (travel reduction) per terrain, on the patches the model gave it:",
         ]
         for s in self.slip:
@@ -264,6 +286,7 @@ def run_demo(
     }
     reused = [n for n in routes if _sim_cached(sims[n], keys[n])]
     todo = [n for n in routes if n not in reused]
+    calibration = calib_truth = None
 
     cluster = client = None
     futures: dict[str, Any] = {}
@@ -281,6 +304,16 @@ def run_demo(
                 n: client.submit(_simulate_task, routes[n], keys[n], sims[n], cfg, pure=False)
                 for n in todo
             }
+        if s.calibrate:  # while the cluster renders
+            t0 = time.perf_counter()
+            calibration, calib_truth = _calibrate(root, cfg, s)
+            cfg = cfg.model_copy(update={"calibration": calibration})
+            timing["simulate + calibrate reference"] = time.perf_counter() - t0
+            say(
+                f"furrow calibrate: reference run -> {root / 'calibration.yaml'} (r0 "
+                f"{1000 * calibration.rolling_radius_left_m:.2f} / "
+                f"{1000 * calibration.rolling_radius_right_m:.2f} mm)"
+            )
         for n in TRAIN_ROUTES:
             if n in futures:
                 timing[f"simulate {n}"] = _result(futures[n], f"simulating {n}")
@@ -343,12 +376,32 @@ def run_demo(
         training_runs=runs,
         model_dir=trained.model_dir,
         test=test,
+        calibration=calibration,
+        calibration_truth=calib_truth,
         slip=terrain_slip(pd.read_csv(test.files["patches"])),
         accuracy=test.metrics.get("classification", {}).get("accuracy"),
         ate_m={n: truth[f"ate_{n}_m"] for n in ("vo", "wheel", "fused") if f"ate_{n}_m" in truth},
         timing_s={k: round(v, 2) for k, v in timing.items()},
         reused=reused,
     )
+
+
+def _calibrate(root: Path, cfg: FurrowConfig, s: DemoSettings):
+    """Simulate the reference preset (no images) and calibrate on it; writes
+    ``calibration.yaml`` and ``calibration.html`` in ``root``."""
+    from furrow.calibration import calibrate, write_calibration
+    from furrow.sim import load_route
+    from furrow.sim.simulate import build_run
+
+    route = load_route("reference")
+    if not s.realism:
+        route = route.model_copy(
+            update={"settings": route.settings.model_copy(update={"realism": False})}
+        )
+    sim = build_run(route, seed=s.seed, images=False, config=cfg)
+    res = calibrate([sim.run], cfg)
+    write_calibration(res, root / "calibration.yaml")
+    return res.calibration, sim.truth
 
 
 def _result(future, what: str) -> float:

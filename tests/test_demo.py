@@ -40,6 +40,13 @@ def test_demo_writes_the_contract_and_sensible_figures(demo):
     assert str(demo.report) in text
     assert (demo.out_dir / "runs" / "summary.csv").is_file()
     assert (demo.model_dir / "model.json").is_file()
+    # calibrated on the simulated reference run: r0 per side within 0.05 % of the truth
+    c, t = demo.calibration, demo.calibration_truth
+    assert c.calibrated and (demo.out_dir / "calibration.yaml").is_file()
+    assert abs(c.rolling_radius_left_m / t.r0_left_m - 1) < 5e-4
+    assert abs(c.rolling_radius_right_m / t.r0_right_m - 1) < 5e-4
+    assert "calibrated on the reference run" in text
+    assert demo.test.metrics["calibrated"] is True
     stages = set(demo.timing_s)
     assert {"furrow train", "furrow run test", "total"} <= stages
 
@@ -56,7 +63,9 @@ def test_demo_reuses_its_simulations_and_training_runs(demo):
         assert key["resolution"] == list(s.resolution)
     for folder in demo.training_runs.values():
         m = json.loads((folder / "metrics.json").read_text())
-        assert m["config_hash"] == config_hash(FurrowConfig())
+        # the training runs ran with the demo's calibration overlay
+        assert m["config_hash"] == config_hash(FurrowConfig(calibration=demo.calibration))
+        assert m["calibrated"] is True
         assert m["input_checksum"] == input_checksum(demo.sims[folder.name])
 
 
