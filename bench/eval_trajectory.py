@@ -1,4 +1,4 @@
-"""Time furrow.eval.trajectory against evo (the reference implementation) on one synthetic run.
+"""Time furrow.metrics.trajectory against evo (the reference implementation) on one synthetic run.
 
     .venv/bin/python bench/eval_trajectory.py [N_POSES]
 
@@ -16,8 +16,8 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from furrow.eval.trajectory import ape, associate, kitti_drift, rpe
 from furrow.io.trajectory import Trajectory
+from furrow.metrics.trajectory import ape, associate, kitti_drift, rpe
 
 
 def _run(n: int, seed: int = 0) -> tuple[Trajectory, Trajectory]:

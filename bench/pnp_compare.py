@@ -25,9 +25,9 @@ from furrow.estimation import vo as vo_mod
 from furrow.estimation.vo import run_vo
 from furrow.estimation.vo_pnp import solve_pnp_ransac
 from furrow.estimation.vo_refine import StereoIntrinsics, se3_exp, se3_inverse, se3_log
-from furrow.eval.trajectory import end_point_error, kitti_drift
 from furrow.io import read_run
 from furrow.io.trajectory import Trajectory
+from furrow.metrics.trajectory import end_point_error, kitti_drift
 
 METHODS = ("pycolmap", "opencv")
 

@@ -25,9 +25,9 @@ import numpy as np
 from furrow.config import VOConfig
 from furrow.estimation.vo import STAGES, run_vo
 from furrow.estimation.vo_refine import se3_inverse, so3_log
-from furrow.eval.trajectory import end_point_error, kitti_drift, relative_pose_nees
 from furrow.io import read_run
 from furrow.io.trajectory import Trajectory
+from furrow.metrics.trajectory import end_point_error, kitti_drift, relative_pose_nees
 
 TARGETS = {"t_err_pct": 1.0, "end_point_m": 0.6, "r_err_deg_per_m": 0.01, "pairs_per_s": 20.0}
 

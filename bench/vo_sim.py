@@ -24,8 +24,8 @@ import numpy as np
 from furrow.config import VOConfig
 from furrow.estimation.vo import run_vo
 from furrow.estimation.vo_refine import se3_inverse, se3_log
-from furrow.eval.trajectory import end_point_error, kitti_drift, relative_pose_nees
 from furrow.io.trajectory import Trajectory
+from furrow.metrics.trajectory import end_point_error, kitti_drift, relative_pose_nees
 
 
 def evaluate(sim, res) -> dict:

@@ -195,7 +195,7 @@ def eval_trajectory(
     from rich.table import Table
 
     from furrow.errors import ConfigError
-    from furrow.eval.trajectory import ALIGNMENTS, evaluate_trajectory_files
+    from furrow.metrics.trajectory import ALIGNMENTS, evaluate_trajectory_files
 
     if align not in ALIGNMENTS:
         raise ConfigError(f"--align {align}: use one of {', '.join(ALIGNMENTS)}")

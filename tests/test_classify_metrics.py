@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from furrow.classify.metrics import (
+from furrow.errors import ClassifierError
+from furrow.metrics.classifier import (
     confusion_matrix,
     macro_f1,
     overall_accuracy,
     per_class_metrics,
 )
-from furrow.errors import ClassifierError
 
 
 def test_confusion_layout_rows_predicted_columns_target():

@@ -11,7 +11,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from furrow.errors import DataError
-from furrow.eval.trajectory import (
+from furrow.io.kitti import read_kitti_poses
+from furrow.io.trajectory import Trajectory
+from furrow.metrics.trajectory import (
     KITTI_SEGMENT_LENGTHS_M,
     align_trajectory,
     ape,
@@ -27,8 +29,6 @@ from furrow.eval.trajectory import (
     se3_log,
     umeyama,
 )
-from furrow.io.kitti import read_kitti_poses
-from furrow.io.trajectory import Trajectory
 
 evo_traj = pytest.importorskip("evo.core.trajectory")
 from evo.core import metrics, sync  # noqa: E402

@@ -7,7 +7,6 @@ import pytest
 
 from furrow.config import FurrowConfig
 from furrow.errors import DataError
-from furrow.eval.trajectory import ape
 from furrow.graph import (
     STATES_COLUMNS,
     RelativeMotions,
@@ -22,6 +21,7 @@ from furrow.graph.api import evaluate_against_truth
 from furrow.graph.metrics import patch_ids, patch_slip
 from furrow.graph.synthetic import synthetic_run
 from furrow.io.trajectory import Trajectory, read_tum
+from furrow.metrics.trajectory import ape
 from furrow.run import Run
 
 

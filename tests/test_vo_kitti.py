@@ -26,9 +26,9 @@ import pytest
 from furrow.config import VOConfig
 from furrow.estimation.vo import run_vo
 from furrow.estimation.vo_refine import se3_inverse, so3_log
-from furrow.eval.trajectory import end_point_error, kitti_drift
 from furrow.io import read_run
 from furrow.io.trajectory import Trajectory
+from furrow.metrics.trajectory import end_point_error, kitti_drift
 
 T_ERR_PCT, END_M, R_ERR_DEG_M = 1.0, 0.6, 0.01
 GT_OK_FROM = 12

@@ -11,8 +11,8 @@ import pytest
 from furrow.config import VOConfig
 from furrow.estimation.vo import run_vo
 from furrow.estimation.vo_refine import se3_inverse
-from furrow.eval.trajectory import end_point_error, kitti_drift, relative_pose_nees
 from furrow.io.trajectory import Trajectory
+from furrow.metrics.trajectory import end_point_error, kitti_drift, relative_pose_nees
 
 sim_mod = pytest.importorskip("furrow.sim.simulate")
 

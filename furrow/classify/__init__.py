@@ -3,17 +3,17 @@ evaluation protocols, the paper's per-class metrics, persistence, labels on pose
 
 from furrow.classify.cv import PROTOCOLS, Predictions, cross_validate, holdout
 from furrow.classify.data import feature_table_from_paths, feature_tables_from_path
-from furrow.classify.metrics import (
+from furrow.classify.model import TerrainClassifier, make_svm_pipeline
+from furrow.classify.persist import load_model, read_sidecar, save_model
+from furrow.classify.poses import labels_at_poses
+from furrow.classify.sets import parse_feature_sets
+from furrow.metrics.classifier import (
     METRIC_COLUMNS,
     confusion_matrix,
     macro_f1,
     overall_accuracy,
     per_class_metrics,
 )
-from furrow.classify.model import TerrainClassifier, make_svm_pipeline
-from furrow.classify.persist import load_model, read_sidecar, save_model
-from furrow.classify.poses import labels_at_poses
-from furrow.classify.sets import parse_feature_sets
 
 __all__ = [
     "METRIC_COLUMNS",

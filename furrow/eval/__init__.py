@@ -1,11 +1,13 @@
-"""furrow.eval: trajectory metrics (APE, RPE, KITTI drift, end-point error, NEES).
+"""furrow.eval: studies and evaluations over many runs (classifier, slip, localisation).
 
-Pure numpy/scipy; readers and writers of trajectory files are in :mod:`furrow.io.trajectory`.
+The trajectory metrics (APE, RPE, KITTI drift, end-point error, NEES) live low, in
+:mod:`furrow.metrics.trajectory`, and are re-exported here; readers and writers of trajectory
+files are in :mod:`furrow.io.trajectory`.
 """
 
 from __future__ import annotations
 
-from furrow.eval.trajectory import (
+from furrow.metrics.trajectory import (
     ALIGNMENTS,
     KITTI_SEGMENT_LENGTHS_M,
     Alignment,

@@ -18,15 +18,15 @@ import numpy as np
 import pandas as pd
 
 from furrow.classify.cv import Predictions, cross_validate, holdout
-from furrow.classify.metrics import (
+from furrow.config import ClassifierConfig, FurrowConfig
+from furrow.errors import ClassifierError, WriterError
+from furrow.metrics.classifier import (
     METRIC_COLUMNS,
     confusion_matrix,
     macro_f1,
     overall_accuracy,
     per_class_metrics,
 )
-from furrow.config import ClassifierConfig, FurrowConfig
-from furrow.errors import ClassifierError, WriterError
 
 __all__ = [
     "ClassifierReport",

@@ -52,8 +52,8 @@ def localisation_study(out_dirs: Sequence[str | Path]) -> LocalisationStudy:
     Raises:
         FurrowError: no folder has a reference trajectory.
     """
-    from furrow.eval.trajectory import ape, associate, end_point_error, kitti_drift, rpe
     from furrow.io.trajectory import read_tum
+    from furrow.metrics.trajectory import ape, associate, end_point_error, kitti_drift, rpe
 
     rows = []
     for d in map(Path, out_dirs):

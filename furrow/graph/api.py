@@ -52,8 +52,8 @@ def evaluate_against_truth(result: SmoothedRun, run: Run) -> dict[str, Any]:
     """ATE (SE(3)-aligned RMSE, m) of the fused, VO-only and wheel-only trajectories against
     the run's ground-truth poses, and slip RMSE / 2-sigma coverage against its true slip.
     Empty when the run has no ground truth."""
-    from furrow.eval.trajectory import ape
     from furrow.io.trajectory import Trajectory
+    from furrow.metrics.trajectory import ape
 
     gt = run.ground_truth
     out: dict[str, Any] = {}

@@ -114,8 +114,8 @@ def holdout_position_ate(
     references by an SE(3) Umeyama fit on all three axes, and the error taken over the first
     ``dims`` axes (2 = horizontal).
     """
-    from furrow.eval.trajectory import umeyama
     from furrow.graph.lie import interpolate_poses
+    from furrow.metrics.trajectory import umeyama
 
     inside = (t_ref_ns >= t_ns[0]) & (t_ref_ns <= t_ns[-1])
     P = interpolate_poses(t_ns, T_world_body, t_ref_ns[inside])[:, :3, 3]

@@ -446,7 +446,7 @@ def _same_length(est: Trajectory, ref: Trajectory) -> None:
     if len(est) != len(ref):
         raise DataError(
             f"estimate has {len(est)} poses and reference {len(ref)}: associate them first "
-            "(furrow.eval.trajectory.associate)"
+            "(furrow.metrics.trajectory.associate)"
         )
 
 
