@@ -7,7 +7,6 @@ config hash and input checksum is skipped. The batch writes ``summary.csv`` and 
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -22,6 +21,7 @@ import pandas as pd
 from furrow.config import FurrowConfig, config_hash
 from furrow.errors import FurrowError
 from furrow.eval.tables import to_markdown
+from furrow.io import input_checksum
 
 __all__ = [
     "BatchItem",
@@ -70,19 +70,6 @@ class BatchResult:
             row.update(it.figures)
             rows.append(row)
         return pd.DataFrame(rows)
-
-
-def input_checksum(path: Path) -> str:
-    """SHA-256 (16 hex digits) over the bytes of a file, or of every file under a folder
-    (relative names included, sorted), so a changed or renamed input is processed again."""
-    h = hashlib.sha256()
-    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
-    for f in files:
-        h.update(str(f.relative_to(path.parent if path.is_file() else path)).encode())
-        with f.open("rb") as fh:
-            for chunk in iter(lambda fh=fh: fh.read(1 << 20), b""):
-                h.update(chunk)
-    return h.hexdigest()[:16]
 
 
 def run_name_for(path: Path) -> str:

@@ -60,8 +60,7 @@ def run_pipeline(
         ClassifierError: the model does not match the features.
         WriterError: the output folder cannot be written.
     """
-    from furrow.batch import input_checksum
-    from furrow.io import read_run
+    from furrow.io import input_checksum, read_run
     from furrow.io.atomic import atomic_output_dir
 
     cfg = config or FurrowConfig()

@@ -2,9 +2,10 @@
 
 import json
 
-from furrow.batch import input_checksum, run_batch
+from furrow.batch import run_batch
 from furrow.config import FurrowConfig, config_hash
 from furrow.errors import ReaderError
+from furrow.io import input_checksum
 
 
 def _task(inp, out_dir, config, model_dir):

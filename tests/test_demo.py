@@ -8,9 +8,9 @@ import pytest
 import simruns
 from test_cli_errors import run_cli
 
-from furrow.batch import input_checksum
 from furrow.config import FurrowConfig, config_hash
 from furrow.demo import SIM_STAMP, DemoSettings, _sim_cached, demo_route
+from furrow.io import input_checksum
 
 
 @pytest.fixture(scope="session")

@@ -6,6 +6,7 @@ only when used so that ``furrow --help`` stays instant.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from furrow.errors import ReaderError
 from furrow.io.base import Reader
 from furrow.run import Run
 
-__all__ = ["READERS", "Reader", "get_reader", "read_run", "read_runs"]
+__all__ = ["READERS", "Reader", "get_reader", "input_checksum", "read_run", "read_runs"]
 
 READERS: dict[str, str] = {
     "rosbag": "furrow.io.rosbag:RosbagReader",
@@ -69,3 +70,16 @@ def read_run(path: str | Path, config: FurrowConfig | None = None, kind: str | N
     if len(runs) != 1:
         raise ReaderError(f"{path}: holds {len(runs)} runs; give the path of a single run")
     return runs[0]
+
+
+def input_checksum(path: Path) -> str:
+    """SHA-256 (16 hex digits) over the bytes of a file, or of every file under a folder
+    (relative names included, sorted), so a changed or renamed input is processed again."""
+    h = hashlib.sha256()
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    for f in files:
+        h.update(str(f.relative_to(path.parent if path.is_file() else path)).encode())
+        with f.open("rb") as fh:
+            for chunk in iter(lambda fh=fh: fh.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()[:16]
