@@ -25,6 +25,8 @@ import numpy as np
 import pandas as pd
 
 from furrow.errors import DataError, ReaderError
+from furrow.features.sets import COLOUR_EXT_FEATURES, COLOUR_FEATURES, LBP_BINS
+from furrow.features.table import finalize_table
 
 __all__ = [
     "COLOUR_EXT_FEATURES",
@@ -41,19 +43,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-_CHANNELS = ("c1", "c2", "c3")
-_MOMENTS = ("mean", "var", "m3", "m4")
-COLOUR_FEATURES: list[str] = [f"{c}_{m}" for c in _CHANNELS for m in _MOMENTS]
-"""The paper's 12 colour features, channel-major: c1_mean, c1_var, c1_m3, c1_m4, c2_mean, ..."""
-
-LBP_BINS = 10  # riu2 codes of an 8-neighbour pattern: 0..8 uniform, 9 non-uniform
-COLOUR_EXT_FEATURES: list[str] = (
-    [f"{c}_{m}_s4" for c in _CHANNELS for m in ("mean", "var")]
-    + ["grad_mean", "grad_std"]
-    + [f"lbp_{k}" for k in range(LBP_BINS)]
-)
-"""Extra colour/texture features of the ``colour_ext`` set (beyond :data:`COLOUR_FEATURES`)."""
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
@@ -242,8 +231,6 @@ def image_folder_table(path: str | Path, extended: bool = True) -> pd.DataFrame:
     Raises:
         ReaderError: no such folder, no image in it, or an unreadable image.
     """
-    from furrow.features.table import finalize_table
-
     p = Path(path)
     if not p.is_dir():
         raise ReaderError(f"{p}: no such image folder; give a folder of class sub-folders")

@@ -19,11 +19,9 @@ from __future__ import annotations
 import numpy as np
 
 from furrow.errors import DataError
+from furrow.features.sets import GEOMETRIC_FEATURES
 
 __all__ = ["GEOMETRIC_FEATURES", "geometric_features", "grouped_geometric_features"]
-
-GEOMETRIC_FEATURES: list[str] = ["slope_rad", "plane_fit_m2", "z_var_m2", "z_range_m"]
-"""The paper's four geometric features (Eq. 8), in this order."""
 
 
 def _check_points(points_xyz_m: np.ndarray) -> np.ndarray:

@@ -75,6 +75,13 @@ from furrow.config import FeatureConfig, FurrowConfig, VehicleConfig
 from furrow.errors import DataError
 from furrow.estimation.attitude import tilt_from_accel
 from furrow.estimation.load import motion_resistance, wheel_loads
+from furrow.features.sets import (
+    PROPRIO_EXT_FEATURES,
+    PROPRIO_FEATURES,
+    VIBRATION_BANDS_HZ,
+    VIBRATION_CHANNELS,
+)
+from furrow.features.table import finalize_table
 from furrow.run import Run
 
 __all__ = [
@@ -94,48 +101,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 GRAVITY_M_S2 = 9.80665
-
-PROPRIO_FEATURES: list[str] = ["fr", "slip_mean", "az_rms_m_s2", "az_std_m_s2"]
-"""The paper's proprioceptive vector; ``slip_mean`` is present only when the run has slip."""
-
-VIBRATION_CHANNELS: tuple[str, ...] = ("az", "ax", "ay", "gx", "gy", "gz")
-"""IMU channels of the band energies: gravity-compensated vertical acceleration, longitudinal
-and lateral specific force (m/s^2), roll, pitch and yaw rate (rad/s), all in the body frame."""
-
-VIBRATION_BANDS_HZ: tuple[tuple[float, float], ...] = (
-    (0.3, 1.5),
-    (1.5, 4.0),
-    (4.0, 8.0),
-    (8.0, 12.0),
-    (12.0, 16.0),
-    (16.0, 24.0),
-)
-"""Frequency bands (Hz) of the ``proprio_ext`` band energies. At 0.5 m/s they span ground
-wavelengths from 1.7 m (undulations, furrows) through the quarter-vehicle resonance (5.6 Hz
-for the paper's k_w, m_b) to 2 cm (tyre lugs, gravel); a 50 Hz IMU covers them all."""
-
-PROPRIO_EXT_FEATURES: list[str] = [
-    "fr_std",
-    "fr_left",
-    "fr_right",
-    "current_left_a",
-    "current_right_a",
-    "current_std_a",
-    *[f"{ch}_band{k}_log" for ch in VIBRATION_CHANNELS for k in range(len(VIBRATION_BANDS_HZ))],
-]
-"""Features the ``proprio_ext`` set adds to :data:`PROPRIO_FEATURES` (42 values):
-
-- ``fr_std``: std of the vehicle f_r over the patch; ``fr_left``, ``fr_right``: per-side f_r
-  (the compensation of ``FeatureConfig.load_compensation``);
-- ``current_left_a``, ``current_right_a``: mean motor current per side (A);
-  ``current_std_a``: std of the total current over the patch (torque ripple, A);
-- ``{ch}_band{k}_log``: log10 of the mean square over the patch of IMU channel ``ch``
-  (:data:`VIBRATION_CHANNELS`, unfiltered) band-passed to :data:`VIBRATION_BANDS_HZ` ``[k]``
-  (4th-order Butterworth, zero phase; log10 of (m/s^2)^2 or (rad/s)^2). Where the vibration
-  energy lies tells the terrains apart far better than its total: on the Vulpi runs concrete
-  and unploughed ground have the same f_r and a_z RMS but differ above 12 Hz laterally and
-  below 4 Hz in pitch rate (``bench/classify_vulpi.py``, ablation lines).
-"""
 
 
 @dataclass(frozen=True)
@@ -297,8 +262,6 @@ def proprio_feature_table(
     Raises:
         DataError: the run has no IMU or no wheel data, or travels less than one patch.
     """
-    from furrow.features.table import finalize_table
-
     cfg = config or FurrowConfig()
     veh, pcfg, fcfg = cfg.vehicle, cfg.patches, cfg.features
     if run.imu is None or run.wheels is None:

@@ -15,9 +15,7 @@ import numpy as np
 import pandas as pd
 
 from furrow.errors import DataError
-from furrow.features.colour import COLOUR_EXT_FEATURES, COLOUR_FEATURES
-from furrow.features.geometry import GEOMETRIC_FEATURES
-from furrow.features.proprio import PROPRIO_EXT_FEATURES, PROPRIO_FEATURES
+from furrow.features.sets import FEATURE_SETS, ID_COLUMNS, MODALITIES, OPTIONAL_FEATURES
 
 __all__ = [
     "FEATURE_SETS",
@@ -29,29 +27,6 @@ __all__ = [
     "set_columns",
     "set_available",
 ]
-
-ID_COLUMNS = ("patch_id", "run", "t_start_ns", "t_end_ns")
-
-FEATURE_SETS: dict[str, list[str]] = {
-    "colour": COLOUR_FEATURES,
-    "colour_ext": COLOUR_FEATURES + COLOUR_EXT_FEATURES,
-    "geometric": GEOMETRIC_FEATURES,
-    "proprio": PROPRIO_FEATURES,
-    "proprio_ext": PROPRIO_FEATURES + PROPRIO_EXT_FEATURES,
-}
-"""Named feature sets -> their columns. ``*_ext`` sets contain their base set."""
-
-MODALITIES: dict[str, str] = {
-    "colour": "colour",
-    "colour_ext": "colour",
-    "geometric": "geometric",
-    "proprio": "proprio",
-    "proprio_ext": "proprio",
-}
-"""Feature set -> the sensing modality whose ``valid_<modality>`` flag gates it."""
-
-OPTIONAL_FEATURES = frozenset({"slip_mean"})
-"""Columns a set does without when a table lacks them (slip needs an estimated speed)."""
 
 
 def set_columns(table: pd.DataFrame, name: str) -> list[str]:

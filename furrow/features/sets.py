@@ -1,0 +1,104 @@
+"""The feature-set registry: the column names of every feature set and modality.
+
+It holds names only, so that the extractors (:mod:`furrow.features.colour`,
+:mod:`~furrow.features.geometry`, :mod:`~furrow.features.proprio`) and the table helpers
+(:mod:`furrow.features.table`) all import it without importing each other.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "COLOUR_EXT_FEATURES",
+    "COLOUR_FEATURES",
+    "FEATURE_SETS",
+    "GEOMETRIC_FEATURES",
+    "ID_COLUMNS",
+    "LBP_BINS",
+    "MODALITIES",
+    "OPTIONAL_FEATURES",
+    "PROPRIO_EXT_FEATURES",
+    "PROPRIO_FEATURES",
+    "VIBRATION_BANDS_HZ",
+    "VIBRATION_CHANNELS",
+]
+
+_CHANNELS = ("c1", "c2", "c3")
+_MOMENTS = ("mean", "var", "m3", "m4")
+COLOUR_FEATURES: list[str] = [f"{c}_{m}" for c in _CHANNELS for m in _MOMENTS]
+"""The paper's 12 colour features, channel-major: c1_mean, c1_var, c1_m3, c1_m4, c2_mean, ..."""
+
+LBP_BINS = 10  # riu2 codes of an 8-neighbour pattern: 0..8 uniform, 9 non-uniform
+COLOUR_EXT_FEATURES: list[str] = (
+    [f"{c}_{m}_s4" for c in _CHANNELS for m in ("mean", "var")]
+    + ["grad_mean", "grad_std"]
+    + [f"lbp_{k}" for k in range(LBP_BINS)]
+)
+"""Extra colour/texture features of the ``colour_ext`` set (beyond :data:`COLOUR_FEATURES`)."""
+
+GEOMETRIC_FEATURES: list[str] = ["slope_rad", "plane_fit_m2", "z_var_m2", "z_range_m"]
+"""The paper's four geometric features (Eq. 8), in this order."""
+
+PROPRIO_FEATURES: list[str] = ["fr", "slip_mean", "az_rms_m_s2", "az_std_m_s2"]
+"""The paper's proprioceptive vector; ``slip_mean`` is present only when the run has slip."""
+
+VIBRATION_CHANNELS: tuple[str, ...] = ("az", "ax", "ay", "gx", "gy", "gz")
+"""IMU channels of the band energies: gravity-compensated vertical acceleration, longitudinal
+and lateral specific force (m/s^2), roll, pitch and yaw rate (rad/s), all in the body frame."""
+
+VIBRATION_BANDS_HZ: tuple[tuple[float, float], ...] = (
+    (0.3, 1.5),
+    (1.5, 4.0),
+    (4.0, 8.0),
+    (8.0, 12.0),
+    (12.0, 16.0),
+    (16.0, 24.0),
+)
+"""Frequency bands (Hz) of the ``proprio_ext`` band energies. At 0.5 m/s they span ground
+wavelengths from 1.7 m (undulations, furrows) through the quarter-vehicle resonance (5.6 Hz
+for the paper's k_w, m_b) to 2 cm (tyre lugs, gravel); a 50 Hz IMU covers them all."""
+
+PROPRIO_EXT_FEATURES: list[str] = [
+    "fr_std",
+    "fr_left",
+    "fr_right",
+    "current_left_a",
+    "current_right_a",
+    "current_std_a",
+    *[f"{ch}_band{k}_log" for ch in VIBRATION_CHANNELS for k in range(len(VIBRATION_BANDS_HZ))],
+]
+"""Features the ``proprio_ext`` set adds to :data:`PROPRIO_FEATURES` (42 values):
+
+- ``fr_std``: std of the vehicle f_r over the patch; ``fr_left``, ``fr_right``: per-side f_r
+  (the compensation of ``FeatureConfig.load_compensation``);
+- ``current_left_a``, ``current_right_a``: mean motor current per side (A);
+  ``current_std_a``: std of the total current over the patch (torque ripple, A);
+- ``{ch}_band{k}_log``: log10 of the mean square over the patch of IMU channel ``ch``
+  (:data:`VIBRATION_CHANNELS`, unfiltered) band-passed to :data:`VIBRATION_BANDS_HZ` ``[k]``
+  (4th-order Butterworth, zero phase; log10 of (m/s^2)^2 or (rad/s)^2). Where the vibration
+  energy lies tells the terrains apart far better than its total: on the Vulpi runs concrete
+  and unploughed ground have the same f_r and a_z RMS but differ above 12 Hz laterally and
+  below 4 Hz in pitch rate (``bench/classify_vulpi.py``, ablation lines).
+"""
+
+ID_COLUMNS = ("patch_id", "run", "t_start_ns", "t_end_ns")
+
+FEATURE_SETS: dict[str, list[str]] = {
+    "colour": COLOUR_FEATURES,
+    "colour_ext": COLOUR_FEATURES + COLOUR_EXT_FEATURES,
+    "geometric": GEOMETRIC_FEATURES,
+    "proprio": PROPRIO_FEATURES,
+    "proprio_ext": PROPRIO_FEATURES + PROPRIO_EXT_FEATURES,
+}
+"""Named feature sets -> their columns. ``*_ext`` sets contain their base set."""
+
+MODALITIES: dict[str, str] = {
+    "colour": "colour",
+    "colour_ext": "colour",
+    "geometric": "geometric",
+    "proprio": "proprio",
+    "proprio_ext": "proprio",
+}
+"""Feature set -> the sensing modality whose ``valid_<modality>`` flag gates it."""
+
+OPTIONAL_FEATURES = frozenset({"slip_mean"})
+"""Columns a set does without when a table lacks them (slip needs an estimated speed)."""
