@@ -241,8 +241,8 @@ def train_cmd(
     config: Path = CONFIG_OPTION,
 ) -> None:
     """Train a terrain classifier on the labelled patches of RUNS and save it to --out."""
-    from furrow.classify.api import train_model
     from furrow.config import load_config
+    from furrow.train import train_model
 
     result = train_model(runs, out, features, load_config(config))
     counts = ", ".join(f"{k} {v}" for k, v in sorted(result.class_counts.items()))
@@ -261,8 +261,8 @@ def classify_cmd(
     config: Path = CONFIG_OPTION,
 ) -> None:
     """Label every patch of RUN with a trained model; write --out/patches.csv."""
-    from furrow.classify.api import classify_paths
     from furrow.config import load_config
+    from furrow.train import classify_paths
 
     result = classify_paths(run, model, out, load_config(config))
     counts = ", ".join(f"{k} {v}" for k, v in sorted(result.label_counts.items()))
@@ -305,8 +305,8 @@ def features_cmd(
     config: Path = CONFIG_OPTION,
 ) -> None:
     """Terrain features per ground patch on the smoothed path: writes patches.csv."""
+    from furrow.chain import features_to_folder
     from furrow.config import load_config
-    from furrow.features.extract import features_to_folder
 
     rep = features_to_folder(run, out, load_config(config))
     t = rep.table

@@ -223,9 +223,9 @@ def run_demo(
         FurrowError: a simulation, a training run, the training or the test run failed.
     """
     from furrow.batch import run_batch
-    from furrow.classify.api import train_model
     from furrow.pipeline import run_pipeline
     from furrow.sim import load_route
+    from furrow.train import train_model
 
     cfg = config or FurrowConfig()
     s = settings or DemoSettings()

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from furrow.classify import feature_table_from_paths
+from furrow.chain import feature_table_from_paths
 from furrow.cli import main
 from furrow.eval.classifier import evaluate_classifier, write_report
 

@@ -2,7 +2,6 @@
 evaluation protocols, the paper's per-class metrics, persistence, labels on poses."""
 
 from furrow.classify.cv import PROTOCOLS, Predictions, cross_validate, holdout
-from furrow.classify.data import feature_table_from_paths, feature_tables_from_path
 from furrow.classify.model import TerrainClassifier, make_svm_pipeline
 from furrow.classify.persist import load_model, read_sidecar, save_model
 from furrow.classify.poses import labels_at_poses
@@ -22,8 +21,6 @@ __all__ = [
     "TerrainClassifier",
     "confusion_matrix",
     "cross_validate",
-    "feature_table_from_paths",
-    "feature_tables_from_path",
     "holdout",
     "labels_at_poses",
     "load_model",

@@ -207,7 +207,7 @@ def evaluate_paths(
     """The job behind ``furrow eval classifier``: features from the labelled runs at
     ``paths`` (proprio CSV trees, image folders, bags), then :func:`evaluate_classifier`;
     writes the report to ``out_dir`` when given."""
-    from furrow.classify.data import feature_table_from_paths
+    from furrow.chain import feature_table_from_paths
 
     cfg = config or FurrowConfig()
     table = feature_table_from_paths(paths, cfg)

@@ -23,7 +23,7 @@ from furrow.features.table import finalize_table
 from furrow.graph.result import SmoothedRun
 from furrow.run import Run
 
-__all__ = ["FeaturesReport", "RunFeatures", "features_to_folder", "run_features"]
+__all__ = ["RunFeatures", "run_features"]
 
 log = logging.getLogger(__name__)
 
@@ -83,40 +83,3 @@ def run_features(
         table["valid_colour"] = False
         table["valid_geometric"] = False
     return RunFeatures(table=finalize_table(table), points=points, point_patch=group)
-
-
-@dataclass
-class FeaturesReport:
-    """What ``furrow features`` wrote: the patch table and where."""
-
-    patches_csv: object  # Path
-    table: pd.DataFrame
-
-
-def features_to_folder(run_path, out_dir, config: FurrowConfig | None = None) -> FeaturesReport:
-    """Read a log, smooth it (VO when it has stereo, GNSS when it has fixes) and write its
-    FeatureTable as ``out_dir/patches.csv`` (one row per patch) with ``config.yaml``.
-
-    Raises:
-        ReaderError, DataError, EstimationError: see :func:`furrow.pipeline.run_pipeline`.
-    """
-    from pathlib import Path
-
-    from furrow.config import dump_config
-    from furrow.graph import smooth_run
-    from furrow.io import read_run
-    from furrow.io.atomic import atomic_write_text
-
-    cfg = config or FurrowConfig()
-    run = read_run(run_path, cfg)
-    vo = None
-    if run.stereo is not None and cfg.graph.use_vo:
-        from furrow.estimation.vo import run_vo
-
-        vo = run_vo(run.stereo, cfg.vo)
-    feats = run_features(run, smooth_run(run, cfg, vo=vo), cfg)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    csv = atomic_write_text(out / "patches.csv", feats.table.to_csv(index=False))
-    atomic_write_text(out / "config.yaml", dump_config(cfg))
-    return FeaturesReport(csv, feats.table)

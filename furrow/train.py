@@ -1,4 +1,5 @@
-"""The jobs behind ``furrow train`` and ``furrow classify``: each returns a result object."""
+"""The jobs behind ``furrow train`` and ``furrow classify`` (pipeline layer: they extract the
+features of raw runs through :mod:`furrow.chain`): each returns a result object."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from furrow.classify.data import feature_table_from_paths
+from furrow.chain import feature_table_from_paths
 from furrow.classify.model import TerrainClassifier
 from furrow.classify.persist import load_model, save_model
 from furrow.config import FurrowConfig, config_hash, dump_config

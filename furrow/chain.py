@@ -1,11 +1,16 @@
-"""FeatureTables from input paths: a folder of terrain photographs (class sub-folders), an
-output folder of ``furrow run`` / ``furrow features`` (its ``patches.csv``), or anything a
-furrow reader reads (a proprio CSV tree, a bag, ...), one table per run."""
+"""The chain from raw input to FeatureTables, in one place of the pipeline layer: a folder of
+terrain photographs (class sub-folders), an output folder of ``furrow run`` / ``furrow features``
+(its ``patches.csv``), or anything a furrow reader reads (a proprio CSV tree, a bag, ...), one
+table per run; a run with stereo goes through VO and the factor graph first.
+
+``furrow train``/``classify`` (:mod:`furrow.train`), ``furrow eval classifier``
+(:mod:`furrow.eval.classifier`) and ``furrow features`` call it here."""
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -18,7 +23,9 @@ from furrow.features.table import concat_tables
 from furrow.run import Run
 
 __all__ = [
+    "FeaturesReport",
     "feature_table_from_paths",
+    "features_to_folder",
     "feature_tables_from_path",
     "read_patch_table",
     "run_feature_table",
@@ -107,3 +114,39 @@ def feature_table_from_paths(
     """All runs at all ``paths`` as one FeatureTable (run names must be unique)."""
     tables = [t for p in paths for t in feature_tables_from_path(p, config)]
     return concat_tables(tables)
+
+
+@dataclass
+class FeaturesReport:
+    """What ``furrow features`` wrote: the patch table and where."""
+
+    patches_csv: object  # Path
+    table: pd.DataFrame
+
+
+def features_to_folder(run_path, out_dir, config: FurrowConfig | None = None) -> FeaturesReport:
+    """Read a log, smooth it (VO when it has stereo, GNSS when it has fixes) and write its
+    FeatureTable as ``out_dir/patches.csv`` (one row per patch) with ``config.yaml``.
+
+    Raises:
+        ReaderError, DataError, EstimationError: see :func:`furrow.pipeline.run_pipeline`.
+    """
+    from furrow.config import dump_config
+    from furrow.features.extract import run_features
+    from furrow.graph import smooth_run
+    from furrow.io import read_run
+    from furrow.io.atomic import atomic_write_text
+
+    cfg = config or FurrowConfig()
+    run = read_run(run_path, cfg)
+    vo = None
+    if run.stereo is not None and cfg.graph.use_vo:
+        from furrow.estimation.vo import run_vo
+
+        vo = run_vo(run.stereo, cfg.vo)
+    feats = run_features(run, smooth_run(run, cfg, vo=vo), cfg)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    csv = atomic_write_text(out / "patches.csv", feats.table.to_csv(index=False))
+    atomic_write_text(out / "config.yaml", dump_config(cfg))
+    return FeaturesReport(csv, feats.table)
