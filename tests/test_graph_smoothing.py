@@ -66,6 +66,16 @@ def test_batch_recovers_slip_and_beats_vo_and_wheels(mixed):
     assert np.all(np.isfinite(res.gyro_bias_rad_s))
 
 
+def test_dead_reckonings_start_at_the_fused_first_pose(mixed):
+    """VO-only and wheel-only share the fused world frame: same first pose, own motion."""
+    _, _, problem, res = mixed
+    for mine, raw in ((res.wheel_only, problem.wheel_only), (res.vo_only, problem.vo_only)):
+        np.testing.assert_allclose(mine[0], res.T_world_body[0], atol=1e-9)
+        rel = np.linalg.inv(mine[:-1]) @ mine[1:]
+        rel_raw = np.linalg.inv(raw[:-1]) @ raw[1:]
+        np.testing.assert_allclose(rel, rel_raw, atol=1e-9)
+
+
 def test_per_patch_slip_beats_naive_estimate(mixed):
     syn, _, problem, res = mixed
     ids = patch_ids(syn.distance_m)[:-1]

@@ -61,7 +61,8 @@ class SmoothedRun:
     ``pose_cov_6x6`` (N, 6, 6) marginal pose covariance in GTSAM's body tangent [rot, trans]
     or None. ``travel_reduction`` is the run's overall S (wheel-travel-weighted mean slip)
     with ``travel_reduction_std``. ``wheel_only`` and ``vo_only`` are (N, 4, 4)
-    dead-reckoned comparison trajectories on the same timestamps (None when absent).
+    dead-reckoned comparison trajectories on the same timestamps (None when absent), in the
+    fused trajectory's world frame: each starts at the fused first pose.
     ``slip_posterior`` (batch smoother, in memory only) answers joint slip questions
     (:meth:`slip_weighted_sum_std`); ``latent_z`` (N, 6), in memory only, is the optimiser's
     Z_k (:mod:`furrow.graph.keys`), to warm-start another pass.

@@ -302,6 +302,14 @@ def _travel_weights(problem: GraphProblem, kf: np.ndarray) -> tuple[np.ndarray, 
     return w, float(w.sum())
 
 
+def start_at(dead_reckoning: np.ndarray, T_world_first: np.ndarray) -> np.ndarray:
+    """A dead-reckoned trajectory (N, 4, 4) moved rigidly so that its first pose is
+    ``T_world_first`` (the fused first pose): every trajectory of one run then shares the fused
+    world frame, and each keeps its own relative motion."""
+    A = T_world_first @ np.linalg.inv(dead_reckoning[0])
+    return A @ dead_reckoning
+
+
 def _result(
     problem: GraphProblem,
     poses: np.ndarray,
@@ -315,6 +323,9 @@ def _result(
 ) -> SmoothedRun:
     travel = np.zeros(len(problem))
     travel[problem.wheel.i0] = problem.wheel.travel_m
+    wheel_only, vo_only = (
+        None if D is None else start_at(D, poses[0]) for D in (problem.wheel_only, problem.vo_only)
+    )
     return SmoothedRun(
         t_ns=problem.t_ns.copy(),
         T_world_body=poses,
@@ -326,8 +337,8 @@ def _result(
         wheel_travel_m=travel,
         travel_reduction=tr,
         travel_reduction_std=tr_std,
-        wheel_only=problem.wheel_only,
-        vo_only=problem.vo_only,
+        wheel_only=wheel_only,
+        vo_only=vo_only,
         smoother=smoother,
         stats={**problem.info, **stats},
         latent_z=z.copy(),
