@@ -360,14 +360,22 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
     from furrow.graph.api import evaluate_against_truth
 
     dist = float(np.linalg.norm(np.diff(smoothed.position_xyz_m, axis=0), axis=1).sum())
+    t_first, t_last = run.time_span_ns()
     key: dict[str, Any] = {
         "keyframes": len(smoothed),
+        "duration_s": round((t_last - t_first) * 1e-9, 3),
         "distance_m": round(dist, 3),
         "travel_reduction": smoothed.travel_reduction,
         "travel_reduction_std": smoothed.travel_reduction_std,
         "patches": len(patches),
     }
-    m: dict[str, Any] = {"furrow_version": __version__, "run": run.name, "key_figures": key}
+    m: dict[str, Any] = {
+        "furrow_version": __version__,
+        "run": run.name,
+        "key_figures": key,
+        "sensors": _sensors(run),
+        "units": UNITS,
+    }
     if vo is not None:
         m["vo"] = {"keyframes": len(vo), "failed_pairs": vo.n_failed, "pairs": len(vo.quality)}
     truth = evaluate_against_truth(smoothed, run)
@@ -400,6 +408,37 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
     return m
 
 
+UNITS = {
+    "travel_reduction": "fraction (0.05 = 5 %), with its 1-sigma _std, _std_stat, _std_sys",
+    "slip": "fraction, every slip figure (slip_rmse, slip_by_terrain, ...)",
+    "slip_within_2sigma": "fraction of keyframes (0.95 expected)",
+    "nees_position_mean": "dimensionless (nees_position_dof expected)",
+    "accuracy": "fraction of patches",
+    "fr": "dimensionless (motion resistance coefficient)",
+    "_m / _s / _deg / _rad / _m_s2": "metres, seconds, degrees, radians, m/s^2",
+}
+"""The units of the metrics.json keys whose name does not carry one (all SI)."""
+
+
+def _sensors(run) -> dict[str, list[str]]:
+    """The sensors a run has and lacks, by the names a user knows them by."""
+    wheels = run.wheels
+    have = {
+        "stereo camera": run.stereo is not None,
+        "wheel encoders": wheels is not None,
+        "motor currents": wheels is not None and wheels.current_a is not None,
+        "IMU": run.imu is not None,
+        "GNSS": run.gnss is not None,
+        "ground truth": run.ground_truth is not None,
+    }
+    if run.wheel_odom is not None:
+        have["controller odometry"] = True
+    return {
+        "used": [k for k, v in have.items() if v],
+        "missing": [k for k, v in have.items() if not v],
+    }
+
+
 def _position_nees(smoothed, run) -> dict[str, float]:
     """Mean NEES of the fused keyframe positions against the truth (3 dof; 3 when the pose
     covariances are consistent). Only when GNSS anchored the graph in the truth's world frame
@@ -418,7 +457,7 @@ def _position_nees(smoothed, run) -> dict[str, float]:
 
 
 def _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg) -> Path:
-    from furrow.mapping import plots, write_report
+    from furrow.mapping import overview_rows, plots, write_report
 
     tracks = {"fused": (smoothed.t_ns, smoothed.position_xyz_m)}
     if smoothed.wheel_only is not None:
@@ -427,6 +466,7 @@ def _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg) 
         tracks["VO"] = (smoothed.t_ns, smoothed.vo_only[:, :3, 3])
     gt = run.ground_truth
     ref = (gt.t_ns, gt.position_xyz_m) if gt is not None and gt.position_xyz_m is not None else None
+    left_out: list[str] = []
     figures = plots.report_figures(
         layers,
         points=map_files.ply.points if map_files.ply is not None else None,
@@ -434,31 +474,49 @@ def _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg) 
         trajectories=tracks,
         reference=ref,
         vehicle=cfg.vehicle,
+        align="se3",  # as the ATE figures of metrics.json
+        left_out=left_out,
     )
-    summary = {k: v for k, v in metrics["key_figures"].items()}
-    cols = [
-        c
-        for c in (
-            "patch_id",
-            "label",
-            "predicted_label",
-            "slip_mean",
-            "fr",
-            "az_rms_m_s2",
-            "az_std_m_s2",
-            "n_points",
-        )
-        if c in patches.columns
-    ]
-    tables = {"Patches": patches[cols]}
-    if "slip_by_true_terrain" in metrics:
-        tables["Slip by terrain (ground truth)"] = pd.DataFrame(metrics["slip_by_true_terrain"]).T
     return write_report(
         tmp / "report.html",
         title=f"furrow run: {run.name}",
         subtitle=str(run.source or ""),
-        summary=summary,
+        overview=overview_rows(metrics),
+        summary={k: v for k, v in metrics.items() if k != "notes"},
         figures=figures,
-        tables=tables,
+        left_out=left_out,
+        tables=_report_tables(patches, metrics),
         notes=metrics.get("notes", []),
     )
+
+
+def _report_tables(patches: pd.DataFrame, metrics: dict[str, Any]) -> dict[str, pd.DataFrame]:
+    """The report's tables, with their rows named and their units in the headers."""
+    shown = {
+        "patch_id": ("patch", 1.0),
+        "label": ("true terrain", None),
+        "predicted_label": ("predicted terrain", None),
+        "slip_mean": ("mean slip (%)", 100.0),
+        "fr": ("f_r (–)", 1.0),
+        "az_rms_m_s2": ("RMS a_z (m/s²)", 1.0),
+        "az_std_m_s2": ("std a_z (m/s²)", 1.0),
+        "n_points": ("ground points", 1.0),
+    }
+    table = pd.DataFrame(index=patches.index)
+    for col, (name, scale) in shown.items():
+        if col in patches.columns:
+            v = patches[col]
+            table[name] = v if scale in (None, 1.0) else v.astype(float) * scale
+    tables = {"Patches (one row per patch of travel)": table}
+    by = metrics.get("slip_by_true_terrain")
+    if by:
+        rows = []
+        for terrain, r in by.items():
+            row = {"terrain (ground truth)": terrain, "patches": r.get("patches")}
+            row["estimated slip, mean (%)"] = 100.0 * r["mean"]
+            row["std over patches (%)"] = 100.0 * r["std"]
+            if "true_mean" in r:
+                row["true slip, mean (%)"] = 100.0 * r["true_mean"]
+            rows.append(row)
+        tables["Slip by terrain (ground truth), one row per terrain class"] = pd.DataFrame(rows)
+    return tables

@@ -14,7 +14,14 @@ from matplotlib.collections import LineCollection
 
 from furrow.config import VehicleConfig
 from furrow.errors import DataError
-from furrow.mapping import GroundPoints, MapLayers, plots, render_report, write_report
+from furrow.mapping import (
+    GroundPoints,
+    MapLayers,
+    overview_rows,
+    plots,
+    render_report,
+    write_report,
+)
 
 CLASSES = ("dirt_road", "gravel", "unploughed")
 
@@ -216,3 +223,120 @@ def test_report_cuts_long_tables():
     assert "First 10 of 1000 rows" in page
     table = page[page.index("<h3>big</h3>") :]
     assert table.count("<td>") == 10  # one column, 10 rows
+
+
+def _texts(fig) -> list[str]:
+    return [t.get_text() for ax in fig.axes for t in ax.texts]
+
+
+def test_confusion_matrix_leaves_out_absent_classes_and_shows_no_nan():
+    # "unploughed" never occurs; "gravel" is never predicted
+    counts = plots.confusion_counts(
+        ["dirt_road", "dirt_road", "dirt_road"], ["dirt_road", "gravel", "dirt_road"], CLASSES
+    )
+    kept, names = plots.present_classes(counts, CLASSES)
+    assert names == ["dirt_road", "gravel"]
+    np.testing.assert_array_equal(kept, [[2, 1], [0, 0]])
+    texts = _texts(plots.plot_confusion_matrix(kept, names))
+    assert not any("nan" in t.lower() for t in texts)
+    assert "–" in texts  # the precision of the never-predicted class
+    figs = plots.report_figures(
+        make_layers(),
+        patches=pd.DataFrame(
+            {"predicted_label": ["dirt_road"] * 3, "label": ["dirt_road", "gravel", "dirt_road"]}
+        ),
+        dpi=30,
+    )
+    assert any(k.startswith("Confusion matrix over patches") for k in figs)
+
+
+def test_trajectory_error_uses_the_ate_alignment():
+    t = np.arange(60, dtype=np.int64) * 100_000_000
+    s = np.linspace(0, 12, 60)
+    ref = np.column_stack([s, np.sin(s / 3), np.zeros(60)])
+    # a rigid offset (frame) plus a drift: the SE(3)-aligned error is the drift's residual
+    yaw = np.deg2rad(20)
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    est = (ref + np.column_stack([np.zeros(60), 0.01 * s, np.zeros(60)])) @ R.T + [5, -3, 0.4]
+    fig = plots.plot_trajectories({"VO": (t, est)}, reference=(t, ref), align="se3")
+    err = fig.axes[1].get_lines()[0].get_ydata()
+    from furrow.io.trajectory import Trajectory
+    from furrow.metrics.trajectory import ape
+
+    q = np.tile([1.0, 0, 0, 0], (60, 1))
+    ate = ape(Trajectory(t, est, q), Trajectory(t, ref, q), "se3", rotation=False)
+    assert np.sqrt(np.mean(err**2)) == pytest.approx(ate.translation_m.rmse, rel=1e-9)
+    assert err[0] < 0.1  # no 5 m frame offset left
+    assert "ATE" in fig.axes[1].get_legend().get_texts()[0].get_text()
+
+
+def test_report_figures_say_why_a_strip_is_left_out():
+    layers = make_layers()
+    no_fr = MapLayers(
+        t_ns=layers.t_ns,
+        position_xyz_m=layers.position_xyz_m,
+        slip=layers.slip,
+        f_r=np.full(len(layers.t_ns), np.nan),  # no motor currents
+    )
+    why: list[str] = []
+    figs = plots.report_figures(no_fr, dpi=30, left_out=why)
+    strips = [k for k in figs if k.startswith("Layers along time")]
+    assert strips == ["Layers along time: slip (Fig. 16)"]
+    assert any("motor currents" in w for w in why)
+    assert any("no terrain model" in w for w in why)
+
+
+def _metrics(**extra):
+    m = {
+        "key_figures": {
+            "duration_s": 754.2,
+            "distance_m": 321.04,
+            "travel_reduction": 0.003815,
+            "travel_reduction_std": 0.0005058,
+            "ate_fused_m": 0.0123,
+            "keyframes": 100,
+        },
+        "truth": {"nees_position_mean": 142.0, "nees_position_dof": 3, "slip_within_2sigma": 0.93},
+        "sensors": {"used": ["stereo camera", "IMU"], "missing": ["motor currents"]},
+    }
+    m["key_figures"].update(extra)
+    return m
+
+
+def test_overview_in_units_with_sigmas_and_fallbacks():
+    rows = {a: (b, c) for a, b, c in overview_rows(_metrics())}
+    assert rows["Travel reduction"][0] == "0.38 % ± 0.05 %"
+    assert rows["Slip scale calibrated"][0] == "no"
+    assert rows["Duration"][0] == "12.6 min (754 s)"
+    assert rows["Distance travelled"][0] == "321.0 m"
+    assert rows["ATE, fused"][0] == "0.012 m"
+    assert rows["Sensors missing"][0] == "motor currents"
+    assert (
+        rows["Position NEES"][0] == "142 (3 expected)"
+        and "degrees of freedom" in rows["Position NEES"][1]
+    )
+    assert rows["Slip within ±2σ"][0] == "93.0 % (95 % expected)"
+    # the calibrated run's keys
+    m = _metrics(travel_reduction_std_stat=0.0003, travel_reduction_std_sys=0.0004)
+    m.update(calibrated=True, calibration_sha256="abcdef0123456789")
+    rows = {a: (b, c) for a, b, c in overview_rows(m)}
+    assert rows["Slip scale calibrated"][0] == "yes"
+    assert "statistical 0.03 %, calibration 0.04 %" in rows["Travel reduction"][1]
+    # NaN figures are left out, never printed
+    rows = {a: b for a, b, _ in overview_rows(_metrics(ate_fused_m=float("nan")))}
+    assert "ATE, fused" not in rows
+
+
+def test_report_page_overview_named_rows_and_no_nan():
+    df = pd.DataFrame({"mean": [0.1, np.nan]}, index=pd.Index(["gravel", "dirt"], name="terrain"))
+    page = render_report(
+        title="t",
+        summary={"x": float("nan")},
+        overview=overview_rows(_metrics()),
+        tables={"by terrain": df},
+        left_out=["No f_r strip: no motor currents."],
+    )
+    assert page.index("The run at a glance") < page.index("All figures")
+    assert ">terrain<" in page and ">gravel<" in page
+    assert "No f_r strip" in page
+    assert not re.search(r"\bnan\b", page, re.IGNORECASE)

@@ -28,7 +28,7 @@ from furrow.mapping.ply import (
     voxel_downsample,
     write_ply,
 )
-from furrow.mapping.report import render_report, write_report
+from furrow.mapping.report import overview_rows, render_report, write_report
 
 __all__ = [
     "LOCAL_GEOJSON_NAME",
@@ -44,6 +44,7 @@ __all__ = [
     "ground_points_from_layers",
     "label_runs",
     "majority_label",
+    "overview_rows",
     "patch_corners",
     "read_ply",
     "render_report",

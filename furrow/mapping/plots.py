@@ -13,6 +13,7 @@ from __future__ import annotations
 import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pandas as pd
@@ -26,6 +27,7 @@ from furrow.config import VehicleConfig
 from furrow.errors import DataError
 from furrow.io.atomic import atomic_write_bytes
 from furrow.mapping.layers import UNLABELLED, GroundPoints, MapLayers, label_runs, run_vertices
+from furrow.metrics.trajectory import umeyama
 
 __all__ = [
     "Track",
@@ -38,6 +40,7 @@ __all__ = [
     "plot_quarter_vehicle_response",
     "plot_slip_by_class",
     "plot_trajectories",
+    "present_classes",
     "report_figures",
     "save_png",
 ]
@@ -145,13 +148,13 @@ def _lc_style(style: Mapping[str, object]) -> dict[str, object]:
 def plot_layer_strips(layers: MapLayers) -> Figure:
     """Stacked strips along time: f_r, RMS a_z, slip with its +-2 sigma band and the label,
     with terrain transitions T1, T2, ... marked across all strips (the paper's Fig. 16).
-    Strips whose layer is absent are left out.
+    Strips whose layer is absent or has no finite value are left out.
 
     Raises:
         DataError: the layers have neither f_r, a_z RMS, slip nor labels.
     """
     t = _t_s(layers)
-    rows = [name for name in ("f_r", "az_rms_m_s2", "slip") if getattr(layers, name) is not None]
+    rows = [name for name in ("f_r", "az_rms_m_s2", "slip") if _has_values(getattr(layers, name))]
     if layers.label is not None:
         rows.append("label")
     if not rows:
@@ -215,6 +218,10 @@ def plot_layer_strips(layers: MapLayers) -> Figure:
     return fig
 
 
+def _has_values(layer: np.ndarray | None) -> bool:
+    return layer is not None and bool(np.isfinite(np.asarray(layer, dtype=np.float64)).any())
+
+
 def _run_span(t: np.ndarray, a: int, b: int) -> tuple[float, float]:
     """Time span of the keyframe run [a, b): from and to the midpoints with its neighbours."""
     t0 = 0.5 * (t[a - 1] + t[a]) if a > 0 else t[a]
@@ -271,11 +278,24 @@ def confusion_counts(
     return np.bincount(p[ok] * n + t[ok], minlength=n * n).reshape(n, n)
 
 
+def _pct(v: float | None) -> str:
+    return "–" if v is None else f"{v:.1f}%"
+
+
+def present_classes(counts: np.ndarray, class_names: Sequence[str]) -> tuple[np.ndarray, list]:
+    """The confusion counts and class names cut to the classes that occur, as a target or
+    as a prediction (a model's class absent from a run would be an empty row and column)."""
+    counts = np.asarray(counts, dtype=np.int64)
+    keep = np.flatnonzero((counts.sum(axis=0) + counts.sum(axis=1)) > 0)
+    return counts[np.ix_(keep, keep)], [class_names[i] for i in keep]
+
+
 def plot_confusion_matrix(counts: np.ndarray, class_names: Sequence[str]) -> Figure:
     """Confusion matrix in the paper's layout: rows predicted, columns target; each cell the
     count and its % of all samples; the last column the precision (% correct / % wrong) of each
     predicted class, the last row the recall of each target class, the corner the overall
-    accuracy.
+    accuracy; a ratio with nothing to count (a class never predicted or not in the targets)
+    shows "–". :func:`present_classes` leaves out the classes that do not occur at all.
 
     Raises:
         DataError: ``counts`` is not (C, C) for the C class names.
@@ -299,14 +319,14 @@ def plot_confusion_matrix(counts: np.ndarray, class_names: Sequence[str]) -> Fig
             c = int(counts[i, j])
             colour = green if i == j else (red if c else (0.97, 0.97, 0.97))
             cell(i, j, colour, str(c), f"{100.0 * c / total:.1f}%", "0.2")
-    for i in range(n):  # precision of predicted class i
+    for i in range(n):  # precision of predicted class i ("–": never predicted)
         row = int(counts[i].sum())
-        p = 100.0 * counts[i, i] / row if row else float("nan")
-        cell(i, n, grey, f"{p:.1f}%", f"{100.0 - p:.1f}%", "darkred")
-    for j in range(n):  # recall of target class j
+        p = 100.0 * counts[i, i] / row if row else None
+        cell(i, n, grey, _pct(p), _pct(None if p is None else 100.0 - p), "darkred")
+    for j in range(n):  # recall of target class j ("–": not in the targets)
         col = int(counts[:, j].sum())
-        r = 100.0 * counts[j, j] / col if col else float("nan")
-        cell(n, j, grey, f"{r:.1f}%", f"{100.0 - r:.1f}%", "darkred")
+        r = 100.0 * counts[j, j] / col if col else None
+        cell(n, j, grey, _pct(r), _pct(None if r is None else 100.0 - r), "darkred")
     acc = 100.0 * np.trace(counts) / total
     cell(n, n, (0.75, 0.82, 0.95), f"{acc:.1f}%", f"{100.0 - acc:.1f}%", "darkred")
     ax.set_xlim(0, n + 1)
@@ -327,11 +347,18 @@ def _distance(xyz: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])
 
 
-def plot_trajectories(trajectories: Mapping[str, Track], reference: Track | None = None) -> Figure:
+def plot_trajectories(
+    trajectories: Mapping[str, Track],
+    reference: Track | None = None,
+    align: Literal["none", "se3"] = "none",
+) -> Figure:
     """Top view of named trajectories (e.g. VO, wheel, fused), the reference dashed; with a
     reference, a second panel of position error vs distance along the reference (the
-    reference interpolated at each trajectory's times; no alignment is done here, pass
-    aligned trajectories for ATE-style errors).
+    reference interpolated at each trajectory's times). ``align="se3"`` first moves each
+    trajectory by its own least-squares rigid fit to the reference (Umeyama on the positions,
+    no scale: the alignment of the ATE figures, so the RMS of each error curve is that
+    trajectory's ATE, shown in the legend); ``"none"`` plots them as given, in their common
+    world frame.
 
     Raises:
         DataError: no trajectory, or a trajectory with a bad shape.
@@ -343,33 +370,45 @@ def plot_trajectories(trajectories: Mapping[str, Track], reference: Track | None
     ax = axes[0]
     tracks = {k: _track(k, v) for k, v in trajectories.items()}
     ref = _track("reference", reference) if reference is not None else None
+    errors: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     if ref is not None:
+        t_ref = ref[0].astype(np.float64)
+        d_ref = _distance(ref[1])
+        for name, (t, xyz) in list(tracks.items()):
+            tf = t.astype(np.float64)
+            inside = (tf >= t_ref[0]) & (tf <= t_ref[-1])
+            if inside.sum() < (3 if align == "se3" else 1):
+                continue
+            r = np.column_stack([np.interp(tf[inside], t_ref, ref[1][:, j]) for j in range(3)])
+            if align == "se3":
+                R, tr, _ = umeyama(xyz[inside], r)
+                xyz = xyz @ R.T + tr
+                tracks[name] = (t, xyz)
+            err = np.linalg.norm(xyz[inside] - r, axis=1)
+            errors[name] = (np.interp(tf[inside], t_ref, d_ref), err)
         ax.plot(ref[1][:, 0], ref[1][:, 1], "k--", lw=1.5, label="reference")
     for name, (_, xyz) in tracks.items():
         ax.plot(xyz[:, 0], xyz[:, 1], lw=1.3, label=name)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title("Trajectories (top view)")
+    ax.set_title("Trajectories (top view)" + (", SE(3)-aligned" if align == "se3" else ""))
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     if ref is not None:
         ax2 = axes[1]
-        t_ref = ref[0].astype(np.float64)
-        d_ref = _distance(ref[1])
-        for name, (t, xyz) in tracks.items():
-            tf = t.astype(np.float64)
-            inside = (tf >= t_ref[0]) & (tf <= t_ref[-1])
-            if not inside.any():
-                continue
-            r = np.column_stack([np.interp(tf[inside], t_ref, ref[1][:, j]) for j in range(3)])
-            err = np.linalg.norm(xyz[inside] - r, axis=1)
-            ax2.plot(np.interp(tf[inside], t_ref, d_ref), err, lw=1.3, label=name)
+        for name, (d, err) in errors.items():
+            rms = float(np.sqrt(np.mean(err**2)))
+            label = f"{name} (ATE {rms:.3f} m)" if align == "se3" else name
+            ax2.plot(d, err, lw=1.3, label=label)
         ax2.set_xlabel("distance along the reference (m)")
         ax2.set_ylabel("position error (m)")
-        ax2.set_title("Error vs distance travelled")
+        ax2.set_title(
+            "Error vs distance travelled" + (" (each SE(3)-aligned)" if align == "se3" else "")
+        )
         ax2.grid(True, alpha=0.3)
-        ax2.legend(fontsize=8)
+        if errors:
+            ax2.legend(fontsize=8)
     fig.tight_layout()
     return fig
 
@@ -430,19 +469,35 @@ def report_figures(
     reference: Track | None = None,
     vehicle: VehicleConfig | None = None,
     dpi: int = 110,
+    align: Literal["none", "se3"] = "se3",
+    left_out: list[str] | None = None,
 ) -> dict[str, bytes]:
     """The report's standard figures as {caption: PNG bytes}, each only when its data exists:
     map top view, layer strips, slip by class, confusion matrix (the patch table's
     ``predicted_label`` vs its true ``label``, as furrow.classify names them; else the layers'
-    ``label`` vs ``label_truth``), trajectories, quarter-vehicle response."""
+    ``label`` vs ``label_truth``; classes that occur in neither are left out), trajectories
+    (``align`` as in :func:`plot_trajectories`), quarter-vehicle response. For each figure or
+    strip left out for want of data, one line saying why is appended to ``left_out``."""
+    why = left_out if left_out is not None else []
     out: dict[str, bytes] = {}
     out["Terrain map: top view with the path coloured by label (Fig. 15b)"] = fig_to_png(
         plot_map_top_view(layers, points), dpi
     )
-    if any(getattr(layers, n) is not None for n in ("f_r", "az_rms_m_s2", "slip", "label")):
-        out["Layers along time: f_r, RMS a_z, slip ±2σ, label (Fig. 16)"] = fig_to_png(
+    strips = {"f_r": "f_r", "az_rms_m_s2": "RMS a_z", "slip": "slip"}
+    shown = [shown_as for key, shown_as in strips.items() if _has_values(getattr(layers, key))]
+    if layers.label is not None:
+        shown.append("label")
+    if shown:
+        out[f"Layers along time: {', '.join(shown)} (Fig. 16)"] = fig_to_png(
             plot_layer_strips(layers), dpi
         )
+    if not _has_values(layers.f_r):
+        why.append(
+            "No motion-resistance (f_r) strip: the run has no motor currents (or no wheel "
+            "encoders and IMU) to compute it from."
+        )
+    if not _has_values(layers.az_rms_m_s2):
+        why.append("No RMS a_z strip: the run has no IMU vertical acceleration per patch.")
     if layers.slip is not None and layers.label is not None:
         labelled = (layers.label != UNLABELLED) & np.isfinite(layers.slip)
         if labelled.any():
@@ -457,15 +512,31 @@ def report_figures(
     elif layers.label is not None and layers.label_truth is not None:
         pred, truth, what = layers.label, layers.label_truth, "keyframes"
     if pred is not None:
-        counts = confusion_counts(pred, truth, layers.class_names)
+        counts, names = present_classes(
+            confusion_counts(pred, truth, layers.class_names), layers.class_names
+        )
         if counts.sum():
             out[f"Confusion matrix over {what} (rows predicted, columns target)"] = fig_to_png(
-                plot_confusion_matrix(counts, layers.class_names), dpi
+                plot_confusion_matrix(counts, names), dpi
             )
+        else:
+            why.append("No confusion matrix: no patch has both a true and a predicted label.")
+    elif layers.label is None:
+        why.append("No confusion matrix: no terrain model was given, so nothing was classified.")
+    else:
+        why.append("No confusion matrix: the run has no ground-truth terrain labels.")
     if trajectories:
-        out["Trajectories: VO vs wheel vs fused"] = fig_to_png(
-            plot_trajectories(trajectories, reference), dpi
-        )
+        aligned = align == "se3" and reference is not None
+        caption = "Trajectories: VO vs wheel vs fused, in the run's world frame"
+        if aligned:
+            caption = (
+                "Trajectories: VO vs wheel vs fused against the reference; each SE(3)-aligned "
+                "to it (Umeyama, no scale) as for its ATE, so the RMS of each error curve is "
+                "the ATE in the legend"
+            )
+        out[caption] = fig_to_png(plot_trajectories(trajectories, reference, align), dpi)
+        if reference is None:
+            why.append("No error-vs-distance plot: the run has no reference trajectory.")
     if vehicle is not None:
         out["Quarter-vehicle frequency response |H_a| (Eq. 24, Fig. 11)"] = fig_to_png(
             plot_quarter_vehicle_response(vehicle), dpi

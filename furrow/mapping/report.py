@@ -20,7 +20,7 @@ import pandas as pd
 from furrow.errors import DataError
 from furrow.io.atomic import atomic_write_text
 
-__all__ = ["flatten_summary", "render_report", "write_report"]
+__all__ = ["flatten_summary", "overview_rows", "render_report", "write_report"]
 
 _CSS = """
 body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 0;
@@ -42,7 +42,21 @@ td.key, th.key { text-align: left; }
 .scroll { overflow-x: auto; }
 .note { font-size: 0.85em; color: #50575e; }
 ul.notes li { margin: 0.2em 0; }
+table.overview td { text-align: left; vertical-align: top; }
+table.overview td.value { white-space: nowrap; font-weight: 600; }
+table.overview td.means { color: #50575e; }
 """
+
+NEES_SENTENCE = (
+    "NEES (normalised estimation error squared) is the squared position error weighted by the "
+    "inverse of the estimated covariance, averaged over the keyframes; a consistent estimate "
+    "gives the number of degrees of freedom (3 for a position), larger means the sigmas are "
+    "too small (overconfident), smaller that they are too large."
+)
+COVERAGE_SENTENCE = (
+    "2-sigma coverage is the share of keyframes whose true slip lies within ±2σ of the "
+    "estimate; consistent Gaussian sigmas give 95 %, less means overconfident sigmas."
+)
 
 
 def flatten_summary(summary: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -74,6 +88,131 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _num(v: Any) -> float | None:
+    if isinstance(v, bool) or v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _pct(v: float, digits: int = 2) -> str:
+    return f"{100.0 * v:.{digits}f} %"
+
+
+def overview_rows(metrics: Mapping[str, Any]) -> list[tuple[str, str, str]]:
+    """The report's first screen from a run's metrics.json: (figure, value with its unit,
+    what it means) for what the run is (duration, distance, sensors used and missing, whether
+    the slip scale is calibrated) and its key figures in %, m and deg with their sigmas. A
+    figure the metrics do not hold is left out; nothing is shown as NaN.
+
+    Reads ``key_figures.travel_reduction`` with ``_std``, ``_std_stat``, ``_std_sys`` (fractions)
+    and ``calibrated`` / ``calibration_sha256`` when present (without them the slip scale is
+    reported as not calibrated), ``key_figures.duration_s``, ``distance_m``, ``ate_*_m``,
+    ``slip_rmse``, ``accuracy``, ``sensors.used`` / ``sensors.missing`` and
+    ``truth.nees_position_mean`` / ``truth.slip_within_2sigma``.
+    """
+    key = metrics.get("key_figures", {}) or {}
+    truth = metrics.get("truth", {}) or {}
+    rows: list[tuple[str, str, str]] = []
+    dur = _num(key.get("duration_s"))
+    if dur is not None:
+        shown = f"{dur / 60:.1f} min ({dur:.0f} s)" if dur >= 120 else f"{dur:.1f} s"
+        rows.append(("Duration", shown, "from the first to the last sample of the log"))
+    dist = _num(key.get("distance_m"))
+    if dist is not None:
+        rows.append(("Distance travelled", f"{dist:.1f} m", "along the fused trajectory"))
+    sensors = metrics.get("sensors") or {}
+    if sensors:
+        rows.append(("Sensors used", ", ".join(sensors.get("used", [])) or "none", ""))
+        rows.append(
+            (
+                "Sensors missing",
+                ", ".join(sensors.get("missing", [])) or "none",
+                "what the run cannot give without them is listed under Notes and Figures",
+            )
+        )
+    calibrated = bool(metrics.get("calibrated", False))
+    sha = metrics.get("calibration_sha256")
+    rows.append(
+        (
+            "Slip scale calibrated",
+            "yes" if calibrated else "no",
+            f"rolling radius r0 from the calibration {str(sha)[:12]}"
+            if calibrated and sha
+            else "rolling radius r0 from a calibration (furrow calibrate)"
+            if calibrated
+            else "r0 = the undeformed wheel radius with a wide prior (no `furrow calibrate`); "
+            "the travel reduction's sigma includes that",
+        )
+    )
+    tr = _num(key.get("travel_reduction"))
+    if tr is not None:
+        std = _num(key.get("travel_reduction_std"))
+        shown = _pct(tr) + (f" ± {100.0 * std:.2f} %" if std is not None else "")
+        parts = [
+            f"{name} {100.0 * v:.2f} %"
+            for name, v in (
+                ("statistical", _num(key.get("travel_reduction_std_stat"))),
+                ("calibration", _num(key.get("travel_reduction_std_sys"))),
+            )
+            if v is not None
+        ]
+        means = "ASABE S296: 1 − V / (ω r0) over the run, ± 1σ"
+        if parts:
+            means += f" (of which {', '.join(parts)})"
+        rows.append(("Travel reduction", shown, means))
+    for name, what in (("fused", "fused"), ("vo", "VO only"), ("wheel", "wheel only")):
+        v = _num(key.get(f"ate_{name}_m", truth.get(f"ate_{name}_m")))
+        if v is not None:
+            rows.append(
+                (
+                    f"ATE, {what}",
+                    f"{v:.3f} m",
+                    "RMS position error against the reference after an SE(3) alignment "
+                    "(Umeyama, no scale)",
+                )
+            )
+    v = _num(key.get("slip_rmse", truth.get("slip_rmse")))
+    if v is not None:
+        rows.append(("Slip RMSE", _pct(v), "per keyframe, against the true slip"))
+    v = _num(truth.get("slip_within_2sigma"))
+    if v is not None:
+        rows.append(("Slip within ±2σ", f"{_pct(v, 1)} (95 % expected)", COVERAGE_SENTENCE))
+    v = _num(truth.get("nees_position_mean"))
+    if v is not None:
+        dof = int(truth.get("nees_position_dof", 3))
+        rows.append(("Position NEES", f"{v:.3g} ({dof} expected)", NEES_SENTENCE))
+    v = _num(key.get("accuracy"))
+    if v is not None:
+        n = (metrics.get("classification") or {}).get("patches")
+        rows.append(
+            (
+                "Terrain classification accuracy",
+                _pct(v, 1),
+                f"over {n} patches with a true label" if n else "patches with a true label",
+            )
+        )
+    for name, what in (("patches", "Patches"), ("keyframes", "Keyframes")):
+        if key.get(name) is not None:
+            rows.append((what, str(key[name]), ""))
+    return rows
+
+
+def _overview_html(rows: Sequence[tuple[str, str, str]]) -> str:
+    body = "\n".join(
+        f'<tr><td class="key">{html.escape(a)}</td><td class="value">{html.escape(b)}</td>'
+        f'<td class="means">{html.escape(c) if c else "–"}</td></tr>'
+        for a, b, c in rows
+    )
+    return (
+        '<table class="overview"><tr><th class="key">figure</th><th>value</th>'
+        f"<th>what it means</th></tr>\n{body}\n</table>"
+    )
+
+
 def _summary_html(summary: Mapping[str, Any]) -> str:
     rows = "\n".join(
         f'<tr><td class="key">{html.escape(str(k))}</td><td>{html.escape(_fmt(v))}</td></tr>'
@@ -94,6 +233,8 @@ def _figure_html(caption: str, png: bytes) -> str:
 
 
 def _table_html(name: str, df: pd.DataFrame, max_rows: int) -> str:
+    if not isinstance(df.index, pd.RangeIndex):  # the index names the rows: keep it, named
+        df = df.rename_axis(df.index.name or "row").reset_index()
     shown = df if len(df) <= max_rows else df.head(max_rows)
     body = shown.to_html(
         escape=True, index=False, border=0, na_rep="–", float_format=lambda x: f"{x:.4g}"
@@ -116,6 +257,8 @@ def render_report(
     notes: Sequence[str] = (),
     subtitle: str = "",
     max_table_rows: int = 200,
+    overview: Sequence[tuple[str, str, str]] = (),
+    left_out: Sequence[str] = (),
 ) -> str:
     """The report page as one HTML string.
 
@@ -126,6 +269,9 @@ def render_report(
         tables: {heading: DataFrame}, each cut to ``max_table_rows`` rows with a note.
         notes: warnings and remarks shown as a list (e.g. "no GNSS: GeoJSON in local metres").
         subtitle: one line under the title (e.g. input path, config hash, furrow version).
+        overview: the first screen, (figure, value with unit, what it means) rows
+            (:func:`overview_rows`); the ``summary`` table then follows as "All figures".
+        left_out: one line per figure left out for want of data, and why.
 
     Raises:
         DataError: a figure is not PNG bytes.
@@ -139,16 +285,29 @@ def render_report(
         f"<p>{html.escape(subtitle)}</p>" if subtitle else "",
         "</header><main>",
     ]
+    if overview:
+        parts.append(f"<section><h2>The run at a glance</h2>{_overview_html(overview)}</section>")
     if notes:
         items = "".join(f"<li>{html.escape(str(n))}</li>" for n in notes)
         parts.append(f'<section><h2>Notes</h2><ul class="notes">{items}</ul></section>')
-    parts.append(f"<section><h2>Summary</h2>{_summary_html(summary)}</section>")
-    if figures:
-        figs = "\n".join(_figure_html(c, png) for c, png in figures.items())
+    if not overview:
+        parts.append(f"<section><h2>Summary</h2>{_summary_html(summary)}</section>")
+    if figures or left_out:
+        figs = "\n".join(_figure_html(c, png) for c, png in (figures or {}).items())
+        if left_out:
+            items = "".join(f"<li>{html.escape(str(n))}</li>" for n in left_out)
+            figs += f'<p class="note">Left out:</p><ul class="notes">{items}</ul>'
         parts.append(f"<section><h2>Figures</h2>{figs}</section>")
     if tables:
         tabs = "\n".join(_table_html(n, df, max_table_rows) for n, df in tables.items())
         parts.append(f"<section><h2>Tables</h2>{tabs}</section>")
+    if overview:
+        parts.append(
+            "<section><h2>All figures</h2>"
+            '<p class="note">Every figure of metrics.json, in SI units: fractions (0.05 = 5 %), '
+            "m, s, rad unless the name says otherwise (see its <code>units</code> map).</p>"
+            f"{_summary_html(summary)}</section>"
+        )
     parts.append("</main></body></html>\n")
     return "\n".join(p for p in parts if p)
 
