@@ -294,12 +294,14 @@ def _write_tables(tmp: Path, cfg, smoothed, vo, patches, states, run) -> dict[st
         from furrow.estimation.vo_outputs import quality_csv
 
         files["vo_quality"] = atomic_write_text(tmp / "vo_quality.csv", quality_csv(vo))
-    gt = run.ground_truth
-    if gt is not None and gt.position_xyz_m is not None and gt.quat_wxyz is not None:
-        from furrow.io.trajectory import Trajectory, write_tum
+    from furrow.graph.api import reference_at_keyframes
+
+    ref, inside = reference_at_keyframes(smoothed, run)
+    if ref is not None and inside.any():  # the truth at the keyframes, as the ATEs use it
+        from furrow.io.trajectory import write_tum
 
         files["reference"] = tmp / "reference_tum.txt"
-        write_tum(files["reference"], Trajectory(gt.t_ns, gt.position_xyz_m, gt.quat_wxyz))
+        write_tum(files["reference"], ref)
     return files
 
 

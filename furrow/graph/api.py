@@ -17,7 +17,13 @@ from furrow.graph.result import SmoothedRun
 from furrow.graph.smoothers import smooth
 from furrow.run import GnssData, Run
 
-__all__ = ["SmoothReport", "evaluate_against_truth", "smooth_run", "smooth_to_folder"]
+__all__ = [
+    "SmoothReport",
+    "evaluate_against_truth",
+    "reference_at_keyframes",
+    "smooth_run",
+    "smooth_to_folder",
+]
 
 log = logging.getLogger(__name__)
 
@@ -48,33 +54,42 @@ def smooth_run(
     return result
 
 
+def reference_at_keyframes(result: SmoothedRun, run: Run):
+    """The ground-truth poses at the keyframe times inside the truth's time span (geodesic
+    rotation, linear translation between truth samples), and the boolean (N,) mask of those
+    keyframes; (None, None) without ground-truth poses. The ATE figures are computed on it, and
+    ``reference_tum.txt`` holds it, so that evo's APE of a trajectory file against it (exact
+    timestamp association) gives the same figures."""
+    from furrow.graph.lie import interpolate_poses
+    from furrow.io.trajectory import Trajectory
+
+    gt = run.ground_truth
+    if gt is None or gt.position_xyz_m is None or gt.quat_wxyz is None:
+        return None, None
+    T_ref = Trajectory(gt.t_ns, gt.position_xyz_m, gt.quat_wxyz).T_world_body
+    inside = (result.t_ns >= gt.t_ns[0]) & (result.t_ns <= gt.t_ns[-1])
+    t = result.t_ns[inside]
+    return Trajectory.from_matrices(t, interpolate_poses(gt.t_ns, T_ref, t)), inside
+
+
 def evaluate_against_truth(result: SmoothedRun, run: Run) -> dict[str, Any]:
     """ATE (SE(3)-aligned RMSE, m) of the fused, VO-only and wheel-only trajectories against
     the run's ground-truth poses, and slip RMSE / 2-sigma coverage against its true slip.
     Empty when the run has no ground truth."""
-    from furrow.io.trajectory import Trajectory
     from furrow.metrics.trajectory import ape
 
     gt = run.ground_truth
     out: dict[str, Any] = {}
     if gt is None:
         return out
-    if gt.position_xyz_m is not None and gt.quat_wxyz is not None:
-        ref_all = Trajectory(gt.t_ns, gt.position_xyz_m, gt.quat_wxyz)
-        inside = (result.t_ns >= gt.t_ns[0]) & (result.t_ns <= gt.t_ns[-1])
-        if inside.sum() >= 3:
-            from furrow.graph.lie import interpolate_poses
-
-            t = result.t_ns[inside]
-            ref = Trajectory.from_matrices(t, interpolate_poses(gt.t_ns, ref_all.T_world_body, t))
-            for name in ("fused", "vo", "wheel"):
-                try:
-                    est = result.trajectory(name).select(np.flatnonzero(inside))
-                except KeyError:
-                    continue
-                out[f"ate_{name}_m"] = float(
-                    ape(est, ref, "se3", rotation=False).translation_m.rmse
-                )
+    ref, inside = reference_at_keyframes(result, run)
+    if ref is not None and inside.sum() >= 3:
+        for name in ("fused", "vo", "wheel"):
+            try:
+                est = result.trajectory(name).select(np.flatnonzero(inside))
+            except KeyError:
+                continue
+            out[f"ate_{name}_m"] = float(ape(est, ref, "se3", rotation=False).translation_m.rmse)
     if gt.slip is not None:
         s_true = np.interp(result.t_ns.astype(float), gt.t_ns.astype(float), gt.slip)
         e = result.slip - s_true
