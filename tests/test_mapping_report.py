@@ -328,7 +328,10 @@ def test_overview_in_units_with_sigmas_and_fallbacks():
 
 
 def test_report_page_overview_named_rows_and_no_nan():
-    df = pd.DataFrame({"mean": [0.1, np.nan]}, index=pd.Index(["gravel", "dirt"], name="terrain"))
+    df = pd.DataFrame(
+        {"mean": [0.1, np.nan], "label": [None, "x"], "fr": [np.nan, np.nan]},
+        index=pd.Index(["gravel", "dirt"], name="terrain"),
+    )
     page = render_report(
         title="t",
         summary={"x": float("nan")},
@@ -338,5 +341,6 @@ def test_report_page_overview_named_rows_and_no_nan():
     )
     assert page.index("The run at a glance") < page.index("All figures")
     assert ">terrain<" in page and ">gravel<" in page
+    assert ">None<" not in page and ">fr<" not in page  # empty cell "–", empty column left out
     assert "No f_r strip" in page
     assert not re.search(r"\bnan\b", page, re.IGNORECASE)

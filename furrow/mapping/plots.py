@@ -392,7 +392,8 @@ def plot_trajectories(
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title("Trajectories (top view)" + (", SE(3)-aligned" if align == "se3" else ""))
+    aligned = align == "se3" and ref is not None
+    ax.set_title("Trajectories (top view)" + (", SE(3)-aligned" if aligned else ""))
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     if ref is not None:
@@ -527,10 +528,11 @@ def report_figures(
         why.append("No confusion matrix: the run has no ground-truth terrain labels.")
     if trajectories:
         aligned = align == "se3" and reference is not None
-        caption = "Trajectories: VO vs wheel vs fused, in the run's world frame"
+        names = " vs ".join(trajectories)
+        caption = f"Trajectories: {names}, in the run's world frame"
         if aligned:
             caption = (
-                "Trajectories: VO vs wheel vs fused against the reference; each SE(3)-aligned "
+                f"Trajectories: {names} against the reference; each SE(3)-aligned "
                 "to it (Umeyama, no scale) as for its ATE, so the RMS of each error curve is "
                 "the ATE in the legend"
             )

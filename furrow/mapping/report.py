@@ -42,7 +42,7 @@ td.key, th.key { text-align: left; }
 .scroll { overflow-x: auto; }
 .note { font-size: 0.85em; color: #50575e; }
 ul.notes li { margin: 0.2em 0; }
-table.overview td { text-align: left; vertical-align: top; }
+table.overview td, table.overview th { text-align: left; vertical-align: top; }
 table.overview td.value { white-space: nowrap; font-weight: 600; }
 table.overview td.means { color: #50575e; }
 """
@@ -126,7 +126,9 @@ def overview_rows(metrics: Mapping[str, Any]) -> list[tuple[str, str, str]]:
         rows.append(("Distance travelled", f"{dist:.1f} m", "along the fused trajectory"))
     sensors = metrics.get("sensors") or {}
     if sensors:
-        rows.append(("Sensors used", ", ".join(sensors.get("used", [])) or "none", ""))
+        rows.append(
+            ("Sensors used", ", ".join(sensors.get("used", [])) or "none", "streams in the log")
+        )
         rows.append(
             (
                 "Sensors missing",
@@ -195,9 +197,12 @@ def overview_rows(metrics: Mapping[str, Any]) -> list[tuple[str, str, str]]:
                 f"over {n} patches with a true label" if n else "patches with a true label",
             )
         )
-    for name, what in (("patches", "Patches"), ("keyframes", "Keyframes")):
+    for name, what, means in (
+        ("patches", "Patches", "ground patches along the path (patches.csv)"),
+        ("keyframes", "Keyframes", "states of the factor graph (states.csv)"),
+    ):
         if key.get(name) is not None:
-            rows.append((what, str(key[name]), ""))
+            rows.append((what, str(key[name]), means))
     return rows
 
 
@@ -235,6 +240,9 @@ def _figure_html(caption: str, png: bytes) -> str:
 def _table_html(name: str, df: pd.DataFrame, max_rows: int) -> str:
     if not isinstance(df.index, pd.RangeIndex):  # the index names the rows: keep it, named
         df = df.rename_axis(df.index.name or "row").reset_index()
+    df = df.loc[:, df.notna().any(axis=0) | (len(df) == 0)].copy()  # empty columns: left out
+    for c in df.select_dtypes(include="object").columns:
+        df[c] = df[c].where(df[c].notna(), "–")
     shown = df if len(df) <= max_rows else df.head(max_rows)
     body = shown.to_html(
         escape=True, index=False, border=0, na_rep="–", float_format=lambda x: f"{x:.4g}"
