@@ -320,7 +320,10 @@ def test_overview_in_units_with_sigmas_and_fallbacks():
     m = _metrics(travel_reduction_std_stat=0.0003, travel_reduction_std_sys=0.0004)
     m.update(calibrated=True, calibration_sha256="abcdef0123456789")
     rows = {a: (b, c) for a, b, c in overview_rows(m)}
-    assert rows["Slip scale calibrated"][0] == "yes"
+    assert rows["Slip scale calibrated"] == (
+        "yes",
+        "rolling radius r0 from the calibration abcdef012345",
+    )
     assert "statistical 0.03 %, calibration 0.04 %" in rows["Travel reduction"][1]
     # NaN figures are left out, never printed
     rows = {a: b for a, b, _ in overview_rows(_metrics(ate_fused_m=float("nan")))}
@@ -344,3 +347,35 @@ def test_report_page_overview_named_rows_and_no_nan():
     assert ">None<" not in page and ">fr<" not in page  # empty cell "–", empty column left out
     assert "No f_r strip" in page
     assert not re.search(r"\bnan\b", page, re.IGNORECASE)
+
+
+def test_run_report_tables_in_percent_with_named_rows():
+    from furrow.pipeline import _report_tables
+
+    patches = pd.DataFrame(
+        {
+            "patch_id": [0, 1],
+            "label": ["gravel", None],
+            "slip_mean": [0.004, 0.005],
+            "travel_reduction": [0.0041, np.nan],
+            "travel_reduction_std": [0.0005, np.nan],
+            "fr": [np.nan, np.nan],
+        }
+    )
+    by = {"gravel": {"mean": 0.004, "std": 0.001, "true_mean": 0.0042, "patches": 1}}
+    tables = _report_tables(patches, {"slip_by_true_terrain": by})
+    p = tables["Patches (one row per patch of travel)"]
+    assert list(p.columns[:5]) == [
+        "patch",
+        "true terrain",
+        "mean slip (%)",
+        "travel reduction (%)",
+        "travel reduction 1σ (%)",
+    ]
+    assert p["travel reduction (%)"].iloc[0] == pytest.approx(0.41)
+    t = tables["Slip by terrain (ground truth), one row per terrain class"]
+    assert t.iloc[0]["terrain (ground truth)"] == "gravel"
+    assert t.iloc[0]["true slip, mean (%)"] == pytest.approx(0.42)
+    page = render_report(title="t", summary={}, tables=tables)
+    assert not re.search(r"\bnan\b|>None<", page, re.IGNORECASE)
+    assert "f_r" not in page  # a column with no value is left out

@@ -136,8 +136,8 @@ def overview_rows(metrics: Mapping[str, Any]) -> list[tuple[str, str, str]]:
                 "what the run cannot give without them is listed under Notes and Figures",
             )
         )
-    calibrated = bool(metrics.get("calibrated", False))
-    sha = metrics.get("calibration_sha256")
+    calibrated = bool(metrics.get("calibrated", key.get("calibrated", False)))
+    sha = metrics.get("calibration_sha256", key.get("calibration_sha256"))
     rows.append(
         (
             "Slip scale calibrated",
