@@ -16,7 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "furrow"
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("cli", "demo"),
     ("batch", "eval"),
-    ("pipeline", "chain", "train"),
+    ("pipeline", "chain", "train", "calibration"),
     ("mapping", "classify"),
     ("features",),
     ("graph",),
