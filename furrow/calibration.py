@@ -240,9 +240,8 @@ def calibrate(
 def _prepare(
     source, cfg: FurrowConfig, surface: str | None, has_distance: bool, vo: Any = None
 ) -> _RunData:
-    from furrow.batch import input_checksum
     from furrow.estimation.wheel import interval_integrals, theoretical_speed
-    from furrow.io import read_run
+    from furrow.io import input_checksum, read_run
     from furrow.run import Run
 
     if isinstance(source, Run):

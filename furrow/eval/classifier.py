@@ -18,15 +18,15 @@ import numpy as np
 import pandas as pd
 
 from furrow.classify.cv import Predictions, cross_validate, holdout
-from furrow.classify.metrics import (
+from furrow.config import ClassifierConfig, FurrowConfig
+from furrow.errors import ClassifierError, WriterError
+from furrow.metrics.classifier import (
     METRIC_COLUMNS,
     confusion_matrix,
     macro_f1,
     overall_accuracy,
     per_class_metrics,
 )
-from furrow.config import ClassifierConfig, FurrowConfig
-from furrow.errors import ClassifierError, WriterError
 
 __all__ = [
     "ClassifierReport",
@@ -207,7 +207,7 @@ def evaluate_paths(
     """The job behind ``furrow eval classifier``: features from the labelled runs at
     ``paths`` (proprio CSV trees, image folders, bags), then :func:`evaluate_classifier`;
     writes the report to ``out_dir`` when given."""
-    from furrow.classify.data import feature_table_from_paths
+    from furrow.chain import feature_table_from_paths
 
     cfg = config or FurrowConfig()
     table = feature_table_from_paths(paths, cfg)

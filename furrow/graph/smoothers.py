@@ -399,6 +399,14 @@ def _travel_weights(problem: GraphProblem, kf: np.ndarray) -> tuple[np.ndarray, 
     return w, float(w.sum())
 
 
+def start_at(dead_reckoning: np.ndarray, T_world_first: np.ndarray) -> np.ndarray:
+    """A dead-reckoned trajectory (N, 4, 4) moved rigidly so that its first pose is
+    ``T_world_first`` (the fused first pose): every trajectory of one run then shares the fused
+    world frame, and each keeps its own relative motion."""
+    A = T_world_first @ np.linalg.inv(dead_reckoning[0])
+    return A @ dead_reckoning
+
+
 def _result(
     problem: GraphProblem,
     poses: np.ndarray,
@@ -421,6 +429,9 @@ def _result(
     stat = np.sqrt(np.maximum(slip_std**2 - sys**2, 0.0))
     tr_sys = 0.0 if tr_std_sys is None else float(tr_std_sys)
     tr_stat = None if tr_std is None else math.sqrt(max(tr_std**2 - tr_sys**2, 0.0))
+    wheel_only, vo_only = (
+        None if D is None else start_at(D, poses[0]) for D in (problem.wheel_only, problem.vo_only)
+    )
     return SmoothedRun(
         t_ns=problem.t_ns.copy(),
         T_world_body=poses,
@@ -432,8 +443,8 @@ def _result(
         wheel_travel_m=travel,
         travel_reduction=tr,
         travel_reduction_std=tr_std,
-        wheel_only=problem.wheel_only,
-        vo_only=problem.vo_only,
+        wheel_only=wheel_only,
+        vo_only=vo_only,
         smoother=smoother,
         stats={**problem.info, **stats},
         latent_z=z.copy(),
