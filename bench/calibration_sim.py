@@ -64,7 +64,25 @@ def simulated(route: str, seed: int, cache: Path, resolution: tuple[int, int]) -
     path = cache / f"{route}_{seed}_{resolution[0]}x{resolution[1]}.pkl"
     if path.is_file():
         with open(path, "rb") as f:
-            return pickle.load(f)
+            out = pickle.load(f)
+        # the VO depends on the images alone (the body's motion); the other streams and the
+        # truth are made again without images (seconds), so a change of the simulator's wheel
+        # or current models does not need a new rendering
+        from furrow.sim.simulate import build_run
+
+        sim = build_run(route, seed=seed, images=False, resolution=resolution)
+        r = sim.run
+        out["run"] = Run(
+            name=r.name,
+            wheels=r.wheels,
+            imu=r.imu,
+            gnss=r.gnss,
+            wheel_odom=r.wheel_odom,
+            ground_truth=r.ground_truth,
+            label=r.label,
+        )
+        out["truth"] = sim.truth
+        return out
     from furrow.estimation.vo import run_vo
     from furrow.sim.simulate import build_run
 

@@ -137,9 +137,11 @@ classes:
 
   concrete:
     description: hard level concrete slab; the zero condition of ASABE S296 (calibration runs)
-    # a hard surface: no shear of the ground, the tyre's own creep alone; 0.03 % with a small
-    # spread (slip stiffness C = 0.015 / 0.0003 = 50: +0.06 % at 0.3 m/s^2 of acceleration)
-    slip: {mean: 0.0003, std: 0.0001, corr_length_m: 1.5}
+    # the zero condition itself: ASABE S296 defines r0 as the travel per radian on a hard
+    # surface with no drawbar pull, so the travel reduction here is 0 by definition (the
+    # tyre's own creep is inside r0); a small spread of 0.01 % along the slab. With a mean of
+    # 0 the class has no slip stiffness (the draught of grade and inertia moves no slip)
+    slip: {mean: 0.0, std: 0.0001, corr_length_m: 1.5}
     # tyre hysteresis alone: Wong, Theory of Ground Vehicles, Table 1.1 (coefficient of rolling
     # resistance): car tyres on concrete 0.013, tractor tyres on concrete 0.02; 0.015 for the
     # small knobbed 13x5-6 tyre, std 5 % (one slab, little variation)
