@@ -252,3 +252,29 @@ def test_cli_calibrate_refusal_is_one_line(data_root, tmp_path):
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and "reading" not in ln]
     assert len(lines) == 1 and "no absolute reference" in lines[0]
     assert "Traceback" not in proc.stderr and not out.exists()
+
+
+@pytest.mark.slow
+def test_recovers_the_simulators_rolling_radii_on_the_reference_preset():
+    """furrow.sim's reference preset (concrete, three 30 m legs, RTK; no images): each side's
+    r0, which the simulator puts 1 % below the config's radius and 0.3 % apart, within
+    3 sigma, the sigma below 0.03 %; the loss current near the simulator's at 0.5 m/s."""
+    from furrow.sim.simulate import build_run
+
+    sim = build_run("reference", seed=2, images=False)
+    t = sim.truth
+    assert t.r0_left_m < 0.995 * R and t.r0_left_m != t.r0_right_m
+    c = calibrate([sim.run], sim.config).calibration
+    sd = np.sqrt(np.diag(np.asarray(c.covariance)))
+    for got, true, s in (
+        (c.rolling_radius_left_m, t.r0_left_m, sd[0]),
+        (c.rolling_radius_right_m, t.r0_right_m, sd[1]),
+    ):
+        assert abs(got / true - 1) < max(3 * s, 1e-4), (got / true - 1, s)
+        assert s < 3e-4
+    v = 0.5
+    for side in range(2):
+        om = v / (t.r0_left_m if side == 0 else t.r0_right_m)
+        true_i = t.drivetrain_noload_current_a[side] + t.drivetrain_viscous_a_per_rad_s[side] * om
+        got_i = c.loss_current_a[side] + c.loss_current_a_per_m_s[side] * v
+        assert got_i == pytest.approx(true_i, rel=0.05)
