@@ -6,6 +6,7 @@ Rates and noise come from :class:`furrow.sim.settings.SimSettings`.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -16,6 +17,8 @@ from furrow.sim.vehicle import VehicleMotion, ou_along, rotation_rpy
 
 __all__ = [
     "drivetrain_loss_current",
+    "GnssError",
+    "gnss_error",
     "gnss_fixes",
     "imu_samples",
     "stereo_calibration",
@@ -144,6 +147,79 @@ def wheel_samples(
     return WheelData(t_ns, rate, current), tw
 
 
+@dataclass(frozen=True)
+class GnssError:
+    """The error of each simulated fix (ENU, m; (N, 3) each) and what the receiver reports.
+
+    ``white`` + ``drift`` (Gauss-Markov) + ``jump`` (multipath offsets) is the error;
+    ``in_jump`` (N,) marks the fixes inside a jump; ``reported_std_m`` (N, 3) is the std per
+    axis the receiver writes into its NavSatFix covariance.
+    """
+
+    white: np.ndarray
+    drift: np.ndarray
+    jump: np.ndarray
+    in_jump: np.ndarray
+    reported_std_m: np.ndarray
+
+    @property
+    def total(self) -> np.ndarray:
+        """(N, 3) error of each fix, m."""
+        return self.white + self.drift + self.jump
+
+
+def gnss_error(t_s: np.ndarray, s: SimSettings, rng: np.random.Generator) -> GnssError:
+    """GNSS errors at the uniform fix times ``t_s`` (s) under the profile in ``s``.
+
+    White noise (``gnss_noise_*``) plus a first-order Gauss-Markov process per axis (std
+    ``gnss_drift_m`` horizontal, ``gnss_drift_v_m`` vertical, time constant
+    ``gnss_drift_corr_s``) plus multipath jumps: a Poisson process of ``gnss_jump_rate_per_h``
+    starts, each a constant offset of horizontal size uniform in ``gnss_jump_min_m`` ..
+    ``gnss_jump_max_m`` in a uniform direction, vertical N(0, (v_ratio size)^2), lasting
+    uniform 0.5-1.5x ``gnss_jump_duration_s``. The reported std is
+    ``gnss_reported_scale`` x the std of white + Gauss-Markov, times
+    ``gnss_jump_reported_factor`` inside a jump.
+    """
+    t = np.asarray(t_s, float)
+    n = t.size
+    dt = float(t[1] - t[0]) if n > 1 else 1.0
+    sd = np.array([s.gnss_noise_h_m, s.gnss_noise_h_m, s.gnss_noise_v_m])
+    gm = np.array([s.gnss_drift_m, s.gnss_drift_m, s.gnss_drift_v_m])
+    drift = np.column_stack([ou_along(rng, n, dt, s.gnss_drift_corr_s) for _ in range(3)]) * gm
+    white = rng.standard_normal((n, 3)) * sd
+    jump = np.zeros((n, 3))
+    in_jump = np.zeros(n, bool)
+    span = float(t[-1] - t[0]) + dt if n else 0.0
+    k = int(rng.poisson(s.gnss_jump_rate_per_h * span / 3600.0)) if span > 0 else 0
+    if k:
+        start = t[0] + rng.uniform(0.0, span, k)
+        dur = s.gnss_jump_duration_s * rng.uniform(0.5, 1.5, k)
+        size = rng.uniform(s.gnss_jump_min_m, s.gnss_jump_max_m, k)
+        az = rng.uniform(0.0, 2 * math.pi, k)
+        vec = np.column_stack(
+            [
+                size * np.cos(az),
+                size * np.sin(az),
+                rng.standard_normal(k) * s.gnss_jump_v_ratio * size,
+            ]
+        )
+        i0 = np.searchsorted(t, start)
+        i1 = np.searchsorted(t, start + dur)
+        steps = np.zeros((n + 1, 3))
+        np.add.at(steps, i0, vec)
+        np.add.at(steps, i1, -vec)
+        jump = np.cumsum(steps, axis=0)[:n]
+        count = np.zeros(n + 1)
+        np.add.at(count, i0, 1.0)
+        np.add.at(count, i1, -1.0)
+        in_jump = np.cumsum(count)[:n] > 0.5
+    std = np.sqrt(sd**2 + gm**2) * s.gnss_reported_scale
+    reported = (
+        np.broadcast_to(std, (n, 3)) * np.where(in_jump, s.gnss_jump_reported_factor, 1.0)[:, None]
+    )
+    return GnssError(white, drift, jump, in_jump, reported)
+
+
 def gnss_fixes(
     motion: VehicleMotion,
     t0_ns: int,
@@ -151,8 +227,9 @@ def gnss_fixes(
     s: SimSettings,
     rng: np.random.Generator,
 ) -> GnssData:
-    """RTK-like fixes of the antenna (body origin + R lever arm) at ``gnss_rate_hz``: white
-    noise plus a slow Ornstein-Uhlenbeck drift, with the matching diagonal covariance."""
+    """Fixes of the antenna (body origin + R lever arm) at ``gnss_rate_hz`` under the
+    profile in ``s`` (:func:`gnss_error`), with the diagonal covariance the receiver
+    reports (ENU, m^2)."""
     t = motion.t_s
     dt_g = 1.0 / s.gnss_rate_hz
     tg = np.arange(0.007, t[-1], dt_g)
@@ -165,10 +242,9 @@ def gnss_fixes(
         1,
     )
     ant = pos + R @ np.asarray(lever_arm_m, float)
-    sd = np.array([s.gnss_noise_h_m, s.gnss_noise_h_m, s.gnss_noise_v_m])
-    drift = np.column_stack([ou_along(rng, tg.size, dt_g, s.gnss_drift_corr_s) for _ in range(3)])
-    meas = ant + rng.standard_normal(ant.shape) * sd + drift * s.gnss_drift_m
-    var = sd**2 + s.gnss_drift_m**2
-    cov = np.broadcast_to(np.diag(var), (tg.size, 3, 3)).copy()
+    err = gnss_error(tg, s, rng)
+    meas = ant + err.total
+    cov = np.zeros((tg.size, 3, 3))
+    cov[:, [0, 1, 2], [0, 1, 2]] = err.reported_std_m**2
     t_ns = t0_ns + np.rint(tg * 1e9).astype(np.int64)
     return GnssData(t_ns, meas, cov, tuple(s.gnss_origin_lla))

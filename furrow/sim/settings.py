@@ -7,10 +7,76 @@ override any of them under ``settings:``.
 from __future__ import annotations
 
 import math
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-__all__ = ["SimSettings"]
+__all__ = ["GNSS_PROFILES", "SimSettings"]
+
+
+GNSS_PROFILES: dict[str, dict[str, Any]] = {
+    # Today's simulator: an RTK fixed solution (cm level), white + slow drift, no jumps, the
+    # covariance reported as it is.
+    "rtk": {
+        "gnss_rate_hz": 5.0,
+        "gnss_noise_h_m": 0.01,
+        "gnss_noise_v_m": 0.02,
+        "gnss_drift_m": 0.01,
+        "gnss_drift_v_m": 0.01,
+        "gnss_drift_corr_s": 30.0,
+        "gnss_jump_rate_per_h": 0.0,
+        "gnss_reported_scale": 1.0,
+        "gnss_jump_reported_factor": 1.0,
+    },
+    # SBAS-corrected single frequency (WAAS/EGNOS, e.g. a u-blox M8 with SBAS on). The FAA's
+    # WAAS performance analysis reports give about 1 m horizontal and 1.5-2 m vertical at
+    # 95 %, i.e. 0.5 m per horizontal axis and about 1 m vertical (1-sigma, 2x). The residual
+    # (ionosphere after the SBAS grid, orbit/clock corrections, slow multipath) decorrelates
+    # over minutes: 120 s, in the 60-300 s that first-order GM fits of SPP errors give.
+    # Code noise after carrier smoothing: 0.1 m. Multipath jumps rarer than for a bare
+    # consumer fix (SBAS flags outliers): 6 per hour, 3-8 m, 3 s. 5 Hz (u-blox M8 up to
+    # 10 Hz). Reported: 0.7x (receivers' hAcc/vAcc cover the white part better than the
+    # correlated part).
+    "sbas": {
+        "gnss_rate_hz": 5.0,
+        "gnss_noise_h_m": 0.1,
+        "gnss_noise_v_m": 0.2,
+        "gnss_drift_m": 0.5,
+        "gnss_drift_v_m": 1.1,
+        "gnss_drift_corr_s": 120.0,
+        "gnss_jump_rate_per_h": 6.0,
+        "gnss_jump_min_m": 3.0,
+        "gnss_jump_max_m": 8.0,
+        "gnss_jump_v_ratio": 1.0,
+        "gnss_jump_duration_s": 3.0,
+        "gnss_reported_scale": 0.7,
+        "gnss_jump_reported_factor": 2.0,
+    },
+    # Consumer single-point fix (u-blox NEO-M8 class, or what a robot's stock receiver
+    # gives): datasheet CEP 2.5 m, which is 2.1 m per axis for a circular 2-D Gaussian
+    # (CEP = 1.1774 sigma); 1.5 m per axis is what a good sky view gives; vertical 2.5x
+    # (geometry: VDOP about 1.5-2x HDOP, plus the troposphere). Time constant 180 s (the
+    # ionosphere and multipath residuals of SPP, inside the 60-300 s of GM fits). 2.5 Hz as
+    # the real Husky bag's /fix (../shared/data/rosbags). Multipath jumps near trees and
+    # buildings: 20 per hour, 3-20 m (the issue's span), 4 s. Reported 0.5x: consumer
+    # receivers' hAcc is often optimistic by 2x in multipath.
+    "consumer": {
+        "gnss_rate_hz": 2.5,
+        "gnss_noise_h_m": 0.3,
+        "gnss_noise_v_m": 0.6,
+        "gnss_drift_m": 1.5,
+        "gnss_drift_v_m": 3.75,
+        "gnss_drift_corr_s": 180.0,
+        "gnss_jump_rate_per_h": 20.0,
+        "gnss_jump_min_m": 3.0,
+        "gnss_jump_max_m": 20.0,
+        "gnss_jump_v_ratio": 1.0,
+        "gnss_jump_duration_s": 4.0,
+        "gnss_reported_scale": 0.5,
+        "gnss_jump_reported_factor": 2.0,
+    },
+}
+"""Each GNSS profile's values (SimSettings fields); a route's own gnss_* settings win."""
 
 
 class SimSettings(BaseModel):
@@ -24,7 +90,6 @@ class SimSettings(BaseModel):
         20.0, gt=0, description="joint states; Husky logs of the paper's group run at 15 Hz"
     )
     camera_rate_hz: float = Field(8.5, gt=0, description="Bumblebee XB3 rate (paper Sect. 6.1)")
-    gnss_rate_hz: float = Field(5.0, gt=0, description="RTK receivers commonly log at 5 Hz")
     # IMU, of the order of the Xsens MTi 10-series datasheet
     gyro_noise_density_dps_rthz: float = Field(0.03, ge=0, description="deg/s/sqrt(Hz)")
     gyro_bias_std_dps: float = Field(0.1, ge=0, description="turn-on bias, deg/s")
@@ -44,11 +109,36 @@ class SimSettings(BaseModel):
     # PWM ripple after the controller's averaging
     current_noise_a: float = Field(0.02, ge=0)
     current_step_a: float = Field(0.005, ge=0)
+    # --- GNSS (issue 15). ``gnss_profile`` picks the receiver; every gnss_* field below that
+    # the route does not set takes the profile's value (GNSS_PROFILES). The defaults written
+    # here are the ``rtk`` profile's, the simulator of before issue 15 exactly. The error of a
+    # fix is white noise + a Gauss-Markov (first-order, exponentially correlated) process,
+    # horizontal and vertical, + multipath jumps (a constant offset for a few seconds).
+    gnss_profile: Literal["rtk", "sbas", "consumer"] = Field(
+        "rtk", description="receiver: rtk (cm, fixed), sbas (WAAS/EGNOS), consumer (single point)"
+    )
+    gnss_rate_hz: float = Field(5.0, gt=0, description="RTK receivers commonly log at 5 Hz")
     # RTK fixed solution: 1 cm + slow multipath drift horizontally, 2 cm vertically
-    gnss_noise_h_m: float = Field(0.01, ge=0)
-    gnss_noise_v_m: float = Field(0.02, ge=0)
-    gnss_drift_m: float = Field(0.01, ge=0)
-    gnss_drift_corr_s: float = Field(30.0, gt=0)
+    gnss_noise_h_m: float = Field(0.01, ge=0, description="white noise std per axis, m")
+    gnss_noise_v_m: float = Field(0.02, ge=0, description="white noise std, vertical, m")
+    gnss_drift_m: float = Field(0.01, ge=0, description="Gauss-Markov std per horizontal axis")
+    gnss_drift_v_m: float = Field(0.01, ge=0, description="Gauss-Markov std, vertical, m")
+    gnss_drift_corr_s: float = Field(30.0, gt=0, description="Gauss-Markov time constant, s")
+    gnss_jump_rate_per_h: float = Field(0.0, ge=0, description="multipath jumps per hour")
+    gnss_jump_min_m: float = Field(3.0, ge=0, description="horizontal size of a jump, from")
+    gnss_jump_max_m: float = Field(20.0, ge=0, description="horizontal size of a jump, to")
+    gnss_jump_v_ratio: float = Field(
+        1.0, ge=0, description="vertical std of a jump per metre of its horizontal size"
+    )
+    gnss_jump_duration_s: float = Field(
+        4.0, gt=0, description="mean duration of a jump (uniform in 0.5-1.5x), s"
+    )
+    # The covariance the receiver writes into NavSatFix: its own estimate of its error (the
+    # std of white + Gauss-Markov parts) times this factor; < 1 is optimistic. During a jump
+    # the reported std grows by gnss_jump_reported_factor (the receiver sees fewer or
+    # worse satellites, but far less than the error).
+    gnss_reported_scale: float = Field(1.0, gt=0, description="reported / true std")
+    gnss_jump_reported_factor: float = Field(1.0, gt=0, description="reported std x in a jump")
     gnss_origin_lla: tuple[float, float, float] = Field(
         (40.059833, 18.347494, 80.0),
         description="the paper's farm, San Cassiano (LE), 40 03'35.40\"N 18 20'50.98\"E",
@@ -128,6 +218,24 @@ class SimSettings(BaseModel):
     )
     # tanh width: the loss current reaches 76 % of I_0 at 0.2 rad/s (3 cm/s), zero at rest
     drivetrain_smoothing_rad_s: float = Field(0.2, gt=0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _gnss_profile_defaults(cls, data: Any) -> Any:
+        """Fill every gnss_* field the route does not set from its profile's values."""
+        if isinstance(data, dict):
+            values = GNSS_PROFILES.get(data.get("gnss_profile", "rtk"), {})
+            data = {**values, **data}
+        return data
+
+    @model_validator(mode="after")
+    def _gnss_jump_span(self) -> SimSettings:
+        if self.gnss_jump_max_m < self.gnss_jump_min_m:
+            raise ValueError(
+                f"gnss_jump_max_m {self.gnss_jump_max_m} < gnss_jump_min_m "
+                f"{self.gnss_jump_min_m}: give max >= min"
+            )
+        return self
 
     @property
     def rolling_radius_on(self) -> bool:
