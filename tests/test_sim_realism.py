@@ -233,7 +233,10 @@ def test_each_effect_off_and_all_off_give_the_simulator_of_before():
     on = build_run(route, seed=3, images=False)
     off = build_run(_route("gravel", 8.0, realism=False), seed=3, images=False)
     no_loss = build_run(_route("gravel", 8.0, drivetrain_losses=False), seed=3, images=False)
-    no_radius = build_run(_route("gravel", 8.0, rolling_radius=False), seed=3, images=False)
+    no_radius = build_run(
+        _route("gravel", 8.0, rolling_radius=False, skid_steer=False), seed=3, images=False
+    )
+    no_skid = build_run(_route("gravel", 8.0, skid_steer=False), seed=3, images=False)
     m = off.motion
     # all off: r0 = r, and travel reduction = Eq. 22 slip = the model's slip, exactly
     assert (off.truth.r0_left_m, off.truth.r0_right_m) == (R, R)
@@ -248,11 +251,21 @@ def test_each_effect_off_and_all_off_give_the_simulator_of_before():
     # losses off: the currents of the simulator of before (Eq. 13 alone), to the bit
     np.testing.assert_array_equal(no_loss.run.wheels.current_a, off.run.wheels.current_a)
     assert on.run.wheels.current_a.mean() > off.run.wheels.current_a.mean() + 1.0
-    # radius off: the wheel rates of before; on: larger by r / r_eff
+    # radius and skid-steer off (issue 15): the wheel rates of before; on: larger by r / r_eff
     np.testing.assert_array_equal(no_radius.run.wheels.omega_rad_s, off.run.wheels.omega_rad_s)
     moving = on.motion.speed_m_s > 0.4
     ratio = on.motion.omega_wheel_rad_s[moving] / m.omega_wheel_rad_s[moving]
     assert 1.008 < ratio.mean() < 1.012
+    # skid-steer off alone: the sides' mean wheel rate is the same (the ICR model moves the
+    # sides apart by the yaw rate, symmetrically), and chi = 1
+    np.testing.assert_array_equal(no_skid.motion.track_factor, 1.0)
+    assert (on.motion.track_factor > 1.3).all()
+    np.testing.assert_allclose(
+        on.motion.omega_wheel_rad_s.mean(axis=1),
+        no_skid.motion.omega_wheel_rad_s.mean(axis=1),
+        rtol=1e-3,
+        atol=1e-4,
+    )
     # the model's travel reduction is shared; the truth columns stay close to it
     np.testing.assert_array_equal(on.motion.slip, m.slip)
     assert np.abs(on.motion.travel_reduction - m.slip)[moving].max() < 0.002

@@ -106,6 +106,13 @@ class TerrainClass(_Model):
     sinkage_m: float = Field(
         0.0, ge=0, le=0.2, description="static sinkage of a wheel under W/4 (m): soft classes"
     )
+    # Skid-steer effective track factor chi = B_eff / B (Mandow et al. 2007, "Experimental
+    # kinematics for wheeled skid-steer mobile robots": the ICRs of the two sides lie outside
+    # the wheels, B_eff 1.3-2x the geometric track). Default 1.875: Clearpath's Husky
+    # controller (husky_control/config/control.yaml, wheel_separation_multiplier).
+    track_factor: float = Field(
+        1.875, ge=1, le=4, description="skid-steer effective track / geometric track"
+    )
     profile: Profile
     appearance: Appearance
 

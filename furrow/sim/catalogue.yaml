@@ -27,6 +27,14 @@
 #   (Wong, Theory of Ground Vehicles, Table 1.2: medium-hard soil 0.04-0.08, sand and
 #   soft soil 0.15-0.30), ordered like the paper's slip. std = 10 % of the mean (within-field
 #   variation of soil strength, damped by the tyre), corr_length_m 2.0 m.
+# - track_factor: the skid-steer effective track B_eff / B (Mandow et al. 2007: the sides'
+#   instantaneous centres of rotation lie outside the wheels, B_eff 1.3-2x B). The tyres
+#   must skid sideways to turn; the more lateral grip against longitudinal traction, the
+#   farther out the ICRs (a tracked vehicle's factor is larger on concrete than on snow).
+#   Concrete 1.9 is Clearpath's Husky value (husky_control control.yaml,
+#   wheel_separation_multiplier 1.875, tuned on hard floors); firm soil and grass a little
+#   less (dirt road 1.8, unploughed 1.7); loose ground lets the tyres slide laterally (gravel
+#   1.6, ploughed 1.5, soft ploughed 1.4). Reasoned values, not measurements of these soils.
 # - profile.psd_exponent 2: ISO 8608 displacement PSD G_d(n) = G_d(n0) (n/n0)^-2 over
 #   wavelengths 2.5 cm - 3 m (shorter is enveloped by the 13x5-6 tyre, longer is undulation,
 #   which the route sets). The level of G_d is calibrated so that the quarter-vehicle body
@@ -42,6 +50,7 @@ classes:
     slip: {mean: 0.0057, std: 0.0023, corr_length_m: 1.5}
     motion_resistance: {mean: 0.15, std: 0.015, corr_length_m: 2.0}  # tilled soil, Wong 0.1-0.2
     sinkage_m: 0.010  # loose tilled loam: about 1 cm
+    track_factor: 1.5
     profile:
       az_std_m_s2: 0.084
       psd_exponent: 2.0
@@ -64,6 +73,7 @@ classes:
     slip: {mean: 0.0029, std: 0.0012, corr_length_m: 1.5}
     motion_resistance: {mean: 0.07, std: 0.007, corr_length_m: 2.0}  # firm soil, Wong 0.04-0.08
     sinkage_m: 0.002  # firm untilled soil
+    track_factor: 1.7
     profile: {az_std_m_s2: 0.053, psd_exponent: 2.0}
     appearance:
       base_rgb: [168, 138, 104]     # light brown, a few DN from dirt road
@@ -83,6 +93,7 @@ classes:
     slip: {mean: 0.0021, std: 0.0008, corr_length_m: 1.5}
     motion_resistance: {mean: 0.05, std: 0.005, corr_length_m: 2.0}  # packed soil, low end
     sinkage_m: 0.001  # well-packed soil
+    track_factor: 1.8
     profile: {az_std_m_s2: 0.026, psd_exponent: 2.0}
     appearance:
       base_rgb: [176, 146, 112]     # light brown
@@ -101,6 +112,7 @@ classes:
     # bulldozing of the pebbles), and the paper's slip places it there too
     motion_resistance: {mean: 0.09, std: 0.009, corr_length_m: 2.0}
     sinkage_m: 0.004  # pebbles displaced under the tyre
+    track_factor: 1.6
     profile: {az_std_m_s2: 0.063, psd_exponent: 2.0}
     appearance:
       base_rgb: [118, 112, 104]     # shadowed gaps between pebbles
@@ -119,6 +131,7 @@ classes:
     slip: {mean: 0.08, std: 0.02, corr_length_m: 2.0}
     motion_resistance: {mean: 0.22, std: 0.025, corr_length_m: 2.0}  # soft soil, Wong 0.15-0.3
     sinkage_m: 0.025  # moist freshly tilled soil: Bekker at 13 kPa on soft loam, 2-3 cm
+    track_factor: 1.4
     profile:
       # soft soil absorbs short bumps but the ridges are rougher than packed ground: between
       # unploughed and ploughed (a reasoned guess, no measurement)
@@ -145,6 +158,7 @@ classes:
     # small knobbed 13x5-6 tyre, std 5 % (one slab, little variation)
     motion_resistance: {mean: 0.015, std: 0.00075, corr_length_m: 2.0}
     sinkage_m: 0.0  # no sinkage
+    track_factor: 1.9
     profile:
       # a floated slab is smoother than the packed dirt road (ISO 8608 class A): about half its
       # body-acceleration std (a reasoned guess; the IMU's own noise is 0.0055 m/s^2)

@@ -218,6 +218,12 @@ class SimSettings(BaseModel):
     )
     # tanh width: the loss current reaches 76 % of I_0 at 0.2 rad/s (3 cm/s), zero at rest
     drivetrain_smoothing_rad_s: float = Field(0.2, gt=0)
+    # Skid-steer kinematics (issue 15): in a turn each side's wheels run at V -+ omega
+    # chi B / 2 (the ICR model of Mandow et al. 2007, chi the terrain class's track_factor in
+    # the catalogue) instead of the ground speed of their contact line V -+ omega B / 2, so
+    # the inner side skids (negative slip) and the outer side slips more. Off: chi = 1 (the
+    # wheels roll on the geometric track, the simulator of before issue 15).
+    skid_steer: bool = Field(True, description="False: wheels on the geometric track (chi = 1)")
 
     @model_validator(mode="before")
     @classmethod
@@ -241,6 +247,11 @@ class SimSettings(BaseModel):
     def rolling_radius_on(self) -> bool:
         """Whether the wheels roll on their effective radii (realism and rolling_radius)."""
         return self.realism and self.rolling_radius
+
+    @property
+    def skid_steer_on(self) -> bool:
+        """Whether the wheels turn by the skid-steer ICR model (realism and skid_steer)."""
+        return self.realism and self.skid_steer
 
     @property
     def stereo_rig_error_on(self) -> bool:

@@ -163,6 +163,7 @@ class SimTruth:
                 "rolling_radius": settings.rolling_radius_on,
                 "stereo_rig_error": rig,
                 "drivetrain_losses": losses,
+                "skid_steer": settings.skid_steer_on,
             },
         )
 
@@ -333,7 +334,16 @@ def build_run(
     profile = speed_profile(r, stream(seed, "speed"), dt, duration_s)
     terrain = Terrain(r, line, cat, cfg.vehicle, seed, settings.accel_noise_std_m_s2)
     radius = rolling_radius_model(settings, cfg.vehicle.wheel_radius_m, cfg.vehicle.weight_n)
-    motion = drive(terrain, line, profile, cfg.vehicle, seed, settings.lateral_friction, radius)
+    motion = drive(
+        terrain,
+        line,
+        profile,
+        cfg.vehicle,
+        seed,
+        settings.lateral_friction,
+        radius,
+        skid_steer=settings.skid_steer_on,
+    )
     sim_truth = SimTruth.of(settings, radius, calib.baseline_m, width, cfg.vehicle.track_m)
     imu = imu_samples(motion, T0_NS, cfg.sensors.R_body_imu(), settings, stream(seed, "imu"))
     wheels, _ = wheel_samples(motion, T0_NS, cfg.vehicle, settings, stream(seed, "wheels"))

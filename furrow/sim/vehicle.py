@@ -23,7 +23,9 @@ pitch is nose down, positive roll is right side down. Wheel order FL, RL, FR, RR
   is the rise of the radius that the class's sinkage z_i gives at the static load, which
   the soil's shear makes up for, so that the truth's travel reduction keeps the class's
   mean and only the sinkage's variation with load shows. With the effect off r_eff = r,
-  the undeformed radius, e_i = 0, and everything is Eq. 22 as before.
+  the undeformed radius, e_i = 0, and everything is Eq. 22 as before. V_side,i = V -+ yaw
+  rate chi B / 2 is the skid-steer ICR model (Mandow et al. 2007; chi the class's
+  ``track_factor``, 1 with the model off: the geometric track).
 - Truth (:func:`slip_truth`): ``travel_reduction`` = 1 - V / (mean_i omega_i r0_side(i))
   (ASABE S296) and ``slip_eq22`` = 1 - V / (mean_i omega_i r) (the paper's Eq. 22).
 """
@@ -47,6 +49,7 @@ __all__ = [
     "drive_torques",
     "ou_along",
     "quarter_vehicle_response",
+    "side_slip_truth",
     "slip_truth",
     "wheel_loads_apparent",
 ]
@@ -221,6 +224,30 @@ class RollingRadius:
         return r_side * (1.0 - self.drop_frac * rel) + self.sinkage_ratio * sinkage_m * rel
 
 
+def side_slip_truth(
+    speed_m_s: np.ndarray,
+    yaw_rate_rad_s: np.ndarray,
+    omega_wheel_rad_s: np.ndarray,
+    radius: RollingRadius,
+    track_m: float,
+    model_slip: np.ndarray,
+    min_speed_m_s: float = 0.01,
+) -> np.ndarray:
+    """(N, 2) travel reduction of the left and right side (fraction): 1 - v_side / (mean of
+    the side's omega_i r0_i), v_side = V -+ yaw_rate B / 2 the ground speed of the side's
+    contact line (m/s). In a skid-steer turn the inner side comes out negative (its wheels
+    turn slower than the ground under them moves) and the outer side above the vehicle's.
+    Where a side's wheel speed is below ``min_speed_m_s`` it is the model's ``model_slip``."""
+    w = np.asarray(omega_wheel_rad_s, float) * radius.r0_wheel_m
+    wheel = np.column_stack([w[:, :2].mean(axis=1), w[:, 2:].mean(axis=1)])
+    v = np.asarray(speed_m_s, float)[:, None] + np.outer(
+        yaw_rate_rad_s, [-track_m / 2, track_m / 2]
+    )
+    moving = np.abs(wheel) >= min_speed_m_s
+    out = 1.0 - v / np.where(moving, wheel, 1.0)
+    return np.where(moving, out, np.asarray(model_slip, float)[:, None])
+
+
 def slip_truth(
     speed_m_s: np.ndarray,
     omega_wheel_rad_s: np.ndarray,
@@ -282,7 +309,10 @@ class VehicleMotion:
     ``slip_eq22`` (N,) the truth from the wheel rates (:func:`slip_truth`; equal to ``slip``
     with the radius model off); ``f_r_vehicle`` (load-weighted); ``label`` (N,) catalogue index
     under the body centre; ``s_m`` arc length; ``az_body_m_s2`` the quarter-vehicle body
-    acceleration (the mean of the corners); ``radius`` the rolling-radius model.
+    acceleration (the mean of the corners); ``radius`` the rolling-radius model;
+    ``track_factor`` (N,) the skid-steer chi in effect (1 with the model off); ``side_slip``
+    (N, 2) the travel reduction of the left and right side against the ground speed of its
+    contact line (:func:`side_slip_truth`).
     """
 
     t_s: np.ndarray
@@ -306,6 +336,8 @@ class VehicleMotion:
     travel_reduction: np.ndarray
     slip_eq22: np.ndarray
     radius: RollingRadius
+    track_factor: np.ndarray
+    side_slip: np.ndarray
 
 
 def rotation_rpy(rpy: np.ndarray) -> np.ndarray:
@@ -333,11 +365,14 @@ def drive(
     seed: int,
     lateral_mu: float = 0.3,
     radius: RollingRadius | None = None,
+    skid_steer: bool = False,
 ) -> VehicleMotion:
     """Drive ``vehicle`` along ``line`` with ``profile`` over ``terrain``: the true motion,
     loads, torques, slip and wheel rates on the profile's time grid. ``seed`` draws each
     class's slip and motion-resistance variation along the path; ``radius`` is the tyres'
-    rolling-radius model (default: the undeformed ``vehicle.wheel_radius_m`` everywhere)."""
+    rolling-radius model (default: the undeformed ``vehicle.wheel_radius_m`` everywhere);
+    ``skid_steer`` turns the wheels by the ICR model with each class's ``track_factor``
+    (default: the geometric track, chi = 1)."""
     if radius is None:
         radius = RollingRadius.off(vehicle.wheel_radius_m)
     t, s, v_h = profile.t_s, profile.s_m, profile.v_m_s
@@ -415,7 +450,15 @@ def drive(
     draught = traction / loads.sum(axis=1)
     slip = np.clip((s0 + draught[:, None] * inv_c).mean(axis=1), -0.5, 0.9)
     torque = drive_torques(loads, f_r, traction, speed, omega[:, 2], vehicle, lateral_mu)
-    side = speed[:, None] - omega[:, 2, None] * (B / 2) * WHEEL_Y_SIGN[None, :]
+    # skid-steer ICR model: the vehicle's effective track factor chi is the mean of its
+    # wheels' classes' (each wheel's contact weights); the wheels' peripheral speeds (before
+    # slip) are V -+ omega chi B / 2, their contact lines move at V -+ omega B / 2
+    if skid_steer:
+        chi_cls = np.array([terrain.terrain_class(c).track_factor for c in range(n_cls)])
+        chi = (weights @ chi_cls).mean(axis=1)
+    else:
+        chi = np.ones(n)
+    side = speed[:, None] - (omega[:, 2] * chi)[:, None] * (B / 2) * WHEEL_Y_SIGN[None, :]
     sinkage = weights @ sink_cls  # static sinkage of each wheel's ground (m)
     r_eff = radius.effective(loads, sinkage)
     # the class's travel reduction is against r0: where sinkage raises the radius at the
@@ -426,6 +469,7 @@ def drive(
     omega_wheel = side / (shear * r_eff)
     travel_reduction, slip_eq22 = slip_truth(speed, omega_wheel, slip, r_eff, radius)
     f_r_vehicle = (f_r * loads).sum(1) / loads.sum(1)
+    side_slip = side_slip_truth(speed, omega[:, 2], omega_wheel, radius, B, slip)
     label = terrain.label_at(xy[:, 0], xy[:, 1])
     position = np.column_stack([xy, z])
     return VehicleMotion(
@@ -450,4 +494,6 @@ def drive(
         travel_reduction=travel_reduction,
         slip_eq22=slip_eq22,
         radius=radius,
+        track_factor=chi,
+        side_slip=side_slip,
     )
