@@ -440,6 +440,9 @@ def study_slip_cmd(
     speed_bins: str | None = typer.Option(None, "--speed-bins", help="Edges in m/s: 0,0.4,0.8"),
     out: Path | None = typer.Option(None, "--out", help="Folder for slip_study.csv/.md/.png."),
     level: float = typer.Option(0.95, "--level", help="Confidence level of the intervals."),
+    include_turning: bool = typer.Option(
+        False, "--include-turning", help="Keep the patches flagged turning (default: left out)."
+    ),
 ) -> None:
     """Travel reduction per terrain class with bootstrap CIs (runs resampled whole)."""
     from furrow.errors import ConfigError
@@ -448,7 +451,9 @@ def study_slip_cmd(
     if not 0 < level < 1:
         raise ConfigError(f"--level {level}: give a confidence level between 0 and 1, e.g. 0.95")
     bins = [float(x) for x in speed_bins.split(",")] if speed_bins else None
-    res, files = write_slip_study(out_dirs, out, by=by, speed_bins_m_s=bins, level=level)
+    res, files = write_slip_study(
+        out_dirs, out, by=by, speed_bins_m_s=bins, level=level, include_turning=include_turning
+    )
     typer.echo(res.to_markdown())
     for f in files:
         typer.echo(f"wrote {f}")

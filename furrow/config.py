@@ -184,6 +184,20 @@ class PatchConfig(_Model):
     travel_m: float = Field(0.70, gt=0)
     min_points: int = Field(50, ge=0, description="fewer stereo points: colour/geometry flagged")
     min_samples: int = Field(5, ge=0, description="fewer IMU/wheel samples: proprio flagged")
+    # Turning patches (issue 15): the paper measures slip in straight motion only; a
+    # skid-steer turn makes the wheels skid sideways and the sides slip apart, so f_r and slip
+    # on a turning patch measure something else. 3 deg/s: the issue's straight-patch limit on
+    # the real Husky bag (mean |yaw rate| below it); at 0.5 m/s it is a 10 m turn radius.
+    turning_rate_deg_s: float = Field(
+        3.0, gt=0, description="|mean gyro yaw rate| over a patch above this: turning (deg/s)"
+    )
+    turning_exclude: bool = Field(
+        True,
+        description=(
+            "leave turning patches out of the slip study and of proprio training (the "
+            "paper's straight-motion condition); false keeps them"
+        ),
+    )
 
 
 class VOConfig(_Model):

@@ -15,7 +15,13 @@ from furrow.classify.persist import load_model, save_model
 from furrow.config import FurrowConfig, config_hash, dump_config
 from furrow.errors import WriterError
 
-__all__ = ["ClassifyResult", "TrainResult", "classify_paths", "train_model"]
+__all__ = [
+    "ClassifyResult",
+    "TrainResult",
+    "classify_paths",
+    "exclude_turning_from_proprio",
+    "train_model",
+]
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +51,17 @@ class ClassifyResult:
     table: pd.DataFrame = field(repr=False)
 
 
+def exclude_turning_from_proprio(table: pd.DataFrame, cfg: FurrowConfig) -> pd.DataFrame:
+    """``table`` with the proprio features of its turning patches flagged invalid
+    (``valid_proprio`` false) when ``cfg.patches.turning_exclude``: proprio training keeps to
+    straight motion (the paper's condition), colour and geometry still train on them."""
+    if not cfg.patches.turning_exclude or "turning" not in table or "valid_proprio" not in table:
+        return table
+    out = table.copy()
+    out.loc[out["turning"].fillna(False).astype(bool), "valid_proprio"] = False
+    return out
+
+
 def train_model(
     paths: Sequence[str | Path],
     out_dir: str | Path,
@@ -59,7 +76,7 @@ def train_model(
         WriterError: ``out_dir`` cannot be written.
     """
     cfg = config or FurrowConfig()
-    table = feature_table_from_paths(paths, cfg)
+    table = exclude_turning_from_proprio(feature_table_from_paths(paths, cfg), cfg)
     model = TerrainClassifier.from_config(cfg.classifier, features).fit(table)
     labelled = table[table["label"].notna()]
     out = save_model(

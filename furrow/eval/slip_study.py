@@ -133,6 +133,7 @@ def slip_study(
     n_boot: int = 2000,
     seed: int = 0,
     level: float = 0.95,
+    include_turning: bool = False,
 ) -> SlipStudy:
     """Travel reduction per terrain class: mean, std, 95 % CI, number of patches and runs,
     and ``true_mean`` (the mean of ``slip_true`` over the same patches) when the patch tables
@@ -142,6 +143,8 @@ def slip_study(
     ``predicted_label`` (classifier) or ``auto`` (ground truth when every patch has it).
     ``speed_bins_m_s`` (edges) adds a speed bin. ``level``: confidence of the intervals (for
     several classes at once, e.g. 1 - 0.05 / n_classes for 95 % joint coverage).
+    ``include_turning``: keep the patches flagged ``turning`` (default: left out, the paper's
+    straight-motion condition; patch tables without the column keep every patch).
     """
     df = load_patch_tables(out_dirs)
     if by == "auto":
@@ -149,6 +152,8 @@ def slip_study(
     if by not in df.columns:
         raise FurrowError(f"slip study: the patch tables have no {by!r} column")
     df = df[np.isfinite(df["slip_mean"]) & df[by].notna()]
+    if not include_turning and "turning" in df.columns:
+        df = df[~df["turning"].fillna(False).astype(bool)]
     keys = [by]
     if speed_bins_m_s is not None:
         df = df.assign(speed_bin=pd.cut(df["speed_mean"], list(speed_bins_m_s)).astype(str))

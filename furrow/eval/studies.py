@@ -116,10 +116,17 @@ def write_slip_study(
     by: str = "auto",
     speed_bins_m_s: Sequence[float] | None = None,
     level: float = 0.95,
+    include_turning: bool = False,
 ) -> tuple[SlipStudy, list[Path]]:
     """:func:`furrow.eval.slip_study.slip_study`, plus ``slip_study.csv``/``.md`` and a box
     plot of per-patch slip by class in ``out`` (when given)."""
-    res = slip_study(out_dirs, by=by, speed_bins_m_s=speed_bins_m_s, level=level)
+    res = slip_study(
+        out_dirs,
+        by=by,
+        speed_bins_m_s=speed_bins_m_s,
+        level=level,
+        include_turning=include_turning,
+    )
     files: list[Path] = []
     if out is not None:
         o = _folder(out)

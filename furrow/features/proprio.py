@@ -374,6 +374,9 @@ def proprio_feature_table(
             energy = grouped_stats(_bandpass(channels[ch], fs_imu, band) ** 2, gi, n_p)["mean"]
             feats[f"{ch}_band{k}_log"] = np.log10(np.maximum(energy, 1e-15))
 
+    # turning: the mean body yaw rate (gyro z) over the patch (deg/s)
+    yaw_rate = grouped_stats(gyro[:, 2], gi, n_p)["mean"]
+    feats["turn_rate_deg_s"] = np.degrees(yaw_rate)
     n_imu = np.bincount(gi[gi >= 0], minlength=n_p)
     n_wheel = np.bincount(gw[gw >= 0], minlength=n_p)
     table = pd.DataFrame(
@@ -391,6 +394,7 @@ def proprio_feature_table(
     )
     enough = (n_imu >= pcfg.min_samples) & (n_wheel >= pcfg.min_samples)
     table["valid_proprio"] = enough
+    table["turning"] = np.abs(feats["turn_rate_deg_s"]) > pcfg.turning_rate_deg_s
     table["label"] = patch_labels(run, bounds)
     log.debug("run %r: %d proprio patches, %d flagged", run.name, n_p, int((~enough).sum()))
     return finalize_table(table)
