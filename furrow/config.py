@@ -365,6 +365,22 @@ class GraphConfig(_Model):
     gnss_snap_ms: float = Field(
         5.0, ge=0, description="a fix this close to a keyframe is put on it, else it adds one"
     )
+    gnss_covariance_inflation: float = Field(
+        1.0,
+        gt=0,
+        description=(
+            "multiplies the NavSatFix covariance (a variance factor: 4 doubles the sigmas); "
+            "consumer receivers often report sigmas 2x too small"
+        ),
+    )
+    gnss_horizontal_sigma_min_m: float = Field(
+        0.0,
+        ge=0,
+        description=(
+            "floor of the GNSS horizontal sigma per axis (after the inflation); 0 keeps the "
+            "reported one"
+        ),
+    )
     gnss_vertical_sigma_min_m: float = Field(
         0.0,
         ge=0,

@@ -44,6 +44,7 @@ from furrow.run import GnssData, Run
 __all__ = [
     "GraphProblem",
     "build_problem",
+    "gnss_covariances",
     "select_keyframes",
     "slip_walk_sigmas",
     "vo_dead_reckoning",
@@ -226,6 +227,28 @@ def slip_walk_sigmas(q_per_sqrt_m: np.ndarray | float, travel_m: np.ndarray) -> 
     """Per-step sigma of the slip's random walk: q sqrt(travel), the travel floored at 0.1 mm
     so that a standing vehicle's slip is still tied to its neighbours'."""
     return np.asarray(q_per_sqrt_m, np.float64) * np.sqrt(np.maximum(np.abs(travel_m), 1e-4))
+
+
+def gnss_covariances(cov_3x3: np.ndarray, gc: Any) -> np.ndarray:
+    """(N, 3, 3) ENU covariances (m^2) the graph gives the fixes: the NavSatFix covariance
+    times ``graph.gnss_covariance_inflation``, then the horizontal sigma per axis floored at
+    ``graph.gnss_horizontal_sigma_min_m`` (a floor on the eigenvalues of the 2 x 2 block) and
+    the vertical at ``graph.gnss_vertical_sigma_min_m`` (decoupled from the horizontal when
+    floored: the floor says the altitude is not trusted)."""
+    c = np.asarray(cov_3x3, np.float64) * gc.gnss_covariance_inflation
+    if not c.size:
+        return c
+    if gc.gnss_horizontal_sigma_min_m > 0:
+        w, v = np.linalg.eigh(0.5 * (c[:, :2, :2] + np.swapaxes(c[:, :2, :2], 1, 2)))
+        w = np.maximum(w, gc.gnss_horizontal_sigma_min_m**2)
+        c = c.copy()
+        c[:, :2, :2] = np.einsum("nij,nj,nkj->nik", v, w, v)
+    if gc.gnss_vertical_sigma_min_m > 0:
+        c = c.copy()
+        c[:, 2, :2] = 0.0
+        c[:, :2, 2] = 0.0
+        c[:, 2, 2] = np.maximum(c[:, 2, 2], gc.gnss_vertical_sigma_min_m**2)
+    return c
 
 
 def select_keyframes(
@@ -491,11 +514,7 @@ def build_problem(
 
     # --- GNSS
     lever = np.asarray(cfg.sensors.gnss_lever_arm_m, np.float64)
-    if gc.gnss_vertical_sigma_min_m > 0 and g_t.size:
-        g_c = g_c.copy()
-        g_c[:, 2, :2] = 0.0
-        g_c[:, :2, 2] = 0.0
-        g_c[:, 2, 2] = np.maximum(g_c[:, 2, 2], gc.gnss_vertical_sigma_min_m**2)
+    g_c = gnss_covariances(g_c, gc)
     for j in range(g_t.size):
         k = int(g_idx[j])
         add(
