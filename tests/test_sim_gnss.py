@@ -79,6 +79,10 @@ def test_rtk_profile_is_the_old_simulator_and_route_fields_win():
     c = SimSettings(gnss_profile="consumer", gnss_drift_m=2.0)
     assert c.gnss_drift_m == 2.0  # the route's own value
     assert c.gnss_drift_v_m == GNSS_PROFILES["consumer"]["gnss_drift_v_m"]
+    # switching a route's profile keeps its own choices
+    sw = c.with_gnss_profile("sbas")
+    assert sw.gnss_drift_m == 2.0 and sw.gnss_rate_hz == GNSS_PROFILES["sbas"]["gnss_rate_hz"]
+    assert SimSettings().with_gnss_profile("consumer") == SimSettings(gnss_profile="consumer")
     with pytest.raises(ValidationError, match="gnss_profile"):
         SimSettings(gnss_profile="ppp")
     with pytest.raises(ValidationError, match="gnss_jump_max_m"):

@@ -234,6 +234,17 @@ class SimSettings(BaseModel):
             data = {**values, **data}
         return data
 
+    def with_gnss_profile(self, profile: str) -> SimSettings:
+        """These settings with the GNSS profile ``profile``: every gnss_* field that holds
+        the current profile's value takes the new profile's; the others (a route's own
+        choices) are kept."""
+        data = self.model_dump()
+        for name, value in GNSS_PROFILES[self.gnss_profile].items():
+            if data[name] == value:
+                del data[name]
+        data["gnss_profile"] = profile
+        return SimSettings.model_validate(data)
+
     @model_validator(mode="after")
     def _gnss_jump_span(self) -> SimSettings:
         if self.gnss_jump_max_m < self.gnss_jump_min_m:

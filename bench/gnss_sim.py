@@ -1,0 +1,120 @@
+"""The graph on simulated runs under each GNSS profile: position NEES, slip coverage, ATE.
+
+Issue 15, "Done when", simulated runs: for each profile (``rtk``, ``sbas``, ``consumer``:
+furrow.sim.settings.GNSS_PROFILES), route (``mixed``, ``high-slip``, ``olive-grove``) and
+seed, furrow.sim simulates the run without images (proprioception, GNSS, truth), VO steps
+are made from the truth with the noise of furrow's stereo VO on the simulated images
+(furrow.graph.simeval.vo_from_truth: 0.1 % of the step), and the batch smoother fuses VO,
+encoders, IMU and the fixes (graph settings of bench/graph_sim.py for the simulator's
+sensors). Figures against the simulator's truth:
+
+- position NEES mean (3 dof) of the fused keyframes under the graph's marginal covariance
+  (as furrow run's ``truth.nees_position_mean``; target 1.5-6);
+- the share of keyframes whose true travel reduction is within 2 sigma (target 90-99 %);
+- fused ATE (SE(3)-aligned) against the ATE of the fixes alone (their RMSE against the true
+  antenna positions; target fused <= 0.5x) and the VO-only ATE (target fused <= it).
+
+Run: ``.venv/bin/python bench/gnss_sim.py [--profiles rtk,sbas,consumer] [--seeds 1,2,3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from graph_sim import sim_graph_config  # noqa: E402
+
+from furrow.config import FurrowConfig  # noqa: E402
+from furrow.graph import smooth_run  # noqa: E402
+from furrow.graph.api import evaluate_against_truth  # noqa: E402
+from furrow.graph.simeval import vo_from_truth  # noqa: E402
+from furrow.sim import build_run, load_route  # noqa: E402
+
+
+def position_nees(res, run) -> float:
+    """Mean NEES (3 dof) of the fused keyframe positions against the truth."""
+    gt = run.ground_truth
+    t = res.t_ns.astype(float)
+    p_true = np.column_stack([np.interp(t, gt.t_ns.astype(float), c) for c in gt.position_xyz_m.T])
+    e = res.position_xyz_m - p_true
+    R = res.T_world_body[:, :3, :3]
+    S = R @ res.pose_cov_6x6[:, 3:, 3:] @ R.transpose(0, 2, 1)
+    return float(np.einsum("ni,ni->n", e, np.linalg.solve(S, e[..., None])[..., 0]).mean())
+
+
+def gnss_ate(run, lever_arm_m) -> float:
+    """RMSE (m, 3-D) of the fixes against the true antenna positions."""
+    g, gt = run.gnss, run.ground_truth
+    t = g.t_ns.astype(float)
+    tt = gt.t_ns.astype(float)
+    p = np.column_stack([np.interp(t, tt, c) for c in gt.position_xyz_m.T])
+    from furrow.graph.lie import interpolate_poses
+
+    T = np.tile(np.eye(4), (gt.t_ns.size, 1, 1))
+    from scipy.spatial.transform import Rotation
+
+    T[:, :3, :3] = Rotation.from_quat(gt.quat_wxyz, scalar_first=True).as_matrix()
+    T[:, :3, 3] = gt.position_xyz_m
+    Tq = interpolate_poses(gt.t_ns, T, g.t_ns)
+    ant = p + Tq[:, :3, :3] @ np.asarray(lever_arm_m, float)
+    return float(np.sqrt(np.mean(np.sum((g.position_enu_m - ant) ** 2, axis=1))))
+
+
+def evaluate(profile: str, route: str, seed: int) -> dict[str, float]:
+    r = load_route(route)
+    r = r.model_copy(update={"settings": r.settings.with_gnss_profile(profile)})
+    sim = build_run(r, seed=seed, images=False)
+    cfg = sim_graph_config(FurrowConfig())
+    vo = vo_from_truth(sim.run, cfg, np.random.default_rng(seed))
+    t0 = time.perf_counter()
+    res = smooth_run(sim.run, cfg, vo=vo)
+    m = evaluate_against_truth(res, sim.run)
+    return {
+        "keyframes": len(res),
+        "smooth_s": time.perf_counter() - t0,
+        "nees_position_mean": position_nees(res, sim.run),
+        "slip_within_2sigma": float(m.get("slip_within_2sigma", np.nan)),
+        "ate_fused_m": float(m["ate_fused_m"]),
+        "ate_vo_m": float(m.get("ate_vo_m", np.nan)),
+        "ate_gnss_m": gnss_ate(sim.run, sim.config.sensors.gnss_lever_arm_m),
+        "converged": float(bool(res.stats.get("converged"))),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profiles", default="rtk,sbas,consumer")
+    ap.add_argument("--routes", default="mixed,high-slip,olive-grove")
+    ap.add_argument("--seeds", default="1")
+    args = ap.parse_args()
+    print(f"load average before: {os.getloadavg()}")
+    cols = (
+        "nees_position_mean",
+        "slip_within_2sigma",
+        "ate_fused_m",
+        "ate_gnss_m",
+        "ate_vo_m",
+        "converged",
+        "smooth_s",
+    )
+    print(f"{'profile':<9}{'route':<12}{'seed':>5}" + "".join(f"{c[:14]:>15}" for c in cols))
+    for profile in args.profiles.split(","):
+        for route in args.routes.split(","):
+            for seed in map(int, args.seeds.split(",")):
+                r = evaluate(profile, route, seed)
+                print(
+                    f"{profile:<9}{route:<12}{seed:>5}" + "".join(f"{r[c]:15.4g}" for c in cols),
+                    flush=True,
+                )
+    print(f"load average after: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
