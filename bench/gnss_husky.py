@@ -19,11 +19,13 @@ ones (issue 15, "Done when", real Husky bag):
   the share in -5 % .. +15 %, and the share whose 2-sigma interval reaches that band (the
   patch sigma from the joint posterior, the latent constants' prior included).
 
+``--gnss-bias`` sets graph.gnss_bias (the GNSS bias state; ``consumer`` for this receiver);
 ``--inflation`` and ``--h-floor`` set graph.gnss_covariance_inflation and
 graph.gnss_horizontal_sigma_min_m for the graph (the held-out fixes keep their reported
 covariance); each pair given runs once.
 
-Run: ``FURROW_DATA=../shared/data .venv/bin/python bench/gnss_husky.py [--inflation 1 4]``
+Run: ``FURROW_DATA=../shared/data .venv/bin/python bench/gnss_husky.py [--inflation 1 4]
+[--gnss-bias off consumer]``
 """
 
 from __future__ import annotations
@@ -112,8 +114,11 @@ def straight_patch_slip(res, run, cfg) -> dict[str, float]:
     }
 
 
-def run_once(data_root: Path, inflation: float, h_floor: float) -> dict[str, object]:
+def run_once(
+    data_root: Path, inflation: float, h_floor: float, gnss_bias: str = "off"
+) -> dict[str, object]:
     cfg = husky_config()
+    cfg.graph.gnss_bias = gnss_bias
     cfg.graph.gnss_covariance_inflation = inflation
     cfg.graph.gnss_horizontal_sigma_min_m = h_floor
     run = read_run(data_root / BAG, cfg)
@@ -134,6 +139,9 @@ def run_once(data_root: Path, inflation: float, h_floor: float) -> dict[str, obj
     out["rmse2d_fused_m"] = float(np.sqrt(np.mean(np.sum((T[:, :2, 3] - p_out[:, :2]) ** 2, 1))))
     out["fix_reported_sigma_h_rms_m"] = float(np.sqrt(np.mean(c_out[:, [0, 1], [0, 1]])))
     out["converged"] = bool(res.stats.get("converged"))
+    for k in ("gnss_bias_rms_h_m", "gnss_bias_rms_v_m"):
+        if k in res.stats:
+            out[k] = float(res.stats[k])
     out["travel_reduction"] = float(res.travel_reduction)
     out["travel_reduction_std"] = float(res.travel_reduction_std or np.nan)
     out.update(straight_patch_slip(res, run, cfg))
@@ -144,18 +152,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--inflation", type=float, nargs="+", default=[1.0])
     ap.add_argument("--h-floor", type=float, nargs="+", default=[0.0])
+    ap.add_argument("--gnss-bias", nargs="+", default=["off"], help="graph.gnss_bias values")
     args = ap.parse_args()
     root = Path(os.environ.get("FURROW_DATA", Path(__file__).resolve().parents[2] / "shared/data"))
     print(f"load average before: {os.getloadavg()}")
-    for inflation in args.inflation:
-        for h_floor in args.h_floor:
-            r = run_once(root, inflation, h_floor)
-            print(f"\n== graph.gnss_covariance_inflation {inflation}, horizontal floor {h_floor} m")
-            for k, v in r.items():
-                if isinstance(v, float):
-                    print(f"  {k:<38}{v:.4g}")
-                else:
-                    print(f"  {k:<38}{v}")
+    for bias in args.gnss_bias:
+        for inflation in args.inflation:
+            for h_floor in args.h_floor:
+                r = run_once(root, inflation, h_floor, bias)
+                print(
+                    f"\n== graph.gnss_bias {bias}, gnss_covariance_inflation {inflation}, "
+                    f"horizontal floor {h_floor} m"
+                )
+                for k, v in r.items():
+                    if isinstance(v, float):
+                        print(f"  {k:<38}{v:.4g}")
+                    else:
+                        print(f"  {k:<38}{v}")
     print(f"load average after: {os.getloadavg()}")
 
 

@@ -14,7 +14,11 @@ sensors). Figures against the simulator's truth:
 - fused ATE (SE(3)-aligned) against the ATE of the fixes alone (their RMSE against the true
   antenna positions; target fused <= 0.5x) and the VO-only ATE (target fused <= it).
 
-Run: ``.venv/bin/python bench/gnss_sim.py [--profiles rtk,sbas,consumer] [--seeds 1,2,3]``
+``--gnss-bias match`` gives the graph the GNSS bias state of the simulated receiver class
+(graph.gnss_bias = the profile); ``off`` (default) treats the fixes as white noise.
+
+Run: ``.venv/bin/python bench/gnss_sim.py [--profiles rtk,sbas,consumer] [--seeds 1,2,3]
+[--gnss-bias match]``
 """
 
 from __future__ import annotations
@@ -67,11 +71,12 @@ def gnss_ate(run, lever_arm_m) -> float:
     return float(np.sqrt(np.mean(np.sum((g.position_enu_m - ant) ** 2, axis=1))))
 
 
-def evaluate(profile: str, route: str, seed: int) -> dict[str, float]:
+def evaluate(profile: str, route: str, seed: int, gnss_bias: str = "off") -> dict[str, float]:
     r = load_route(route)
     r = r.model_copy(update={"settings": r.settings.with_gnss_profile(profile)})
     sim = build_run(r, seed=seed, images=False)
     cfg = sim_graph_config(FurrowConfig())
+    cfg.graph.gnss_bias = profile if gnss_bias == "match" else gnss_bias
     vo = vo_from_truth(sim.run, cfg, np.random.default_rng(seed))
     t0 = time.perf_counter()
     res = smooth_run(sim.run, cfg, vo=vo)
@@ -93,7 +98,13 @@ def main() -> None:
     ap.add_argument("--profiles", default="rtk,sbas,consumer")
     ap.add_argument("--routes", default="mixed,high-slip,olive-grove")
     ap.add_argument("--seeds", default="1")
+    ap.add_argument(
+        "--gnss-bias",
+        default="off",
+        help="graph.gnss_bias: off, a receiver class, or match (the simulated profile's)",
+    )
     args = ap.parse_args()
+    print(f"graph.gnss_bias: {args.gnss_bias}")
     print(f"load average before: {os.getloadavg()}")
     cols = (
         "nees_position_mean",
@@ -108,7 +119,7 @@ def main() -> None:
     for profile in args.profiles.split(","):
         for route in args.routes.split(","):
             for seed in map(int, args.seeds.split(",")):
-                r = evaluate(profile, route, seed)
+                r = evaluate(profile, route, seed, args.gnss_bias)
                 print(
                     f"{profile:<9}{route:<12}{seed:>5}" + "".join(f"{r[c]:15.4g}" for c in cols),
                     flush=True,

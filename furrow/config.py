@@ -288,6 +288,16 @@ class VOConfig(_Model):
     keyframe_min_tracked_fraction: float = Field(0.5, ge=0, le=1)
 
 
+GNSS_BIAS_PROFILES: dict[str, tuple[float, float, float]] = {
+    # (sigma horizontal m, sigma vertical m, time constant s): the Gauss-Markov parts of
+    # furrow.sim's GNSS profiles (furrow/sim/settings.py GNSS_PROFILES, sources there)
+    "rtk": (0.01, 0.01, 30.0),
+    "sbas": (0.5, 1.1, 120.0),
+    "consumer": (1.5, 3.75, 180.0),
+}
+"""Default GNSS bias process per receiver class (graph.gnss_bias)."""
+
+
 class GraphConfig(_Model):
     """Factor graph (furrow.graph)."""
 
@@ -364,6 +374,22 @@ class GraphConfig(_Model):
     )
     gnss_snap_ms: float = Field(
         5.0, ge=0, description="a fix this close to a keyframe is put on it, else it adds one"
+    )
+    gnss_bias: Literal["off", "rtk", "sbas", "consumer"] = Field(
+        "off",
+        description=(
+            "a Gauss-Markov GNSS bias per fix keyframe (batch smoother): off = white fixes; "
+            "a receiver class gives the defaults of the gnss_bias_* settings below"
+        ),
+    )
+    gnss_bias_sigma_h_m: float | None = Field(
+        None, gt=0, description="bias std per horizontal axis (m); None: the class's"
+    )
+    gnss_bias_sigma_v_m: float | None = Field(
+        None, gt=0, description="bias std, vertical (m); None: the class's"
+    )
+    gnss_bias_corr_s: float | None = Field(
+        None, gt=0, description="bias time constant (s); None: the class's"
     )
     gnss_covariance_inflation: float = Field(
         1.0,
@@ -445,6 +471,19 @@ class GraphConfig(_Model):
     covariances: Literal["slip", "slip+pose", "none"] = Field(
         "slip+pose", description="which marginal covariances to compute"
     )
+
+    def gnss_bias_process(self) -> tuple[float, float, float] | None:
+        """(sigma horizontal m, sigma vertical m, time constant s) of the GNSS bias, or None
+        when ``gnss_bias`` is off: the receiver class's defaults (GNSS_BIAS_PROFILES) with
+        the gnss_bias_* settings that are given."""
+        if self.gnss_bias == "off":
+            return None
+        h, v, tau = GNSS_BIAS_PROFILES[self.gnss_bias]
+        return (
+            self.gnss_bias_sigma_h_m or h,
+            self.gnss_bias_sigma_v_m or v,
+            self.gnss_bias_corr_s or tau,
+        )
 
 
 class FeatureConfig(_Model):

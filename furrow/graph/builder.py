@@ -105,6 +105,8 @@ class GraphProblem:
     initial_radius: np.ndarray | None = None
     calibrated: bool = False
     estimate_vo_scale: bool = False
+    gnss_cov_3x3: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    gnss_lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __len__(self) -> int:
         return int(self.t_ns.size)
@@ -647,6 +649,8 @@ def build_problem(
         attitude=att,
         gnss_index=g_idx,
         gnss_position_enu_m=g_p,
+        gnss_cov_3x3=g_c,
+        gnss_lever_arm_m=lever,
         vo_index=vo_idx,
         slip_walk_travel_m=d_mid[: n - 1].copy(),
         bias_walk_sigma=bias_walk,

@@ -24,9 +24,10 @@ import gtsam
 import numpy as np
 
 from furrow.config import FurrowConfig
-from furrow.errors import EstimationError
+from furrow.errors import ConfigError, EstimationError
 from furrow.graph.builder import GraphProblem, slip_walk_sigmas
 from furrow.graph.factors import WheelSlipBlock, extract_state
+from furrow.graph.gnssbias import GnssBiasBlock
 from furrow.graph.keys import RADIUS_KEY, Z_BIAS, Z_DIM, Z_SLIP, pose_key, slip_key
 from furrow.graph.result import SmoothedRun, forward_speed_m_s
 from furrow.graph.voscale import VO_SCALE_KEY, CombinedBlock, VOScaleBlock
@@ -228,6 +229,7 @@ def _posterior(
     poses: bool,
     weights: np.ndarray | None = None,
     tail: tuple[int, ...] = (),
+    after: dict[int, list[int]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, float | None, TailPosterior | None]:
     """Slip sigma (and pose covariance) at keyframes ``want``, Var(sum_k w_k S_k) over ``kf``
     when ``weights`` are given, and the tail constants' posterior, from one time-ordered
@@ -235,7 +237,7 @@ def _posterior(
 
     The weighted variance is w^T H^-1 w = ||R^-T w||^2 (GTSAM's transpose back-substitution).
     """
-    bn = gfg.eliminateSequential(time_ordering(kf, tail=tail))
+    bn = gfg.eliminateSequential(time_ordering(kf, after, tail=tail))
     sig = _selected_inverse(bn, tail)
     std = np.sqrt(np.maximum([sig[(slip_key(k), slip_key(k))][0, 0] for k in want], 0.0))
     cov = np.stack([sig[(pose_key(k), pose_key(k))] for k in want]) if poses else None
@@ -248,7 +250,7 @@ def _posterior(
             e[Z_SLIP] = wk
             gx.insert(slip_key(int(k)), e)
             gx.insert(pose_key(int(k)), zero6)
-        for key in tail:
+        for key in (*tail, *(x for v in (after or {}).values() for x in v)):
             gx.insert(key, np.zeros(sig[(key, key)].shape[0]))
         var = float(bn.backSubstituteTranspose(gx).squaredNorm())
     post = None
@@ -300,11 +302,13 @@ class SlipPosterior:
         kf: np.ndarray,
         tail: tuple[int, ...] = (),
         constants: TailPosterior | None = None,
+        after: dict[int, list[int]] | None = None,
     ):
         self._gfg = gfg
         self._kf = np.asarray(kf, np.int64)
         self._tail = tuple(tail)
         self.constants = constants
+        self._after = {k: list(v) for k, v in (after or {}).items()}
 
     def weighted_sum_sys_std(self, combos: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         """Systematic standard deviation of sum_k w_k S_k for each ``(keyframe indices,
@@ -338,7 +342,7 @@ class SlipPosterior:
         # but not so small that the elimination's QR mixes scales 1e9 apart
         s_link = 1e-5
         tight = gtsam.noiseModel.Isotropic.Sigma(1, s_link)
-        after: dict[int, list[int]] = {}
+        after: dict[int, list[int]] = {k: list(v) for k, v in self._after.items()}
         last: list[tuple[int, int] | None] = []
         counter = 0
         e_slip = np.zeros((1, Z_DIM))
@@ -446,6 +450,26 @@ def _result(
     )
 
 
+def gnss_bias_block(problem: GraphProblem, gc) -> GnssBiasBlock | None:
+    """The GNSS bias block of ``problem`` under ``graph.gnss_bias``, or None (off, or no
+    fixes in the graph)."""
+    proc = gc.gnss_bias_process()
+    if proc is None or problem.gnss_index.size == 0:
+        return None
+    h, v, tau = proc
+    return GnssBiasBlock(
+        problem.gnss_index,
+        problem.gnss_position_enu_m,
+        problem.gnss_cov_3x3,
+        problem.gnss_lever_arm_m,
+        problem.t_ns,
+        np.array([h, h, v]),
+        tau,
+        gc.robust_kernel,
+        gc.robust_quantile,
+    )
+
+
 def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> SmoothedRun:
     """Optimise the whole run at once and compute the marginals the config asks for.
 
@@ -463,15 +487,22 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     opt = problem.with_fixed_radius()
     values0 = opt.values()
     lam_key: tuple[int, ...] = ()
+    # the GNSS bias state (graph.gnss_bias): the fixes go through its numpy block instead of
+    # the native GNSS factors
+    bias = gnss_bias_block(problem, gc)
+    no_gnss: tuple[str, ...] = ("gnss",) if bias is not None else ()
+    after = bias.after() if bias is not None else None
+    if bias is not None:
+        bias.insert_initial(values0)
     if problem.vo_scale is not None and problem.estimate_vo_scale:
-        graph = opt.graph(exclude=("vo",))
-        block = CombinedBlock(WheelSlipBlock(problem.wheel), VOScaleBlock(problem.vo_scale))
+        graph = opt.graph(exclude=("vo", *no_gnss))
+        block = CombinedBlock(WheelSlipBlock(problem.wheel), VOScaleBlock(problem.vo_scale), bias)
         values0.insert(VO_SCALE_KEY, np.array([problem.initial_vo_scale]))
         lam_key = (VO_SCALE_KEY,)
         graph.add(_vo_scale_prior(problem))
     else:
-        graph = opt.graph()
-        block = WheelSlipBlock(problem.wheel)
+        graph = opt.graph(exclude=no_gnss)
+        block = CombinedBlock(WheelSlipBlock(problem.wheel), bias)
     values, st = gauss_newton(
         graph,
         block,
@@ -479,7 +510,7 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
         kf,
         gc.max_iterations,
         gc.relative_tolerance,
-        time_ordering(kf, tail=lam_key),
+        time_ordering(kf, after, tail=lam_key),
     )
     poses, z = extract_state(values)
     dlam = float(values.atVector(VO_SCALE_KEY)[0]) if lam_key else 0.0
@@ -505,16 +536,24 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
             tail += (VO_SCALE_KEY,)
             if not lam_key:
                 vals.insert(VO_SCALE_KEY, np.zeros(1))
-            graph_c = problem.graph(exclude=("vo",))
-            block_c = CombinedBlock(WheelSlipBlock(problem.wheel), VOScaleBlock(problem.vo_scale))
+            graph_c = problem.graph(exclude=("vo", *no_gnss))
+            block_c = CombinedBlock(
+                WheelSlipBlock(problem.wheel), VOScaleBlock(problem.vo_scale), bias
+            )
         else:
-            graph_c = problem.graph()
-            block_c = WheelSlipBlock(problem.wheel)
+            graph_c = problem.graph(exclude=no_gnss)
+            block_c = CombinedBlock(WheelSlipBlock(problem.wheel), bias)
         if tail:
             graph_c.add(constants_prior_factor(problem, tail))
         gfg = _linear_system(graph_c, block_c, vals, kf)
         std, cov, var, tail_post = _posterior(
-            gfg, kf, kf, gc.covariances == "slip+pose", w / wsum if wsum > 0 else None, tail
+            gfg,
+            kf,
+            kf,
+            gc.covariances == "slip+pose",
+            w / wsum if wsum > 0 else None,
+            tail,
+            after,
         )
         if var is not None:
             tr_std = math.sqrt(max(var, 0.0))
@@ -522,7 +561,7 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
             sys = tail_post.keyframe_sys_std()
             if wsum > 0:
                 tr_sys = tail_post.sys_std(w / wsum)
-        posterior = SlipPosterior(gfg, kf, tail, tail_post)
+        posterior = SlipPosterior(gfg, kf, tail, tail_post, after)
 
     stats = {
         "iterations": st.iterations,
@@ -534,6 +573,10 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     }
     lam = float(problem.constants_mean[2]) + dlam if problem.vo_scale is not None else None
     stats.update(_constants_stats(problem, lam, dlam if lam_key else None, tail_post))
+    if bias is not None:
+        b = bias.biases(values)
+        stats["gnss_bias_rms_h_m"] = float(np.sqrt(np.mean(np.sum(b[:, :2] ** 2, axis=1))))
+        stats["gnss_bias_rms_v_m"] = float(np.sqrt(np.mean(b[:, 2] ** 2)))
     log.info(
         "batch: %d iterations, error %.4g -> %.4g in %.2f s",
         st.iterations,
@@ -597,6 +640,11 @@ def fixed_lag_smooth(problem: GraphProblem, config: FurrowConfig | None = None) 
         EstimationError: a window's system is singular.
     """
     gc = (config or FurrowConfig()).graph
+    if gnss_bias_block(problem, gc) is not None:
+        raise ConfigError(
+            "graph.gnss_bias needs graph.smoother: batch (the fixed-lag windows do not carry "
+            "the GNSS bias); set graph.smoother: batch or graph.gnss_bias: off"
+        )
     problem = problem.with_fixed_radius()
     n = len(problem)
     t = problem.t_ns

@@ -1,0 +1,183 @@
+"""A GNSS bias state: the receiver's correlated error as a Gauss-Markov process (issue 15).
+
+A consumer or SBAS fix carries metres of error that decorrelate over minutes (furrow.sim's
+``consumer`` profile: 1.5 m per horizontal axis, 3.75 m vertical, 180 s). As white noise
+that error pulls the trajectory, and the slip with it, wherever it drifts. Here each
+keyframe with a fix has a bias b_k (ENU, m; key ``g`` k) and
+
+- each fix: z_j = t_k + R_k lever + b_k + white noise with the fix's covariance (after the
+  graph's inflation and floors), under the GNSS robust kernel (Huber / Cauchy on the norm of
+  the whitened residual, threshold ``graph.robust_quantile`` of chi(3)) against multipath
+  jumps;
+- between consecutive bias keyframes (dt apart): b_k' = phi b_k + w, phi = exp(-dt / tau),
+  w ~ N(0, (1 - phi^2) sigma^2) per axis (sigma horizontal / vertical): the exact
+  discretisation of a first-order Gauss-Markov process; the first b ~ N(0, sigma^2).
+
+Everything is evaluated at once in numpy and appended as JacobianFactors to the natively
+linearised graph, like the wheel-slip block (cost linear in N: ../shared/PITFALLS.md).
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from furrow.graph.factors import extract_poses, robust_threshold
+from furrow.graph.keys import pose_key
+
+__all__ = ["GNSS_BIAS_CHAR", "GnssBiasBlock", "gnss_bias_key"]
+
+GNSS_BIAS_CHAR = "g"
+
+
+def gnss_bias_key(k: int) -> int:
+    """Key of the GNSS bias at keyframe ``k`` (a Vector3, ENU, m)."""
+    return int(gtsam.Symbol(GNSS_BIAS_CHAR, int(k)).key())
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+class GnssBiasBlock:
+    """The GNSS fixes with a Gauss-Markov bias per fix keyframe (see the module docstring).
+
+    ``fix_kf`` (M,) keyframe of each fix; ``position_enu_m`` (M, 3); ``cov_3x3`` (M, 3, 3) the
+    white part's covariance; ``t_kf_ns`` (N,) keyframe times; ``sigma_m`` (3,) the bias's std
+    per axis (east, north, up); ``corr_s`` its time constant; ``kernel`` ``huber``, ``cauchy``
+    or ``none``.
+    """
+
+    def __init__(
+        self,
+        fix_kf: np.ndarray,
+        position_enu_m: np.ndarray,
+        cov_3x3: np.ndarray,
+        lever_arm_m: np.ndarray,
+        t_kf_ns: np.ndarray,
+        sigma_m: np.ndarray,
+        corr_s: float,
+        kernel: str = "huber",
+        quantile: float = 0.95,
+    ) -> None:
+        self.fix_kf = np.asarray(fix_kf, np.int64)
+        self.z = np.asarray(position_enu_m, np.float64).reshape(-1, 3)
+        cov = np.asarray(cov_3x3, np.float64).reshape(-1, 3, 3)
+        cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+        # whitening W = L^-1 with cov = L L^T: ||W r||^2 = r^T cov^-1 r
+        self.W = np.linalg.inv(np.linalg.cholesky(cov)) if len(cov) else np.zeros((0, 3, 3))
+        self.arm = np.asarray(lever_arm_m, np.float64)
+        self.bias_kf = np.unique(self.fix_kf)
+        self.fix_bias = np.searchsorted(self.bias_kf, self.fix_kf)
+        sigma = np.asarray(sigma_m, np.float64)
+        t = np.asarray(t_kf_ns, np.int64)[self.bias_kf] * 1e-9
+        phi = np.exp(-np.diff(t) / float(corr_s))
+        self.phi = phi
+        self.link_sigma = np.sqrt(np.maximum(1.0 - phi**2, 1e-12))[:, None] * sigma[None, :]
+        self.prior_sigma = sigma
+        self.kernel = kernel
+        self.k = robust_threshold(3, quantile) if kernel != "none" else np.inf
+        self._unit3 = gtsam.noiseModel.Unit.Create(3)
+
+    def __len__(self) -> int:
+        return int(self.fix_kf.size)
+
+    @property
+    def keys(self) -> list[int]:
+        """The bias keys, in keyframe order."""
+        return [gnss_bias_key(int(k)) for k in self.bias_kf]
+
+    def after(self) -> dict[int, list[int]]:
+        """Ordering: each bias right after its keyframe's Z and X."""
+        return {int(k): [gnss_bias_key(int(k))] for k in self.bias_kf}
+
+    def insert_initial(self, values: gtsam.Values) -> None:
+        """Insert zero biases for the keys ``values`` lacks."""
+        for key in self.keys:
+            if not values.exists(key):
+                values.insert(key, np.zeros(3))
+
+    def biases(self, values: gtsam.Values) -> np.ndarray:
+        """(B, 3) the biases in ``values``, in keyframe order (m)."""
+        return np.array([values.atVector(key) for key in self.keys]).reshape(-1, 3)
+
+    def _weights(self, norm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Robust weight and loss of each whitened residual norm."""
+        k = self.k
+        if self.kernel == "huber":
+            w = np.where(norm <= k, 1.0, k / np.maximum(norm, 1e-300))
+            loss = np.where(norm <= k, 0.5 * norm**2, k * norm - 0.5 * k * k)
+        elif self.kernel == "cauchy":
+            w = 1.0 / (1.0 + (norm / k) ** 2)
+            loss = 0.5 * k * k * np.log1p((norm / k) ** 2)
+        else:
+            w = np.ones_like(norm)
+            loss = 0.5 * norm**2
+        return w, loss
+
+    def evaluate(
+        self, values: gtsam.Values, kf: np.ndarray, jacobians: bool = True
+    ) -> tuple[float, tuple | None]:
+        """Error (GTSAM's convention: the robust loss, 0.5 ||.||^2 for the Gaussian parts) at
+        ``values`` and, with ``jacobians``, what :meth:`push_linear` needs."""
+        if len(self) == 0:
+            return 0.0, None
+        poses = extract_poses(values)
+        T = poses[np.searchsorted(kf, self.fix_kf)]
+        b = self.biases(values)
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        r = t + R @ self.arm + b[self.fix_bias] - self.z
+        wr = np.einsum("nij,nj->ni", self.W, r)
+        w, loss = self._weights(np.linalg.norm(wr, axis=1))
+        d = b[1:] - self.phi[:, None] * b[:-1]
+        link = d / self.link_sigma
+        prior = b[0] / self.prior_sigma
+        err = float(loss.sum() + 0.5 * np.sum(link**2) + 0.5 * np.sum(prior**2))
+        if not jacobians:
+            return err, None
+        sw = np.sqrt(w)[:, None, None]
+        H_rot = -R @ _skew_stack(self.arm, len(R))
+        A_pose = sw * (self.W @ np.concatenate([H_rot, R], axis=2))  # (M, 3, 6)
+        A_bias = sw * self.W
+        rhs = -(np.sqrt(w)[:, None] * wr)
+        return err, (A_pose, A_bias, rhs, link, prior)
+
+    def push_linear(self, gfg: gtsam.GaussianFactorGraph, lin: tuple) -> None:
+        """Append the linearised fixes, links and prior as JacobianFactors."""
+        A_pose, A_bias, rhs, link, prior = lin
+        unit = self._unit3
+        keys = self.keys
+        for j in range(len(self)):
+            gfg.push_back(
+                gtsam.JacobianFactor(
+                    pose_key(int(self.fix_kf[j])),
+                    A_pose[j],
+                    keys[int(self.fix_bias[j])],
+                    A_bias[j],
+                    rhs[j],
+                    unit,
+                )
+            )
+        eye = np.eye(3)
+        for i in range(len(keys) - 1):
+            s = self.link_sigma[i]
+            gfg.push_back(
+                gtsam.JacobianFactor(
+                    keys[i], -self.phi[i] * eye / s[:, None], keys[i + 1], eye / s[:, None],
+                    -link[i], unit,
+                )
+            )  # fmt: skip
+        gfg.push_back(gtsam.JacobianFactor(keys[0], eye / self.prior_sigma[:, None], -prior, unit))
+
+    def linearize_into(
+        self, gfg: gtsam.GaussianFactorGraph, values: gtsam.Values, kf: np.ndarray
+    ) -> None:
+        """Evaluate at ``values`` and append the linear factors."""
+        _, lin = self.evaluate(values, kf)
+        if lin is not None:
+            self.push_linear(gfg, lin)
+
+
+def _skew_stack(v: np.ndarray, n: int) -> np.ndarray:
+    return np.broadcast_to(_skew(v), (n, 3, 3))
