@@ -603,13 +603,15 @@ class CalibrationConfig(_Model):
     rolling_radius_right_m: float | None = Field(None, gt=0)
     vo_scale: float | None = Field(None, description="lambda (fraction); None: not calibrated")
     vo_scale_run_sigma: float = Field(
-        0.001,
+        0.003,
         ge=0,
         description=(
             "run-to-run spread of the VO's scale beyond the calibration (fraction): added to "
-            "lambda's variance in every run; measured by the calibration when it has several "
-            "runs, else this default (the VO's scale moved by 0.02-0.18 %% between simulated "
-            "runs with one rig)"
+            "lambda's variance in every run; measured by the calibration when it has three or "
+            "more runs, else this default. The VO's scale depends on the scene as well as on "
+            "the rig: on furrow.sim's runs with one rig its path came out 0.02-0.72 %% short "
+            "(ploughed furrows the worst), and bench/calibration_sim.py's no-GNSS errors after "
+            "a calibration were 0.05-0.84 %% (seed 1)"
         ).replace("%%", "%"),
     )
     covariance: list[list[float]] | None = Field(
