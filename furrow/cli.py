@@ -40,14 +40,15 @@ def _root(
     _state["debug"] = debug
     _state["verbose"] = verbose
     level = logging.WARNING if quiet else (logging.DEBUG if verbose else logging.INFO)
-    from rich.logging import RichHandler
+    if sys.stderr.isatty():
+        from rich.logging import RichHandler
 
-    logging.basicConfig(
-        level=level,
-        format="%(message)s",
-        handlers=[RichHandler(show_path=False, show_time=False, markup=False)],
-        force=True,
-    )
+        handler: logging.Handler = RichHandler(show_path=False, show_time=False, markup=False)
+        fmt = "%(message)s"
+    else:  # piped or captured: one plain line per record (rich would wrap long ones)
+        handler = logging.StreamHandler(sys.stderr)
+        fmt = "%(levelname)s %(message)s"
+    logging.basicConfig(level=level, format=fmt, handlers=[handler], force=True)
     if verbose < 2:
         for noisy in ("matplotlib", "PIL", "distributed", "asyncio", "numba", "numexpr"):
             logging.getLogger(noisy).setLevel(logging.WARNING)
@@ -229,6 +230,9 @@ def eval_trajectory(
 RUNS_ARGUMENT = typer.Argument(
     ..., help="Labelled runs: proprio CSV folders, bags, or folders of class image folders."
 )
+STRICT_OPTION = typer.Option(
+    False, "--strict", help="Fail on the first run that cannot serve instead of skipping it."
+)
 
 
 @app.command("train")
@@ -239,12 +243,15 @@ def train_cmd(
     ),
     out: Path = typer.Option(..., "--out", help="Model folder (model.joblib + model.json)."),
     config: Path = CONFIG_OPTION,
+    strict: bool = STRICT_OPTION,
 ) -> None:
-    """Train a terrain classifier on the labelled patches of RUNS and save it to --out."""
+    """Train a terrain classifier on the labelled patches of RUNS and save it to --out
+    (runs that cannot serve are skipped with a warning, unless --strict)."""
     from furrow.classify.api import train_model
     from furrow.config import load_config
 
-    result = train_model(runs, out, features, load_config(config))
+    result = train_model(runs, out, features, load_config(config), strict=strict)
+    typer.echo(result.usage.summary_line())
     counts = ", ".join(f"{k} {v}" for k, v in sorted(result.class_counts.items()))
     typer.echo(
         f"trained {result.features} on {result.n_patches} patches of {result.n_runs} runs "
@@ -283,6 +290,7 @@ def eval_classifier_cmd(
     test: list[Path] | None = typer.Option(None, "--test", help="Test runs for holdout."),
     out: Path | None = typer.Option(None, "--out", help="Write CSV, Markdown and PNG here."),
     config: Path = CONFIG_OPTION,
+    strict: bool = STRICT_OPTION,
 ) -> None:
     """Cross-validate (or hold out) a terrain classifier: the paper's per-class tables."""
     from furrow.classify.cv import PROTOCOLS
@@ -292,7 +300,9 @@ def eval_classifier_cmd(
 
     if protocol not in PROTOCOLS:
         raise ConfigError(f"--protocol {protocol}: use one of {', '.join(PROTOCOLS)}")
-    report = evaluate_paths(runs, features, protocol, load_config(config), test or None, out)
+    report = evaluate_paths(
+        runs, features, protocol, load_config(config), test or None, out, strict=strict
+    )
     typer.echo(report.to_text(), nl=False)
     if out is not None:
         typer.echo(f"wrote {out}")

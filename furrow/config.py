@@ -158,11 +158,26 @@ class SensorConfig(_Model):
 
 
 class PatchConfig(_Model):
-    """Ground patches: the chassis footprint, cut every ``travel_m`` of travel."""
+    """Ground patches: the chassis footprint, cut every ``travel_m`` of travel, and time
+    windows where the vehicle does not travel (``mode``)."""
 
     length_m: float = Field(0.70, gt=0)
     width_m: float = Field(0.70, gt=0)
     travel_m: float = Field(0.70, gt=0)
+    mode: Literal["travel", "time", "auto"] = Field(
+        "travel",
+        description=(
+            "travel: a patch every travel_m (the paper's); time: windows of window_s; auto: "
+            "travel patches, and time windows where the vehicle stands or turns on the spot"
+        ),
+    )
+    window_s: float = Field(2.0, gt=0, description="length of a time window (s)")
+    window_overlap: float = Field(
+        0.0, ge=0, lt=1, description="fraction of a window shared with the next (0.5: half)"
+    )
+    still_speed_m_s: float = Field(
+        0.05, gt=0, description="auto: slower mean travel speed over a window is not travel"
+    )
     min_points: int = Field(50, ge=0, description="fewer stereo points: colour/geometry flagged")
     min_samples: int = Field(5, ge=0, description="fewer IMU/wheel samples: proprio flagged")
 

@@ -14,7 +14,9 @@ __all__ = [
     "DataError",
     "EstimationError",
     "FurrowError",
+    "NoPatchError",
     "ReaderError",
+    "UnusableRunError",
     "WriterError",
 ]
 
@@ -37,6 +39,19 @@ class WriterError(FurrowError):
 
 class DataError(FurrowError):
     """A data stream is inconsistent: NaN samples, bad shapes, time going backwards, empty."""
+
+
+class NoPatchError(DataError):
+    """A run gives no patch (it travels less than one patch and has no time window)."""
+
+
+class UnusableRunError(DataError):
+    """A run was read but cannot serve a multi-run command; ``reason`` is a short category
+    (``"no label"``, ``"no proprio features"``) that summaries count."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 class EstimationError(FurrowError):

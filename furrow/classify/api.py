@@ -9,11 +9,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from furrow.classify.data import feature_table_from_paths
+from furrow.classify.data import feature_table_from_paths, usable_feature_table
 from furrow.classify.model import TerrainClassifier
 from furrow.classify.persist import load_model, save_model
 from furrow.config import FurrowConfig, config_hash, dump_config
 from furrow.errors import WriterError
+from furrow.usable import RunUsage
 
 __all__ = ["ClassifyResult", "TrainResult", "classify_paths", "train_model"]
 
@@ -31,6 +32,7 @@ class TrainResult:
     n_runs: int
     submodels: list[str] = field(default_factory=list)
     class_counts: dict[str, int] = field(default_factory=dict)
+    usage: RunUsage = field(default_factory=RunUsage)
 
 
 @dataclass
@@ -50,23 +52,33 @@ def train_model(
     out_dir: str | Path,
     features: str | None = None,
     config: FurrowConfig | None = None,
+    strict: bool = False,
 ) -> TrainResult:
     """Extract features from the labelled runs at ``paths``, train a classifier on
     ``features`` (default ``config.classifier.features``) and save it to ``out_dir``.
 
+    A run that cannot serve (unreadable, no patch, no label, none of the sets) is skipped
+    with a warning (:func:`furrow.classify.data.usable_feature_table`); ``model.json`` and
+    the result's ``usage`` say which. ``strict``: fail on the first such run instead.
+
     Raises:
-        ReaderError, DataError: unreadable input.  ClassifierError: cannot train on these sets.
-        WriterError: ``out_dir`` cannot be written.
+        FurrowError: no usable run (or, with ``strict``, the first unusable run's error).
+        ClassifierError: cannot train on these sets.  WriterError: ``out_dir`` cannot be written.
     """
     cfg = config or FurrowConfig()
-    table = feature_table_from_paths(paths, cfg)
-    model = TerrainClassifier.from_config(cfg.classifier, features).fit(table)
+    spec = features or cfg.classifier.features
+    table, usage = usable_feature_table(paths, cfg, spec, strict=strict, what="train")
+    model = TerrainClassifier.from_config(cfg.classifier, spec).fit(table)
     labelled = table[table["label"].notna()]
     out = save_model(
         model,
         out_dir,
         config_hash=config_hash(cfg),
-        extra={"trained_on": [str(p) for p in paths], "runs": sorted(labelled["run"].unique())},
+        extra={
+            "trained_on": [str(p) for p in paths],
+            "runs": sorted(labelled["run"].unique()),
+            "run_usage": usage.to_dict(),
+        },
     )
     try:
         (out / "config.yaml").write_text(dump_config(cfg))
@@ -80,6 +92,7 @@ def train_model(
         n_runs=labelled["run"].nunique(),
         submodels=[s.name for s in model.submodels_.values()],
         class_counts={str(k): int(v) for k, v in labelled["label"].value_counts().items()},
+        usage=usage,
     )
 
 

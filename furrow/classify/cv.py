@@ -104,11 +104,15 @@ def cross_validate(
     t = _labelled(table)
     dropped: list[str] = []
     if protocol == "kfold":
-        n_min = int(t["label"].value_counts().min())
+        counts = t["label"].value_counts()
+        n_min = int(counts.min())
         if n_min < cfg.n_splits:
+            small = sorted(c for c, n in counts.items() if n < cfg.n_splits)
             raise ClassifierError(
-                f"{cfg.n_splits}-fold needs >= {cfg.n_splits} patches per class; the smallest "
-                f"class has {n_min}"
+                f"{cfg.n_splits}-fold needs >= {cfg.n_splits} patches per class; class "
+                f"{small[0]!r} has {int(counts[small[0]])}"
+                + (f" (also short: {', '.join(small[1:])})" if len(small) > 1 else "")
+                + "; add runs of it or lower classifier.n_splits"
             )
         cv = StratifiedKFold(cfg.n_splits, shuffle=True, random_state=cfg.random_state)
         splits = list(cv.split(np.zeros(len(t)), t["label"]))

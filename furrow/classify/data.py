@@ -11,14 +11,16 @@ from pathlib import Path
 import pandas as pd
 
 from furrow.config import FurrowConfig
-from furrow.errors import ReaderError
+from furrow.errors import FurrowError, ReaderError, UnusableRunError
 from furrow.features.colour import image_folder_table, is_image_folder
 from furrow.features.proprio import VehicleStates, proprio_feature_table
 from furrow.features.table import concat_tables
 from furrow.run import Run
+from furrow.usable import RunUsage
 
 __all__ = [
     "feature_table_from_paths",
+    "usable_feature_table",
     "feature_tables_from_path",
     "read_patch_table",
     "run_feature_table",
@@ -107,3 +109,94 @@ def feature_table_from_paths(
     """All runs at all ``paths`` as one FeatureTable (run names must be unique)."""
     tables = [t for p in paths for t in feature_tables_from_path(p, config)]
     return concat_tables(tables)
+
+
+def check_usable(
+    table: pd.DataFrame, name: str, features: str | None, need_label: bool, flagged: str = "route"
+) -> None:
+    """Raise when the FeatureTable of run ``name`` cannot serve training or evaluation: no
+    labelled patch (``need_label``), or no patch with the requested feature sets (any of them
+    under the ``route`` policy, all under ``drop``).
+
+    Raises:
+        UnusableRunError: with the reason ``no label`` or ``no <modality> features``.
+    """
+    from furrow.classify.sets import parse_feature_sets
+    from furrow.errors import DataError
+    from furrow.features.table import MODALITIES, set_available
+
+    if need_label and ("label" not in table.columns or table["label"].isna().all()):
+        raise UnusableRunError(
+            f"run {name!r}: no terrain label (name its folder after the class, or give ground "
+            "truth labels)",
+            "no label",
+        )
+    if features is None:
+        return
+    sets = parse_feature_sets(features)
+    have = {}
+    for s in sets:
+        try:
+            have[s] = bool(set_available(table, s).any())
+        except DataError:
+            have[s] = False
+    ok = all(have.values()) if flagged == "drop" else any(have.values())
+    if not ok:
+        lacking = [s for s in sets if not have[s]]
+        modality = MODALITIES[lacking[0]]
+        raise UnusableRunError(
+            f"run {name!r}: no patch has valid {', '.join(lacking)} features (of the "
+            f"requested {features}); its {modality} data are missing or flagged",
+            f"no {modality} features",
+        )
+
+
+def usable_feature_table(
+    paths: Iterable[str | Path],
+    config: FurrowConfig | None = None,
+    features: str | None = None,
+    *,
+    need_label: bool = True,
+    strict: bool = False,
+    what: str = "runs",
+) -> tuple[pd.DataFrame, RunUsage]:
+    """All usable runs at ``paths`` as one FeatureTable, and which runs were used or skipped.
+
+    Each run is read and featurised on its own (every imu_N/pro_N pair of a CSV tree
+    separately, see :func:`furrow.io.run_sources`); one that cannot serve (unreadable, no
+    patch, no label when ``need_label``, none of the ``features`` sets) is skipped with one
+    warning line, or, with ``strict``, its error is raised.
+
+    Raises:
+        FurrowError: with ``strict``, the first unusable run's error; else when no run is left
+            (``what`` names the command in the message).
+    """
+    from furrow.io import run_sources
+
+    cfg = config or FurrowConfig()
+    usage = RunUsage(strict=strict)
+    flagged = cfg.classifier.flagged
+    tables: list[pd.DataFrame] = []
+
+    def accept(t: pd.DataFrame, name: str) -> None:
+        try:
+            check_usable(t, name, features, need_label, flagged)
+        except FurrowError as err:
+            usage.skip(name, err)
+            return
+        tables.append(t)
+        usage.use(name)
+
+    for raw in paths:
+        p = Path(raw)
+        if not p.exists() or is_image_folder(p) or (p.is_dir() and (p / RUN_PATCHES).is_file()):
+            for t in usage.attempt(str(p), lambda p=p: feature_tables_from_path(p, cfg)) or []:
+                accept(t, str(pd.unique(t["run"])[0]) if len(t) else str(p))
+            continue
+        for src in usage.attempt(str(p), lambda p=p: run_sources(p, cfg)) or []:
+            for run in usage.attempt(src.name, src.load) or []:
+                t = usage.attempt(run.name, lambda run=run: run_feature_table(run, cfg))
+                if t is not None:
+                    accept(t, run.name)
+    usage.require_some(what)
+    return concat_tables(tables), usage

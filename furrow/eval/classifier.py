@@ -27,6 +27,7 @@ from furrow.classify.metrics import (
 )
 from furrow.config import ClassifierConfig, FurrowConfig
 from furrow.errors import ClassifierError, WriterError
+from furrow.usable import RunUsage
 
 __all__ = [
     "ClassifierReport",
@@ -69,6 +70,7 @@ class ClassifierReport:
     dropped_classes: list[str] = field(default_factory=list)
     n_unclassified: int = 0
     predictions: pd.DataFrame | None = field(default=None, repr=False)
+    usage: RunUsage | None = field(default=None, repr=False)
 
     def per_class_table(self) -> pd.DataFrame:
         """The paper's table: one row per class, the five metrics in %, and the support."""
@@ -122,6 +124,7 @@ class ClassifierReport:
             f"### {self.features} ({self.protocol})",
             "",
             self.summary_line(),
+            *(["", self.usage.to_markdown().rstrip()] if self.usage is not None else []),
             "",
             md(self.per_class_table(), "Terrain type"),
             "",
@@ -138,8 +141,9 @@ class ClassifierReport:
         with pd.option_context("display.width", 200, "display.max_columns", 20):
             pc = self.per_class_table().to_string(na_rep="-")
             cm = self.confusion_table().to_string()
+        runs = f"runs: {self.usage.summary_line()}\n" if self.usage is not None else ""
         return (
-            f"{self.summary_line()}\n\n{pc}\n\nconfusion (rows predicted, columns target):\n"
+            f"{self.summary_line()}\n{runs}\n{pc}\n\nconfusion (rows predicted, columns target):\n"
             f"{cm}\n\noverall accuracy: {self.overall_accuracy:.3f}\n"
             f"macro F1: {self.macro_f1:.3f}\n"
         )
@@ -203,18 +207,34 @@ def evaluate_paths(
     config: FurrowConfig | None = None,
     test_paths: Sequence[str | Path] | None = None,
     out_dir: str | Path | None = None,
+    strict: bool = False,
 ) -> ClassifierReport:
     """The job behind ``furrow eval classifier``: features from the labelled runs at
     ``paths`` (proprio CSV trees, image folders, bags), then :func:`evaluate_classifier`;
-    writes the report to ``out_dir`` when given."""
-    from furrow.classify.data import feature_table_from_paths
+    writes the report to ``out_dir`` when given.
+
+    Runs that cannot serve are skipped with a warning
+    (:func:`furrow.classify.data.usable_feature_table`); the report's ``usage`` (its text,
+    Markdown and ``_runs.csv``) names them. ``strict``: fail on the first instead.
+
+    Raises:
+        FurrowError: no usable run, or with ``strict`` the first unusable one's error.
+        ClassifierError: a class has fewer patches or runs than the protocol needs.
+    """
+    from furrow.classify.data import usable_feature_table
 
     cfg = config or FurrowConfig()
-    table = feature_table_from_paths(paths, cfg)
-    test = feature_table_from_paths(test_paths, cfg) if test_paths else None
-    report = evaluate_classifier(
-        table, features or cfg.classifier.features, protocol, cfg.classifier, test
-    )
+    spec = features or cfg.classifier.features
+    what = "eval classifier"
+    table, usage = usable_feature_table(paths, cfg, spec, strict=strict, what=what)
+    test = None
+    if test_paths:
+        test, test_usage = usable_feature_table(
+            test_paths, cfg, spec, strict=strict, what=f"{what} (--test)"
+        )
+        usage.merge(test_usage)
+    report = evaluate_classifier(table, spec, protocol, cfg.classifier, test)
+    report.usage = usage
     if out_dir is not None:
         write_report(report, out_dir)
     return report
@@ -249,6 +269,9 @@ def write_report(report: ClassifierReport, out_dir: str | Path, stem: str | None
         if report.predictions is not None:
             paths["predictions"] = d / f"{name}_predictions.csv"
             report.predictions.to_csv(paths["predictions"], index=False)
+        if report.usage is not None:
+            paths["runs"] = d / f"{name}_runs.csv"
+            paths["runs"].write_text(report.usage.to_csv())
         plot_confusion(report, paths["png"])
     except OSError as err:
         raise WriterError(f"{d}: cannot write the classifier report ({err})") from None

@@ -71,8 +71,8 @@ import numpy as np
 import pandas as pd
 from scipy import signal
 
-from furrow.config import FeatureConfig, FurrowConfig, VehicleConfig
-from furrow.errors import DataError
+from furrow.config import FeatureConfig, FurrowConfig, PatchConfig, VehicleConfig
+from furrow.errors import DataError, NoPatchError
 from furrow.estimation.attitude import tilt_from_accel
 from furrow.estimation.load import motion_resistance, wheel_loads
 from furrow.run import Run
@@ -82,8 +82,11 @@ __all__ = [
     "PROPRIO_FEATURES",
     "VIBRATION_BANDS_HZ",
     "VIBRATION_CHANNELS",
+    "PatchSpans",
     "VehicleStates",
     "grouped_stats",
+    "interval_index",
+    "patch_spans",
     "patch_index",
     "patch_boundaries_ns",
     "proprio_feature_table",
@@ -283,19 +286,126 @@ def _side_torque_current(current_a: np.ndarray) -> np.ndarray:
     return np.column_stack([current_a[:, 0] + current_a[:, 1], current_a[:, 2] + current_a[:, 3]])
 
 
+@dataclass(frozen=True)
+class PatchSpans:
+    """The rows of a FeatureTable before their features: time spans (int64 ns, start
+    inclusive, end exclusive), the travelled distance at each end (m), the kind (``travel``:
+    a patch of ``patches.travel_m``; ``time``: a window of ``patches.window_s``) and the
+    layer of each row (rows of one layer are disjoint, so each sample falls in at most one of
+    them; overlapping windows go to different layers)."""
+
+    t_start_ns: np.ndarray
+    t_end_ns: np.ndarray
+    distance_start_m: np.ndarray
+    distance_end_m: np.ndarray
+    kind: np.ndarray
+    layer: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_start_ns.size)
+
+
+def interval_index(t_ns: np.ndarray, start_ns: np.ndarray, end_ns: np.ndarray) -> np.ndarray:
+    """Row of each timestamp among disjoint intervals sorted by start: k when
+    start[k] <= t < end[k], else -1 (for contiguous intervals, :func:`patch_index`)."""
+    t = np.asarray(t_ns)
+    idx = np.searchsorted(start_ns, t, side="right") - 1
+    ok = idx >= 0
+    ok[ok] = t[ok] < np.asarray(end_ns)[idx[ok]]
+    return np.where(ok, idx, -1)
+
+
+def _still_spans(t_ns: np.ndarray, dist: np.ndarray, window_s: float, speed: float) -> list:
+    """(t_a, t_b) spans (ns) of at least ``window_s`` where the mean travel speed over a
+    centred window of ``window_s`` is below ``speed`` (standing, or turning on the spot)."""
+    t = (np.asarray(t_ns, np.int64) - int(t_ns[0])) * 1e-9
+    h = window_s / 2
+    rate = (np.interp(t + h, t, dist) - np.interp(t - h, t, dist)) / (
+        np.minimum(t + h, t[-1]) - np.maximum(t - h, t[0]) + 1e-12
+    )
+    still = rate < speed
+    edges = np.flatnonzero(np.diff(np.r_[0, still.astype(np.int8), 0]))
+    spans = []
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        ta, tb = int(t_ns[a]), int(t_ns[b - 1])
+        if (tb - ta) * 1e-9 >= window_s:
+            spans.append((ta, tb))
+    return spans
+
+
+def patch_spans(t_ns: np.ndarray, distance_m: np.ndarray, patches: PatchConfig) -> PatchSpans:
+    """Cut a run into rows by ``patches.mode`` from the cumulative travelled distance
+    ``distance_m`` at ``t_ns``: ``travel``, a patch each ``travel_m`` (a last partial one is
+    not a patch); ``time``, windows of ``window_s`` every ``window_s (1 - window_overlap)``
+    over the whole run; ``auto``, windows over the spans where the vehicle stands or turns on
+    the spot (mean travel speed over a window below ``still_speed_m_s``, for at least one
+    window) and travel patches over the rest, counted afresh in each moving stretch."""
+    t = np.asarray(t_ns, np.int64)
+    d = np.asarray(distance_m, np.float64)
+    w_ns = int(round(patches.window_s * 1e9))
+    step_ns = max(1, int(round(w_ns * (1 - patches.window_overlap))))
+    n_layers = int(np.ceil(w_ns / step_ns - 1e-9))
+    rows: list[tuple[int, int, str, int]] = []
+
+    def windows(ta: int, tb: int) -> None:
+        starts = np.arange(ta, tb - w_ns + 1, step_ns, dtype=np.int64)
+        rows.extend(
+            (int(s0), int(s0) + w_ns, "time", 1 + j % n_layers) for j, s0 in enumerate(starts)
+        )
+
+    def travel(i0: int, i1: int) -> None:  # samples i0..i1 inclusive
+        if i1 - i0 < 1 or d[i1] - d[i0] < patches.travel_m:
+            return
+        b = patch_boundaries_ns(t[i0 : i1 + 1], d[i0 : i1 + 1] - d[i0], patches.travel_m)
+        rows.extend((int(b[k]), int(b[k + 1]), "travel", 0) for k in range(len(b) - 1))
+
+    if patches.mode == "travel":
+        travel(0, t.size - 1)
+    elif patches.mode == "time":
+        windows(int(t[0]), int(t[-1]))
+    else:
+        i = 0
+        for ta, tb in _still_spans(t, d, patches.window_s, patches.still_speed_m_s):
+            ia, ib = np.searchsorted(t, ta), np.searchsorted(t, tb)
+            travel(i, int(ia))
+            windows(ta, tb)
+            i = int(ib)
+        travel(i, t.size - 1)
+    rows.sort(key=lambda r: (r[0], r[1]))
+    t0 = np.array([r[0] for r in rows], np.int64)
+    t1 = np.array([r[1] for r in rows], np.int64)
+    tf = (t - t[0]).astype(np.float64)
+    d0 = np.interp((t0 - t[0]).astype(np.float64), tf, d) if rows else np.zeros(0)
+    d1 = np.interp((t1 - t[0]).astype(np.float64), tf, d) if rows else np.zeros(0)
+    kind = np.array([r[2] for r in rows], dtype=object)
+    if patches.mode == "travel":  # exact multiples of travel_m, as the patches are cut
+        k = np.arange(len(rows))
+        d0, d1 = k * patches.travel_m, (k + 1) * patches.travel_m
+    return PatchSpans(t0, t1, d0, d1, kind, np.array([r[3] for r in rows], np.int64))
+
+
 def proprio_feature_table(
     run: Run, config: FurrowConfig | None = None, states: VehicleStates | None = None
 ) -> pd.DataFrame:
     """The proprioceptive FeatureTable of one run: one row per patch of
-    ``config.patches.travel_m`` travelled (see the module docstring for every column).
+    ``config.patches.travel_m`` travelled, or per time window (``config.patches.mode``, see
+    :func:`patch_spans`); see the module docstring for every column.
 
-    Rows: ``patch_id``, ``run``, ``t_start_ns``, ``t_end_ns``, ``distance_start_m``,
-    ``distance_end_m``, ``n_imu``, ``n_wheel``, the features, ``valid_proprio`` (both sample
-    counts >= ``config.patches.min_samples`` and every paper feature finite) and ``label`` (the
-    run's label, else the majority ground-truth label over the patch, else None).
+    Rows: ``patch_id``, ``run``, ``t_start_ns``, ``t_end_ns``, ``patch_kind`` (``travel`` or
+    ``time``), ``distance_start_m``, ``distance_end_m``, ``n_imu``, ``n_wheel``, the
+    features, ``valid_proprio`` (both sample counts >= ``config.patches.min_samples`` and
+    every paper feature finite) and ``label`` (the run's label, else the majority
+    ground-truth label over the patch, else None).
+
+    In a time window the features that need travel are NaN: the slip; and f_r of a side
+    whose mean wheel speed over the window is below ``patches.still_speed_m_s`` (a standing
+    side's current says nothing about rolling resistance), and the vehicle's f_r then too.
+    A window's side current counts in the direction its wheels turn (a spin on the spot
+    drives one side backwards).
 
     Raises:
-        DataError: the run has no IMU or no wheel data, or travels less than one patch.
+        DataError: the run has no IMU or no wheel data.
+        NoPatchError: it gives no patch (travels less than one, and no time window fits).
     """
     from furrow.features.table import finalize_table
 
@@ -312,22 +422,26 @@ def proprio_feature_table(
     accel = imu.accel_m_s2 @ R_body_imu.T
     gyro = imu.gyro_rad_s @ R_body_imu.T
 
-    # travelled distance and patch boundaries
+    # travelled distance and the patches / windows
     if states is not None and states.position_xyz_m is not None:
         step = np.linalg.norm(np.diff(states.position_xyz_m, axis=0), axis=1)
         dist_t, dist = states.t_ns, np.concatenate([[0.0], np.cumsum(step)])
     else:
         speed = wheels.side_omega_rad_s().mean(axis=1) * veh.wheel_radius_m
         dist_t, dist = wheels.t_ns, travelled_distance_m(wheels.t_ns, speed)
-    if dist[-1] < pcfg.travel_m:
-        raise DataError(
-            f"run {run.name!r}: travels {dist[-1]:.2f} m, less than one patch "
-            f"({pcfg.travel_m} m); use a longer run or a smaller patches.travel_m"
+    spans = patch_spans(dist_t, dist, pcfg)
+    if len(spans) == 0:
+        hint = (
+            "use a longer run or a smaller patches.travel_m"
+            + (", or patches.mode: auto for time windows" if pcfg.mode == "travel" else "")
+            if pcfg.mode != "time"
+            else f"it is shorter than one window ({pcfg.window_s} s)"
         )
-    bounds = patch_boundaries_ns(dist_t, dist, pcfg.travel_m)
-    n_p = len(bounds) - 1
-    gi = patch_index(imu.t_ns, bounds)
-    gw = patch_index(wheels.t_ns, bounds)
+        raise NoPatchError(
+            f"run {run.name!r}: travels {dist[-1]:.2f} m, less than one patch "
+            f"({pcfg.travel_m} m); {hint}"
+        )
+    n_p = len(spans)
 
     # attitude: the estimated tilt when given, else the low-passed accelerometer
     accel_lp = _lowpass(accel, fs_imu, fcfg.tilt_lowpass_hz)
@@ -337,31 +451,57 @@ def proprio_feature_table(
         tilt_imu = tilt_from_accel(accel_lp)
     tilt_wheel = _interp(wheels.t_ns, imu.t_ns, tilt_imu)
 
-    feats: dict[str, np.ndarray] = {}
-    feats.update(_motion_resistance_features(run, veh, fcfg, tilt_wheel, accel_lp, gw, n_p))
-    feats.update(_slip_features(imu.t_ns, states, gi, n_p, fcfg.joint_patch_slip_sigma))
-
-    # vibration: vertical acceleration with gravity removed through the attitude
+    # per-sample signals, filtered once over the whole run
     az = vertical_acceleration(accel, tilt_imu)
-    st = grouped_stats(_lowpass(az, fs_imu, fcfg.az_lowpass_hz), gi, n_p)
-    feats["az_rms_m_s2"], feats["az_std_m_s2"] = st["rms"], st["std"]
+    az_lp = _lowpass(az, fs_imu, fcfg.az_lowpass_hz)
     channels = {"az": az, "ax": accel[:, 0], "ay": accel[:, 1]}
     channels.update({f"g{a}": gyro[:, k] for k, a in enumerate("xyz")})
-    for ch in VIBRATION_CHANNELS:
-        for k, band in enumerate(VIBRATION_BANDS_HZ):
-            energy = grouped_stats(_bandpass(channels[ch], fs_imu, band) ** 2, gi, n_p)["mean"]
-            feats[f"{ch}_band{k}_log"] = np.log10(np.maximum(energy, 1e-15))
+    bands = {
+        f"{ch}_band{k}_log": _bandpass(channels[ch], fs_imu, band) ** 2
+        for ch in VIBRATION_CHANNELS
+        for k, band in enumerate(VIBRATION_BANDS_HZ)
+    }
+    series = {
+        kind: _motion_resistance_series(run, veh, fcfg, tilt_wheel, accel_lp, kind == "time")
+        for kind in sorted(set(spans.kind))
+    }
+    side_speed = np.abs(wheels.side_omega_rad_s()) * veh.wheel_radius_m
 
-    n_imu = np.bincount(gi[gi >= 0], minlength=n_p)
-    n_wheel = np.bincount(gw[gw >= 0], minlength=n_p)
+    feats: dict[str, np.ndarray] = {}
+    n_imu = np.zeros(n_p, np.int64)
+    n_wheel = np.zeros(n_p, np.int64)
+    for kind, layer in sorted(set(zip(spans.kind, spans.layer, strict=True))):
+        rows = np.flatnonzero((spans.kind == kind) & (spans.layer == layer))
+        a, b = spans.t_start_ns[rows], spans.t_end_ns[rows]
+        gi, gw = interval_index(imu.t_ns, a, b), interval_index(wheels.t_ns, a, b)
+        m = rows.size
+        part = _aggregate_motion_resistance(series[kind], gw, m)
+        if kind == "time":
+            moving = (
+                np.column_stack([grouped_stats(side_speed[:, k], gw, m)["mean"] for k in range(2)])
+                >= pcfg.still_speed_m_s
+            )
+            _mask_standing_sides(part, moving)
+        else:
+            part.update(_slip_features(imu.t_ns, states, gi, m, fcfg.joint_patch_slip_sigma))
+        st = grouped_stats(az_lp, gi, m)
+        part["az_rms_m_s2"], part["az_std_m_s2"] = st["rms"], st["std"]
+        for name, energy in bands.items():
+            part[name] = np.log10(np.maximum(grouped_stats(energy, gi, m)["mean"], 1e-15))
+        for name, v in part.items():
+            feats.setdefault(name, np.full(n_p, np.nan))[rows] = v
+        n_imu[rows] = np.bincount(gi[gi >= 0], minlength=m)
+        n_wheel[rows] = np.bincount(gw[gw >= 0], minlength=m)
+
     table = pd.DataFrame(
         {
             "patch_id": np.arange(n_p),
             "run": run.name,
-            "t_start_ns": bounds[:-1],
-            "t_end_ns": bounds[1:],
-            "distance_start_m": np.arange(n_p) * pcfg.travel_m,
-            "distance_end_m": np.arange(1, n_p + 1) * pcfg.travel_m,
+            "t_start_ns": spans.t_start_ns,
+            "t_end_ns": spans.t_end_ns,
+            "patch_kind": spans.kind,
+            "distance_start_m": spans.distance_start_m,
+            "distance_end_m": spans.distance_end_m,
             "n_imu": n_imu,
             "n_wheel": n_wheel,
             **feats,
@@ -369,29 +509,45 @@ def proprio_feature_table(
     )
     enough = (n_imu >= pcfg.min_samples) & (n_wheel >= pcfg.min_samples)
     table["valid_proprio"] = enough
-    table["label"] = patch_labels(run, bounds)
+    table["label"] = span_labels(run, spans)
     log.debug("run %r: %d proprio patches, %d flagged", run.name, n_p, int((~enough).sum()))
     return finalize_table(table)
 
 
-def _motion_resistance_features(
+_FR_VEHICLE = ("fr", "fr_std", "fr_uncomp", "fr_paper", "fr_extended")
+
+
+def _mask_standing_sides(part: dict[str, np.ndarray], moving: np.ndarray) -> None:
+    """NaN the f_r of each window side that stands (``moving`` (m, 2)), and the vehicle's f_r
+    where either side stands."""
+    for k, side in enumerate(("left", "right")):
+        for name in (f"fr_{side}", f"fr_{side}_uncomp"):
+            if name in part:
+                part[name] = np.where(moving[:, k], part[name], np.nan)
+    both = moving.all(axis=1)
+    for name in _FR_VEHICLE:
+        if name in part:
+            part[name] = np.where(both, part[name], np.nan)
+
+
+def _motion_resistance_series(
     run: Run,
     veh: VehicleConfig,
     fcfg: FeatureConfig,
     tilt_wheel: np.ndarray,
     accel_lp: np.ndarray,
-    gw: np.ndarray,
-    n_p: int,
-) -> dict[str, np.ndarray]:
-    """Per-patch f_r (Eq. 13) for the whole vehicle and per side, three compensations."""
+    directional: bool = False,
+) -> dict[str, np.ndarray] | None:
+    """Per wheel sample: f_r (Eq. 13) of the whole vehicle and per side with the three
+    compensations, and the side currents; None without currents. ``directional``: each
+    side's current is taken in the direction that side's wheels turn (time windows)."""
     wheels = run.wheels
-    names = ["fr", "fr_std", "fr_uncomp", "fr_paper", "fr_extended", "current_std_a"]
-    names += [f"{c}_{s}{u}" for s in ("left", "right") for c, u in (("fr", ""), ("fr", "_uncomp"))]
-    names += ["current_left_a", "current_right_a"]
     if wheels.current_a is None:
         log.warning("run %r: no motor currents, motion resistance is NaN", run.name)
-        return {c: np.full(n_p, np.nan) for c in names}
+        return None
     cur_side = _side_torque_current(wheels.current_a)
+    if directional:
+        cur_side = cur_side * np.where(wheels.side_omega_rad_s() < 0, -1.0, 1.0)
     loads = wheel_loads(tilt_wheel[:, 0], tilt_wheel[:, 1], veh)
     load_side = np.column_stack([loads[:, 0] + loads[:, 1], loads[:, 2] + loads[:, 3]])
     uncomp_side = np.full_like(load_side, veh.weight_n / 2)
@@ -407,17 +563,38 @@ def _motion_resistance_features(
     out: dict[str, np.ndarray] = {}
     for name, (cur, load) in variants.items():
         fr = motion_resistance(cur.sum(1), load.sum(1), veh)
-        out["fr_uncomp" if name == "none" else f"fr_{name}"] = grouped_stats(fr, gw, n_p)["mean"]
+        out["fr_uncomp" if name == "none" else f"fr_{name}"] = fr
     cur, load = variants[fcfg.load_compensation]
-    st = grouped_stats(motion_resistance(cur.sum(1), load.sum(1), veh), gw, n_p)
-    out["fr"], out["fr_std"] = st["mean"], st["std"]
+    out["fr"] = motion_resistance(cur.sum(1), load.sum(1), veh)
     fr_side = motion_resistance(cur, load, veh)
     fr_side_uncomp = motion_resistance(cur_side, uncomp_side, veh)
     for k, side in enumerate(("left", "right")):
-        out[f"fr_{side}"] = grouped_stats(fr_side[:, k], gw, n_p)["mean"]
-        out[f"fr_{side}_uncomp"] = grouped_stats(fr_side_uncomp[:, k], gw, n_p)["mean"]
-        out[f"current_{side}_a"] = grouped_stats(cur_side[:, k], gw, n_p)["mean"]
-    out["current_std_a"] = grouped_stats(cur_side.sum(1), gw, n_p)["std"]
+        out[f"fr_{side}"] = fr_side[:, k]
+        out[f"fr_{side}_uncomp"] = fr_side_uncomp[:, k]
+        out[f"current_{side}_a"] = cur_side[:, k]
+    out["current_total_a"] = cur_side.sum(1)
+    return out
+
+
+def _aggregate_motion_resistance(
+    series: dict[str, np.ndarray] | None, gw: np.ndarray, n_p: int
+) -> dict[str, np.ndarray]:
+    """Per-patch means of the f_r series (and the std of the vehicle f_r and of the total
+    current) over the wheel samples grouped by ``gw``; NaN without currents."""
+    names = ["fr", "fr_std", "fr_uncomp", "fr_paper", "fr_extended", "current_std_a"]
+    names += [f"{c}_{s}{u}" for s in ("left", "right") for c, u in (("fr", ""), ("fr", "_uncomp"))]
+    names += ["current_left_a", "current_right_a"]
+    if series is None:
+        return {c: np.full(n_p, np.nan) for c in names}
+    out: dict[str, np.ndarray] = {}
+    for name in ("fr_uncomp", "fr_paper", "fr_extended"):
+        out[name] = grouped_stats(series[name], gw, n_p)["mean"]
+    st = grouped_stats(series["fr"], gw, n_p)
+    out["fr"], out["fr_std"] = st["mean"], st["std"]
+    for side in ("left", "right"):
+        for name in (f"fr_{side}", f"fr_{side}_uncomp", f"current_{side}_a"):
+            out[name] = grouped_stats(series[name], gw, n_p)["mean"]
+    out["current_std_a"] = grouped_stats(series["current_total_a"], gw, n_p)["std"]
     return out
 
 
@@ -469,6 +646,26 @@ def patch_mean_weights(
     for p in range(n_p):
         a, b = starts[p], starts[p + 1]
         out.append((pk[a:b], sums[a:b] / counts[p] if counts[p] > 0 else sums[a:b]))
+    return out
+
+
+def span_labels(run: Run, spans: PatchSpans) -> np.ndarray:
+    """:func:`patch_labels` for the rows of :func:`patch_spans` (layer by layer)."""
+    out = np.full(len(spans), None, dtype=object)
+    if run.label is not None:
+        out[:] = run.label
+        return out
+    gt = run.ground_truth
+    if gt is None or gt.labels is None:
+        return out
+    for layer in np.unique(spans.layer):
+        rows = np.flatnonzero(spans.layer == layer)
+        g = interval_index(gt.t_ns, spans.t_start_ns[rows], spans.t_end_ns[rows])
+        df = pd.DataFrame({"g": g, "label": gt.labels})
+        df = df[df["g"] >= 0]
+        if len(df):
+            major = df.groupby("g")["label"].agg(lambda s: s.value_counts().index[0])
+            out[rows[major.index.to_numpy()]] = major.to_numpy()
     return out
 
 

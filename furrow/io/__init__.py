@@ -7,6 +7,8 @@ only when used so that ``furrow --help`` stays instant.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from furrow.config import FurrowConfig
@@ -14,7 +16,15 @@ from furrow.errors import ReaderError
 from furrow.io.base import Reader
 from furrow.run import Run
 
-__all__ = ["READERS", "Reader", "get_reader", "read_run", "read_runs"]
+__all__ = [
+    "READERS",
+    "Reader",
+    "RunSource",
+    "get_reader",
+    "read_run",
+    "read_runs",
+    "run_sources",
+]
 
 READERS: dict[str, str] = {
     "rosbag": "furrow.io.rosbag:RosbagReader",
@@ -22,6 +32,22 @@ READERS: dict[str, str] = {
     "proprio_csv": "furrow.io.proprio_csv:ProprioCsvReader",
 }
 """Reader name -> "module:class". The order is the order of auto-detection."""
+
+
+SPLITTERS: dict[str, str] = {"proprio_csv": "furrow.io.proprio_csv:run_sources"}
+"""Reader name -> "module:function" listing the runs of an input one by one (an input whose
+reader is not here is one source: the whole input)."""
+
+
+@dataclass(frozen=True)
+class RunSource:
+    """One separately readable run of an input: its name (as the Run will be named, or the
+    input path), where it is, and ``load()`` -> the Runs it holds (raises as the reader does).
+    Multi-run commands read sources one at a time so that one bad run can be skipped."""
+
+    name: str
+    path: Path
+    load: Callable[[], list[Run]]
 
 
 def get_reader(name: str) -> Reader:
@@ -57,6 +83,26 @@ def read_runs(
         raise ReaderError(f"{p}: no such file or folder; check the path")
     reader = get_reader(kind) if kind else detect_reader(p)
     return reader.read(p, config or FurrowConfig())
+
+
+def run_sources(
+    path: str | Path, config: FurrowConfig | None = None, kind: str | None = None
+) -> list[RunSource]:
+    """The runs at ``path``, each readable on its own: every imu_N/pro_N pair of a proprio CSV
+    tree, else the whole input (a bag, a KITTI folder) as one source named by its path.
+
+    Raises:
+        ReaderError: the path is missing, not a recognised input, or holds no run.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise ReaderError(f"{p}: no such file or folder; check the path")
+    reader = get_reader(kind) if kind else detect_reader(p)
+    cfg = config or FurrowConfig()
+    if reader.name in SPLITTERS:
+        module, fn = SPLITTERS[reader.name].split(":")
+        return getattr(importlib.import_module(module), fn)(p, cfg)
+    return [RunSource(str(p), p, lambda: reader.read(p, cfg))]
 
 
 def read_run(path: str | Path, config: FurrowConfig | None = None, kind: str | None = None) -> Run:

@@ -14,7 +14,7 @@ from furrow.config import FurrowConfig
 from furrow.errors import ReaderError
 from furrow.run import ImuData, Run, WheelData
 
-__all__ = ["ProprioCsvReader", "read_proprio_pair"]
+__all__ = ["ProprioCsvReader", "read_proprio_pair", "run_sources"]
 
 IMU_COLUMNS = ["time", "wx", "wy", "wz", "ax", "ay", "az"]
 PRO_COLUMNS = ["time", "velL", "velR", "curL", "curR"]
@@ -31,6 +31,15 @@ def _csv(path: Path, columns: list[str]) -> pd.DataFrame:
         raise ReaderError(
             f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(columns)}"
         )
+    for c in columns:
+        values = pd.to_numeric(df[c], errors="coerce")
+        bad = np.flatnonzero(values.isna().to_numpy() & df[c].notna().to_numpy())
+        if bad.size:
+            raise ReaderError(
+                f"{path}: column {c}, line {int(bad[0]) + 2}: {str(df[c].iloc[bad[0]])[:20]!r} "
+                "is not a number; every value must be numeric"
+            )
+        df[c] = values.astype(np.float64)
     return df
 
 
@@ -72,32 +81,39 @@ class ProprioCsvReader:
         return path.is_dir() and (any(path.glob("imu_*.csv")) or any(path.glob("*/imu_*.csv")))
 
     def read(self, path: Path, config: FurrowConfig) -> list[Run]:
-        folders = (
-            [path]
-            if any(path.glob("imu_*.csv"))
-            else sorted(p for p in path.iterdir() if p.is_dir())
-        )
-        runs = []
-        for folder in folders:
-            imus = sorted(
-                folder.glob("imu_*.csv"), key=lambda p: int(_IMU_RE.search(p.name).group(1))
-            )
-            for imu_csv in imus:
-                n = _IMU_RE.search(imu_csv.name).group(1)
-                pro_csv = folder / f"pro_{n}.csv"
+        return [run for src in run_sources(path, config) for run in src.load()]
+
+
+def run_sources(path: Path, config: FurrowConfig) -> list:
+    """One :class:`furrow.io.RunSource` per imu_N/pro_N pair of a class-folder tree (or of one
+    class folder), named ``CLASS/N``, in folder and run-number order; a pair whose
+    ``pro_N.csv`` is missing is a source that fails when loaded.
+
+    Raises:
+        ReaderError: no pair at all.
+    """
+    from furrow.io import RunSource
+
+    folders = (
+        [path] if any(path.glob("imu_*.csv")) else sorted(p for p in path.iterdir() if p.is_dir())
+    )
+    r = config.vehicle.wheel_radius_m
+    sources = []
+    for folder in folders:
+        imus = sorted(folder.glob("imu_*.csv"), key=lambda p: int(_IMU_RE.search(p.name).group(1)))
+        for imu_csv in imus:
+            n = _IMU_RE.search(imu_csv.name).group(1)
+            pro_csv = folder / f"pro_{n}.csv"
+            name = f"{folder.name}/{n}"
+
+            def load(imu_csv=imu_csv, pro_csv=pro_csv, name=name, label=folder.name):
                 if not pro_csv.is_file():
                     raise ReaderError(
                         f"{imu_csv}: no matching {pro_csv.name}; each imu_N.csv needs a pro_N.csv"
                     )
-                runs.append(
-                    read_proprio_pair(
-                        imu_csv,
-                        pro_csv,
-                        config.vehicle.wheel_radius_m,
-                        f"{folder.name}/{n}",
-                        folder.name,
-                    )
-                )
-        if not runs:
-            raise ReaderError(f"{path}: no imu_N.csv / pro_N.csv pairs found")
-        return runs
+                return [read_proprio_pair(imu_csv, pro_csv, r, name, label)]
+
+            sources.append(RunSource(name, imu_csv, load))
+    if not sources:
+        raise ReaderError(f"{path}: no imu_N.csv / pro_N.csv pairs found")
+    return sources
