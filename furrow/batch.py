@@ -30,6 +30,7 @@ __all__ = [
     "local_cluster",
     "run_batch",
     "run_name_for",
+    "run_names_for",
 ]
 
 log = logging.getLogger(__name__)
@@ -88,6 +89,43 @@ def input_checksum(path: Path) -> str:
 def run_name_for(path: Path) -> str:
     """Output folder name of an input: its file or folder name without a bag suffix."""
     return path.stem if path.suffix in (".bag", ".mcap", ".db3") else path.name
+
+
+def run_names_for(paths: Sequence[Path]) -> list[str]:
+    """Output folder names of the inputs, in order: :func:`run_name_for` where that is
+    unique; inputs that share it (``sims/a/run.mcap``, ``sims/b/run.mcap``) are named by the
+    shortest suffix of their parent folders that tells them apart (``a``, ``b``; ``x-a`` and
+    ``y-a`` for ``x/a/run.mcap`` and ``y/a/run.mcap``), or that suffix and the base name when
+    the folders alone would clash with another input's name.
+
+    Raises:
+        FurrowError: the same input is given twice.
+    """
+    resolved = [p.resolve() for p in paths]
+    seen: dict[Path, Path] = {}
+    for p, r in zip(paths, resolved, strict=True):
+        if r in seen:
+            raise FurrowError(f"batch: {p} is given twice (as {seen[r]} and {p}); give it once")
+        seen[r] = p
+    names = [run_name_for(p) for p in paths]
+    groups: dict[str, list[int]] = {}
+    for i, n in enumerate(names):
+        groups.setdefault(n, []).append(i)
+    taken = {n for n, idx in groups.items() if len(idx) == 1}
+    for base, idx in groups.items():
+        if len(idx) == 1:
+            continue
+        parents = [resolved[i].parent.parts for i in idx]
+        for k in range(1, max(len(q) for q in parents) + 1):
+            cand = ["-".join(q[-k:]) for q in parents]
+            if len(set(cand)) == len(cand):
+                break
+        if taken & set(cand):
+            cand = [f"{c}-{base}" for c in cand]
+        for i, c in zip(idx, cand, strict=True):
+            names[i] = c
+        taken |= set(cand)
+    return names
 
 
 def _is_done(out_dir: Path, cfg_hash: str, checksum: str) -> bool:
@@ -195,7 +233,7 @@ def run_batch(
     A failing run is reported with its one-line error; the others finish.
 
     Raises:
-        FurrowError: no inputs, two inputs with the same run name, or no cluster.
+        FurrowError: no inputs, an input given twice, or no cluster.
     """
     from dask.distributed import Client, as_completed
 
@@ -205,10 +243,10 @@ def run_batch(
     paths = [Path(p) for p in inputs]
     if not paths:
         raise FurrowError("batch: no inputs given; pass one or more run paths")
-    names = [run_name_for(p) for p in paths]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise FurrowError(f"batch: several inputs share the run name {dupes[0]!r}; rename one")
+    names = run_names_for(paths)
+    for p, name in zip(paths, names, strict=True):
+        if name != run_name_for(p):
+            log.info("%s: run name %r (inputs share the name %r)", p, name, run_name_for(p))
     out.mkdir(parents=True, exist_ok=True)
     mdir = Path(model_dir) if model_dir else None
     cfg_hash = config_hash(cfg)

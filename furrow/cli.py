@@ -394,6 +394,7 @@ def study_slip_cmd(
     speed_bins: str | None = typer.Option(None, "--speed-bins", help="Edges in m/s: 0,0.4,0.8"),
     out: Path | None = typer.Option(None, "--out", help="Folder for slip_study.csv/.md/.png."),
     level: float = typer.Option(0.95, "--level", help="Confidence level of the intervals."),
+    strict: bool = STRICT_OPTION,
 ) -> None:
     """Travel reduction per terrain class with bootstrap CIs (runs resampled whole)."""
     from furrow.errors import ConfigError
@@ -402,7 +403,9 @@ def study_slip_cmd(
     if not 0 < level < 1:
         raise ConfigError(f"--level {level}: give a confidence level between 0 and 1, e.g. 0.95")
     bins = [float(x) for x in speed_bins.split(",")] if speed_bins else None
-    res, files = write_slip_study(out_dirs, out, by=by, speed_bins_m_s=bins, level=level)
+    res, files = write_slip_study(
+        out_dirs, out, by=by, speed_bins_m_s=bins, level=level, strict=strict
+    )
     typer.echo(res.to_markdown())
     for f in files:
         typer.echo(f"wrote {f}")
@@ -412,11 +415,12 @@ def study_slip_cmd(
 def study_localisation_cmd(
     out_dirs: list[Path] = typer.Argument(..., help="Output folders of `furrow run`."),
     out: Path | None = typer.Option(None, "--out", help="Folder for the table and box plot."),
+    strict: bool = STRICT_OPTION,
 ) -> None:
     """VO vs wheel vs fused across runs with a reference: APE, RPE, KITTI drift, NEES."""
     from furrow.eval.studies import write_localisation_study
 
-    res, files = write_localisation_study(out_dirs, out)
+    res, files = write_localisation_study(out_dirs, out, strict=strict)
     typer.echo(res.to_markdown())
     for f in files:
         typer.echo(f"wrote {f}")

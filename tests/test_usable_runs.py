@@ -225,3 +225,49 @@ def test_standing_start_gives_windows_then_patches(spin_and_stand):
     assert np.isfinite(win["az_rms_m_s2"]).all()
     assert abs((len(kinds) - n_win) - len(travel)) <= 1
     assert (auto["t_start_ns"].diff().dropna() > 0).all()
+
+
+# ------------------------------------------------------------------ studies
+
+
+def _fake_outputs(root):
+    rng = np.random.default_rng(0)
+    dirs = []
+    for k, label in enumerate(["dirt_road", "dirt_road", "ploughed", "ploughed"]):
+        d = root / f"run{k}"
+        d.mkdir(parents=True)
+        slip = 0.01 + 0.02 * (label == "ploughed") + 0.002 * rng.standard_normal(12)
+        pd.DataFrame({"patch_id": range(12), "slip_mean": slip, "label": label}).to_csv(
+            d / "patches.csv", index=False
+        )
+        dirs.append(d)
+    (root / "empty").mkdir()
+    (root / "noslip").mkdir()
+    pd.DataFrame({"patch_id": [0], "label": ["x"]}).to_csv(root / "noslip" / "patches.csv")
+    return [*dirs[:2], root / "empty", *dirs[2:], root / "noslip"]
+
+
+def test_slip_study_skips_folders(tmp_path):
+    dirs = _fake_outputs(tmp_path / "runs")
+    out = tmp_path / "study"
+    proc = simruns.furrow_cli("study", "slip", *map(str, dirs), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    line = "4 of 6 runs used; 2 skipped (no patch table 1, no slip 1)"
+    assert line in proc.stdout and line in (out / "slip_study.md").read_text()
+    assert len(_warnings(proc.stderr)) == 2 and "empty: no patches.csv" in proc.stderr
+    runs = pd.read_csv(out / "slip_study_runs.csv")
+    assert runs.set_index("run").loc["noslip", "reason"] == "no slip"
+    strict = simruns.furrow_cli("study", "slip", *map(str, dirs), "--strict")
+    assert strict.returncode == 1
+    assert strict.stderr.strip().splitlines() == [
+        f"furrow: error: {dirs[2]}: no patches.csv; give folders written by `furrow run`"
+    ]
+
+
+def test_localisation_study_names_the_folders_it_left_out(tmp_path):
+    dirs = _fake_outputs(tmp_path / "runs")
+    proc = simruns.furrow_cli("study", "localisation", *map(str, dirs))
+    assert proc.returncode == 1
+    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith("WARNING")]
+    assert len(lines) == 1 and "none of the 6 folders has reference_tum.txt" in lines[0]
+    assert "0 of 6 runs used; 6 skipped (no reference 6)" in lines[0]

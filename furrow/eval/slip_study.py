@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from furrow.errors import FurrowError
+from furrow.errors import FurrowError, UnusableRunError
 from furrow.eval.tables import to_markdown
+from furrow.usable import RunUsage
 
 __all__ = ["SlipStudy", "cluster_bootstrap_ci", "load_patch_tables", "slip_study"]
 
@@ -24,34 +25,57 @@ class SlipStudy:
     table: pd.DataFrame
     by: str
     patches: pd.DataFrame
+    usage: RunUsage | None = None
 
     def to_markdown(self) -> str:
         t = self.table.copy()
         for c in ("mean", "std", "ci_low", "ci_high", "true_mean"):
             if c in t:
                 t[c] = (100 * t[c]).map(lambda v: f"{v:.3f} %")
-        return to_markdown(t)
+        runs = f"\n{self.usage.to_markdown()}" if self.usage is not None else ""
+        return to_markdown(t) + runs
 
 
-def load_patch_tables(out_dirs: Sequence[str | Path]) -> pd.DataFrame:
-    """Concatenate ``patches.csv`` of each output folder, with a ``run`` column.
+def load_patch_tables(
+    out_dirs: Sequence[str | Path], usage: RunUsage | None = None
+) -> pd.DataFrame:
+    """Concatenate ``patches.csv`` of each output folder, with a ``run`` column. A folder
+    without a readable patch table with slip is skipped with a warning and recorded in
+    ``usage`` (default: a strict one, which raises instead).
 
     Raises:
-        FurrowError: a folder has no patches.csv, or it lacks the slip column.
+        FurrowError: a folder has no patches.csv or no slip column (strict ``usage``), or no
+            folder is usable.
     """
+    usage = usage if usage is not None else RunUsage(strict=True)
     frames = []
     for d in map(Path, out_dirs):
-        f = d / "patches.csv"
-        if not f.is_file():
-            raise FurrowError(f"{d}: no patches.csv; give folders written by `furrow run`")
-        df = pd.read_csv(f)
-        if "slip_mean" not in df.columns:
-            raise FurrowError(f"{f}: no slip_mean column; the run had no slip estimate")
-        df["run"] = d.name
-        frames.append(df)
-    if not frames:
+        df = usage.attempt(d.name, lambda d=d: _patch_table(d))
+        if df is not None:
+            frames.append(df)
+            usage.use(d.name)
+    if not out_dirs:
         raise FurrowError("slip study: no output folders given")
+    usage.require_some("slip study")
     return pd.concat(frames, ignore_index=True)
+
+
+def _patch_table(d: Path) -> pd.DataFrame:
+    f = d / "patches.csv"
+    if not f.is_file():
+        raise UnusableRunError(
+            f"{d}: no patches.csv; give folders written by `furrow run`", "no patch table"
+        )
+    try:
+        df = pd.read_csv(f)
+    except (OSError, ValueError) as err:
+        raise UnusableRunError(
+            f"{f}: cannot read ({str(err).splitlines()[0]})", "unreadable"
+        ) from None
+    if "slip_mean" not in df.columns or not np.isfinite(df["slip_mean"]).any():
+        raise UnusableRunError(f"{f}: no slip_mean; the run had no slip estimate", "no slip")
+    df["run"] = d.name
+    return df
 
 
 def cluster_bootstrap_ci(
@@ -99,6 +123,7 @@ def slip_study(
     n_boot: int = 2000,
     seed: int = 0,
     level: float = 0.95,
+    usage: RunUsage | None = None,
 ) -> SlipStudy:
     """Travel reduction per terrain class: mean, std, 95 % CI, number of patches and runs,
     and ``true_mean`` (the mean of ``slip_true`` over the same patches) when the patch tables
@@ -108,8 +133,10 @@ def slip_study(
     ``predicted_label`` (classifier) or ``auto`` (ground truth when every patch has it).
     ``speed_bins_m_s`` (edges) adds a speed bin. ``level``: confidence of the intervals (for
     several classes at once, e.g. 1 - 0.05 / n_classes for 95 % joint coverage).
+    ``usage``: skip folders that cannot serve and record them (see
+    :func:`load_patch_tables`; default: fail on the first).
     """
-    df = load_patch_tables(out_dirs)
+    df = load_patch_tables(out_dirs, usage)
     if by == "auto":
         by = "label" if "label" in df and df["label"].notna().all() else "predicted_label"
     if by not in df.columns:
@@ -138,4 +165,4 @@ def slip_study(
             }
         )
     table = pd.DataFrame(rows).sort_values("mean", ignore_index=True)
-    return SlipStudy(table=table, by=by, patches=df)
+    return SlipStudy(table=table, by=by, patches=df, usage=usage)
