@@ -8,6 +8,8 @@ accelerometer; no slip in these logs). Prints, each with the paper's per-class t
 - the paper's set (f_r, RMS a_z, std a_z) with furrow's defaults, and the ablation over the
   load compensation (none / paper / extended) and the a_z low-pass (none / 2 Hz);
 - the extended set ``proprio_ext`` and its ablation;
+- ``proprio_ext`` under ``patches.mode: auto`` and ``time`` (2-s windows, none and half
+  overlap);
 - protocols: stratified 5-fold (the paper's), 5-fold grouped by run (DIRT_ROAD has one run
   and is left out: 3 classes), and a held-out test on the last run of each class.
 
@@ -158,6 +160,13 @@ def main() -> None:
             f"{name} ({len([c for c in cols if c in table])} features)",
             evaluate_all(table, "ablation", cfg, False, None),
         )
+    for mode, overlap in (("auto", 0.0), ("time", 0.0), ("time", 0.5)):
+        cm = FurrowConfig()
+        cm.patches.mode, cm.patches.window_overlap = mode, overlap
+        tm = tables_for(runs, cm)
+        kinds = tm["patch_kind"].value_counts().to_dict()
+        reps = evaluate_all(tm, "proprio_ext", cm, False, None)
+        record(f"proprio_ext, patches.mode {mode}, overlap {overlap:g} ({kinds})", reps)
     c01 = FurrowConfig()
     c01.classifier.C = 0.1
     record("proprio_ext, C = 0.1", evaluate_all(table, "proprio_ext", c01, False, None))

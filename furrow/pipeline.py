@@ -251,9 +251,17 @@ def _with_true_slip(patches: pd.DataFrame, run) -> pd.DataFrame:
         return patches
     from furrow.features.proprio import grouped_stats, patch_index
 
+    out = patches.copy()
+    if "patch_kind" in patches and (patches["patch_kind"] == "time").any():
+        # time windows may overlap and leave gaps: a mean per row's own span
+        a = np.searchsorted(gt.t_ns, patches["t_start_ns"].to_numpy(np.int64), side="left")
+        b = np.searchsorted(gt.t_ns, patches["t_end_ns"].to_numpy(np.int64), side="left")
+        cs = np.concatenate([[0.0], np.cumsum(gt.slip)])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out["slip_true"] = np.where(b > a, (cs[b] - cs[a]) / (b - a), np.nan)
+        return out
     bounds = np.append(patches["t_start_ns"].to_numpy(np.int64), patches["t_end_ns"].iloc[-1])
     g = patch_index(gt.t_ns, bounds)
-    out = patches.copy()
     out["slip_true"] = grouped_stats(gt.slip, g, len(patches))["mean"]
     return out
 

@@ -482,6 +482,8 @@ def proprio_feature_table(
                 >= pcfg.still_speed_m_s
             )
             _mask_standing_sides(part, moving)
+            slip = _slip_features(imu.t_ns, states, gi, m, False)
+            part.update({k: np.full(m, np.nan) for k in slip})  # slip needs travel
         else:
             part.update(_slip_features(imu.t_ns, states, gi, m, fcfg.joint_patch_slip_sigma))
         st = grouped_stats(az_lp, gi, m)

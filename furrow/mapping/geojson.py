@@ -14,7 +14,9 @@ Features (one ``FeatureCollection``):
   n_keyframes, t_start_ns, t_end_ns, duration_s, length_m, slip_mean, slip_std_mean, f_r_mean,
   az_rms_m_s2_mean, score_<class>_mean`` (null where unknown).
 * ``feature_type = "patch"`` (id ``patch-<patch_id>``): one Polygon per patch (closed ring,
-  exterior counter-clockwise) with every column of the patch table as properties.
+  exterior counter-clockwise) with every column of the patch table as properties; a time
+  window (``patch_kind = "time"``: the vehicle stood or turned on the spot, so it covered no
+  footprint) is a Point at its centre instead.
 
 Altitude is not written (positions are 2-D); the antimeridian is not handled.
 """
@@ -196,17 +198,34 @@ def _patch_features(
     rings = np.concatenate([flat, flat[:, :1]], axis=1)  # closed: first == last
     columns = list(patches.columns)
     records = patches.itertuples(index=False, name=None)
+    if "patch_kind" in patches.columns:
+        is_window = (patches["patch_kind"] == "time").to_numpy()
+        centre = np.column_stack(
+            [
+                patches["centre_x_m"].to_numpy(np.float64),
+                patches["centre_y_m"].to_numpy(np.float64),
+                z,
+            ]
+        )
+        point = project(centre)
+    else:
+        is_window = np.zeros(n, dtype=bool)
     features = []
-    for ring, row in zip(rings, records, strict=True):
+    for k, (ring, row) in enumerate(zip(rings, records, strict=True)):
         if _signed_area(ring) < 0:  # keep the exterior counter-clockwise after projection
             ring = ring[::-1]
         props = {"feature_type": "patch"}
         props.update({c: _json_value(v) for c, v in zip(columns, row, strict=True)})
+        geometry = (
+            {"type": "Point", "coordinates": point[k].tolist()}
+            if is_window[k]
+            else {"type": "Polygon", "coordinates": [ring.tolist()]}
+        )
         features.append(
             {
                 "type": "Feature",
                 "id": f"patch-{props['patch_id']}",
-                "geometry": {"type": "Polygon", "coordinates": [ring.tolist()]},
+                "geometry": geometry,
                 "properties": props,
             }
         )

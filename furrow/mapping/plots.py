@@ -85,9 +85,12 @@ def plot_map_top_view(
     *,
     max_points: int = 150_000,
     title: str = "Terrain map with the classified path",
+    windows_xy_m: np.ndarray | None = None,
 ) -> Figure:
     """Top view of the terrain map: ground points faint in their own colour underneath, the
-    path on top coloured (and dashed) by label, legend by class (the paper's Fig. 15b).
+    path on top coloured (and dashed) by label, legend by class (the paper's Fig. 15b), and
+    the time windows (``patches.mode``: where the vehicle stood or turned on the spot) as
+    points at ``windows_xy_m`` (W, 2).
 
     At most ``max_points`` ground points are drawn (an even random subset, seed 0).
     """
@@ -123,13 +126,17 @@ def plot_map_top_view(
         handles.append(Line2D([], [], label=name, **style))
     ax.plot(*xyz[0, :2], marker="o", color="k", ms=6, zorder=4, label="start", ls="none")
     ax.plot(*xyz[-1, :2], marker="s", color="k", ms=6, zorder=4, label="end", ls="none")
+    if windows_xy_m is not None and len(windows_xy_m):
+        w = np.asarray(windows_xy_m, np.float64)
+        ax.plot(w[:, 0], w[:, 1], "x", color="k", ms=7, zorder=5, label="time windows", ls="none")
     ax.autoscale_view()
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m, east)")
     ax.set_ylabel("y (m, north)")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    legend = handles + [h for h in ax.get_lines() if h.get_label() in ("start", "end")]
+    ends = ("start", "end", "time windows")
+    legend = handles + [h for h in ax.get_lines() if h.get_label() in ends]
     ax.legend(handles=legend, loc="best", fontsize=8)
     return fig
 
@@ -436,8 +443,12 @@ def report_figures(
     ``predicted_label`` vs its true ``label``, as furrow.classify names them; else the layers'
     ``label`` vs ``label_truth``), trajectories, quarter-vehicle response."""
     out: dict[str, bytes] = {}
+    windows = None
+    if patches is not None and {"patch_kind", "centre_x_m", "centre_y_m"} <= set(patches.columns):
+        win = patches[patches["patch_kind"] == "time"]
+        windows = win[["centre_x_m", "centre_y_m"]].to_numpy(np.float64) if len(win) else None
     out["Terrain map: top view with the path coloured by label (Fig. 15b)"] = fig_to_png(
-        plot_map_top_view(layers, points), dpi
+        plot_map_top_view(layers, points, windows_xy_m=windows), dpi
     )
     if any(getattr(layers, n) is not None for n in ("f_r", "az_rms_m_s2", "slip", "label")):
         out["Layers along time: f_r, RMS a_z, slip ±2σ, label (Fig. 16)"] = fig_to_png(
