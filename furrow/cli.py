@@ -46,12 +46,25 @@ def _root(
         handler: logging.Handler = RichHandler(show_path=False, show_time=False, markup=False)
         fmt = "%(message)s"
     else:  # piped or captured: one plain line per record (rich would wrap long ones)
-        handler = logging.StreamHandler(sys.stderr)
+        handler = _StderrHandler()
         fmt = "%(levelname)s %(message)s"
     logging.basicConfig(level=level, format=fmt, handlers=[handler], force=True)
     if verbose < 2:
         for noisy in ("matplotlib", "PIL", "distributed", "asyncio", "numba", "numexpr"):
             logging.getLogger(noisy).setLevel(logging.WARNING)
+
+
+class _StderrHandler(logging.StreamHandler):
+    """A StreamHandler on whatever ``sys.stderr`` is when a record is written (as rich's
+    handler does), not on the stream of the moment it was made."""
+
+    @property  # type: ignore[override]
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value) -> None:
+        pass
 
 
 @config_app.command("dump")
@@ -482,7 +495,11 @@ def _stage_progress():
 def main() -> None:
     """Console entry point: run the app, mapping FurrowError to one line and exit code 1."""
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)
+        if code == 130:  # typer turns KeyboardInterrupt into this return value
+            raise KeyboardInterrupt
+        if isinstance(code, int) and code:
+            sys.exit(code)
     except FurrowError as err:
         if _state["debug"]:
             raise

@@ -48,7 +48,18 @@ def _times(name: str, t_ns: Any) -> np.ndarray:
             f"{name}: timestamps must increase; sample {i} (t_ns={t[i]}) is not after "
             f"sample {i - 1} (t_ns={t[i - 1]}): sort the log or drop duplicated samples"
         )
+    jump = np.flatnonzero(np.diff(t) > MAX_GAP_NS)
+    if jump.size:
+        i = int(jump[0]) + 1
+        raise DataError(
+            f"{name}: timestamps jump by {(t[i] - t[i - 1]) / 3.6e12:.2f} h between samples "
+            f"{i - 1} and {i} (a clock jump?); fix the log's clock or split it there"
+        )
     return t
+
+
+MAX_GAP_NS = 3_600 * 10**9
+"""A gap longer than an hour within one stream is a clock jump, not a pause."""
 
 
 def _values(name: str, field_name: str, a: Any, n: int, shape: tuple[int, ...]) -> np.ndarray:
@@ -262,14 +273,30 @@ class StereoSequence:
         return int(self.t_ns.size)
 
     def pair(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Decode stereo pair ``i``: (left, right) uint8 images."""
+        """Decode stereo pair ``i``: (left, right) uint8 images.
+
+        Raises:
+            DataError: an image's size is not the calibration's (``width`` x ``height``).
+        """
         if not 0 <= i < len(self):
             raise IndexError(f"stereo pair {i} out of range 0..{len(self) - 1}")
-        return self.load(i)
+        return self._checked(i, *self.load(i))
+
+    def _checked(
+        self, i: int, left: np.ndarray, right: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        c = self.calibration
+        for side, img in (("left", left), ("right", right)):
+            if img.shape[:2] != (c.height, c.width):
+                raise DataError(
+                    f"stereo: {side} image {i} is {img.shape[1]}x{img.shape[0]}, the calibration "
+                    f"(and the stream) {c.width}x{c.height}; every image must have one size"
+                )
+        return left, right
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
         for i in range(len(self)):
-            left, right = self.load(i)
+            left, right = self._checked(i, *self.load(i))
             yield int(self.t_ns[i]), left, right
 
 

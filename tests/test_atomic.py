@@ -99,8 +99,9 @@ def test_killed_run_leaves_the_previous_output_intact(tmp_path):
         proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL
     assert _listing(out) == {"trajectory_tum.txt": "previous result"}
-    leftovers = [p.name for p in tmp_path.iterdir() if p.name != "out"]
-    assert len(leftovers) == 1 and leftovers[0].startswith(f".out.tmp-{proc.pid}-")
+    leftovers = sorted(p.name for p in tmp_path.iterdir() if p.name != "out")
+    assert len(leftovers) == 2 and leftovers[1].startswith(f".out.tmp-{proc.pid}-")
+    assert leftovers[0] == ".out.lock"  # the dead writer's lock, taken over below
     # the next run cleans up after the killed one and replaces the output
     with atomic_output_dir(out) as tmp:
         (tmp / "trajectory_tum.txt").write_text("new result")

@@ -165,15 +165,21 @@ def usable_feature_table(
     Each run is read and featurised on its own (every imu_N/pro_N pair of a CSV tree
     separately, see :func:`furrow.io.run_sources`); one that cannot serve (unreadable, no
     patch, no label when ``need_label``, none of the ``features`` sets) is skipped with one
-    warning line, or, with ``strict``, its error is raised.
+    warning line, or, with ``strict``, its error is raised. A path that does not exist or is
+    no recognised input is an error either way (it names no run).
 
     Raises:
+        ReaderError: a path is missing or not a recognised input.
+        ClassifierError: an unknown feature set in ``features``.
         FurrowError: with ``strict``, the first unusable run's error; else when no run is left
             (``what`` names the command in the message).
     """
+    from furrow.classify.sets import parse_feature_sets
     from furrow.io import run_sources
 
     cfg = config or FurrowConfig()
+    if features is not None:
+        parse_feature_sets(features)  # a misspelt set name fails here, not once per run
     usage = RunUsage(strict=strict)
     flagged = cfg.classifier.flagged
     tables: list[pd.DataFrame] = []
@@ -189,11 +195,13 @@ def usable_feature_table(
 
     for raw in paths:
         p = Path(raw)
-        if not p.exists() or is_image_folder(p) or (p.is_dir() and (p / RUN_PATCHES).is_file()):
+        if not p.exists():  # a path as typed is a mistake to fix, not a run to skip
+            raise ReaderError(f"{p}: no such file or folder; check the path")
+        if is_image_folder(p) or (p.is_dir() and (p / RUN_PATCHES).is_file()):
             for t in usage.attempt(str(p), lambda p=p: feature_tables_from_path(p, cfg)) or []:
                 accept(t, str(pd.unique(t["run"])[0]) if len(t) else str(p))
             continue
-        for src in usage.attempt(str(p), lambda p=p: run_sources(p, cfg)) or []:
+        for src in run_sources(p, cfg):  # an unrecognised input fails: it holds no run
             for run in usage.attempt(src.name, src.load) or []:
                 t = usage.attempt(run.name, lambda run=run: run_feature_table(run, cfg))
                 if t is not None:

@@ -98,6 +98,9 @@ log = logging.getLogger(__name__)
 
 GRAVITY_M_S2 = 9.80665
 
+MIN_IMU_RATE_HZ = 10.0
+"""Slowest IMU the proprioceptive features accept (the a_z low-pass is at 2 Hz)."""
+
 PROPRIO_FEATURES: list[str] = ["fr", "slip_mean", "az_rms_m_s2", "az_std_m_s2"]
 """The paper's proprioceptive vector; ``slip_mean`` is present only when the run has slip."""
 
@@ -417,7 +420,12 @@ def proprio_feature_table(
             f"{', '.join(run.streams()) or 'neither'}"
         )
     imu, wheels = run.imu, run.wheels
-    fs_imu = _rate_hz(imu.t_ns)
+    fs_imu = _rate_hz(imu.t_ns) if len(imu) > 1 else 0.0
+    if fs_imu < MIN_IMU_RATE_HZ:
+        raise DataError(
+            f"run {run.name!r}: the IMU runs at {fs_imu:.1f} Hz; terrain features need "
+            f">= {MIN_IMU_RATE_HZ:g} Hz (the vibration bands want 50 Hz): record it faster"
+        )
     R_body_imu = cfg.sensors.R_body_imu()
     accel = imu.accel_m_s2 @ R_body_imu.T
     gyro = imu.gyro_rad_s @ R_body_imu.T

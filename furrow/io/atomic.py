@@ -16,7 +16,10 @@ folders of processes that no longer exist. An existing output folder is replaced
 renames (old -> ``.<name>.old-...``, new -> ``<name>``) and then deleted; if the process dies
 between the two renames, the next call puts the old folder back before it starts.
 
-Two processes writing the same target at the same time are not supported.
+Two processes writing the same target at the same time: the second stops with a WriterError
+naming the first (a lock file ``.<name>.lock`` holds the writer's pid while it works; a lock
+left by a process that no longer exists is taken over). An OSError while the block fills the
+folder (a full disk, a file size limit) becomes a WriterError naming the target.
 """
 
 from __future__ import annotations
@@ -189,23 +192,73 @@ def atomic_output_dir(path: str | Path, *, durable: bool = True) -> Iterator[Pat
         target.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise WriterError(f"{target.parent}: cannot create the output folder ({err})") from err
-    _recover(target)
-    token = f"{os.getpid()}-{secrets.token_hex(4)}"
-    tmp = target.with_name(f".{target.name}{_TMP}{token}")
+    lock = _lock(target)
     try:
-        tmp.mkdir()
-    except OSError as err:
-        raise WriterError(f"{tmp}: cannot create a temporary output folder ({err})") from err
+        _recover(target)
+        token = f"{os.getpid()}-{secrets.token_hex(4)}"
+        tmp = target.with_name(f".{target.name}{_TMP}{token}")
+        try:
+            tmp.mkdir()
+        except OSError as err:
+            raise WriterError(f"{tmp}: cannot create a temporary output folder ({err})") from err
+        try:
+            yield tmp
+            if durable:
+                for f in tmp.rglob("*"):
+                    if f.is_file():
+                        _fsync_file(f)
+                _fsync_dir(tmp)
+            old = _swap_in(tmp, target, token)
+        except OSError as err:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise WriterError(
+                f"{target}: cannot write the output ({err.strerror or err}); the earlier "
+                "output, if any, is unchanged: free space or fix the folder and run again"
+            ) from err
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _pid_alive(pid: int) -> bool:
     try:
-        yield tmp
-        if durable:
-            for f in tmp.rglob("*"):
-                if f.is_file():
-                    _fsync_file(f)
-            _fsync_dir(tmp)
-        old = _swap_in(tmp, target, token)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+def _lock(target: Path) -> Path:
+    """Take ``.<name>.lock`` beside ``target`` for this process (its pid inside).
+
+    Raises:
+        WriterError: a live process holds it, or it cannot be created.
+    """
+    lock = target.with_name(f".{target.name}.lock")
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and pid != os.getpid() and _pid_alive(pid):
+                raise WriterError(
+                    f"{target}: another furrow process (pid {pid}) is writing this folder; "
+                    "wait for it to finish or give another --out"
+                ) from None
+            lock.unlink(missing_ok=True)  # stale: its process is gone
+            continue
+        except OSError as err:
+            raise WriterError(f"{target}: cannot create the output folder ({err})") from err
+        with os.fdopen(fd, "w") as fh:
+            fh.write(f"{os.getpid()}\n")
+        return lock
+    raise WriterError(f"{target}: cannot take the lock {lock.name}; remove it if no run is active")

@@ -252,6 +252,12 @@ def locate_bag(path: str | Path) -> BagSource:
             bag, folder = p, p
         else:
             bags = _bags_in(p)
+            db3 = sorted(p.glob("*.db3"))
+            if db3 and not bags:
+                raise ReaderError(
+                    f"{p}: a ROS2 bag folder needs its metadata.yaml (it holds {db3[0].name}); "
+                    "restore it, or rebuild it with `ros2 bag reindex`"
+                )
             if len(bags) != 1:
                 found = ", ".join(b.name for b in bags) or "none"
                 raise ReaderError(
@@ -483,6 +489,11 @@ def calibration_from_infos(
     if P_l[0, 0] <= 0:  # unrectified driver: only K is filled in
         P_l = np.column_stack([_camera_field(left, "K").reshape(3, 3), np.zeros(3)])
     fx, fy, cx, cy = P_l[0, 0], P_l[1, 1], P_l[0, 2], P_l[1, 2]
+    if not (np.isfinite(fx) and fx > 0 and np.isfinite(fy) and fy > 0):
+        raise ReaderError(
+            f"{left_topic}: CameraInfo has fx = {fx:g}, fy = {fy:g} (K and P); the camera is "
+            "not calibrated: give a calibrated CameraInfo or sensors.stereo"
+        )
     if P_r[0, 0] <= 0 or P_r[0, 3] >= 0:
         raise ReaderError(
             f"{right_topic}: CameraInfo P[0,3] must be -fx*baseline (< 0), got P = "
@@ -950,7 +961,11 @@ class RosbagReader:
             return path.suffix in (".bag", ".mcap", ".db3")
         if not path.is_dir():
             return False
-        return (path / "metadata.yaml").is_file() or len(_bags_in(path)) == 1
+        return (
+            (path / "metadata.yaml").is_file()
+            or len(_bags_in(path)) == 1
+            or any(path.glob("*.db3"))  # a ROS2 folder that lost its metadata.yaml: say so
+        )
 
     def read(self, path: Path, config: FurrowConfig) -> list[Run]:
         """Read the bag at ``path`` into a Run (see the module docstring for the streams).
@@ -1044,6 +1059,12 @@ class RosbagReader:
                         )
                     log.warning("%s: topic %s holds no messages; skipped", bag, col.topic)
                     continue
+                if stream == "gnss" and not col.t and config.sensors.topics.gnss is not None:  # type: ignore[attr-defined]
+                    raise DataError(
+                        f"{bag}: topic {col.topic} (sensors.topics.gnss): no fix in its "
+                        f"{col.count} messages (status < 0 throughout); check the receiver, or "
+                        "unset sensors.topics.gnss to run without GNSS"
+                    )
                 build = col.build  # type: ignore[attr-defined]
                 if stream == "gnss":
                     origin = self._enu_origin(cols, config)
