@@ -574,7 +574,11 @@ def load_config(path: str | Path | None) -> FurrowConfig:
     if not p.is_file():
         raise ConfigError(f"{p}: config file not found; give an existing YAML file")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {err.start}); save it as UTF-8") from None
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot read the config ({err.strerror or err})") from None
     except yaml.YAMLError as err:
         raise ConfigError(f"{p}: not valid YAML ({str(err).splitlines()[0]})") from None
     if data is not None and not isinstance(data, dict):
