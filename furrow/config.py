@@ -13,7 +13,14 @@ from typing import Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from furrow.errors import ConfigError
 
@@ -106,10 +113,48 @@ class TopicConfig(_Model):
     right_info: str | None = None
 
 
+_FIELD_PATH = r"^[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?(\.[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?)*$"
+
+
+class FieldSource(_Model):
+    """Numbers read from any message type (vendor messages such as husky_msgs/HuskyStatus or
+    clearpath_platform_msgs/Power): a topic and one field path per column, attribute names
+    joined by dots with an optional array index (``measured_currents[1]``,
+    ``status.left.current``), 2 columns (left, right) or 4 (FL, RL, FR, RR). Each value is
+    multiplied by ``scale``; the message's header stamp is its time (the bag time without
+    one)."""
+
+    topic: str
+    fields: list[str]
+    scale: float = 1.0
+
+    @field_validator("fields")
+    @classmethod
+    def _paths(cls, v: list[str]) -> list[str]:
+        import re
+
+        if len(v) not in (2, 4):
+            raise ValueError("give 2 field paths (left, right) or 4 (FL, RL, FR, RR)")
+        for f in v:
+            if not re.match(_FIELD_PATH, f):
+                raise ValueError(f"{f!r} is not a field path like a.b or measured_currents[1]")
+        return v
+
+
+class FieldStreams(_Model):
+    """Wheel rates (rad/s after ``scale``) and motor currents (A after ``scale``) from message
+    fields; currents are interpolated onto the wheel-rate stamps. Wheel rates given here
+    replace the JointState stream; currents here replace JointState's effort."""
+
+    wheel_rates: FieldSource | None = None
+    currents: FieldSource | None = None
+
+
 class SensorConfig(_Model):
     """Sensor topics and extrinsics (body frame: x forward, y left, z up; REP-103)."""
 
     topics: TopicConfig = TopicConfig()
+    fields: FieldStreams = FieldStreams()
     wheel_joint_names: tuple[str, str, str, str] = (
         "front_left_wheel",
         "rear_left_wheel",

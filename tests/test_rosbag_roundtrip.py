@@ -207,10 +207,11 @@ def test_writer_errors(tmp_path):
         write_run(run, tmp_path / "x.bag", fmt="mcap")
     with pytest.raises(WriterError, match="does not exist"):
         write_run(run, tmp_path / "nowhere" / "x.mcap")
+    hw = (run.stereo.calibration.height, run.stereo.calibration.width)  # float, not uint8
     bad = Run(
         name="bad",
         stereo=StereoSequence(
-            run.stereo.t_ns, run.stereo.calibration, lambda i: (np.zeros((4, 4)), np.zeros((4, 4)))
+            run.stereo.t_ns, run.stereo.calibration, lambda i: (np.zeros(hw), np.zeros(hw))
         ),
     )
     with pytest.raises(WriterError, match="images must be uint8"):

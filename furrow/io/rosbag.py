@@ -403,7 +403,10 @@ def resolve_topics(
 
 
 def _stamp_ns(msg: Any, bag_t_ns: int) -> int:
-    st = msg.header.stamp
+    header = getattr(msg, "header", None)
+    if header is None:  # a vendor message without a header: the bag time
+        return int(bag_t_ns)
+    st = header.stamp
     t = int(st.sec) * 1_000_000_000 + int(st.nanosec)
     return t if t != 0 else int(bag_t_ns)
 
@@ -676,6 +679,59 @@ class _WheelCollector(_Collector):
         )
 
 
+def _field_getter(path: str) -> Callable[[Any], float]:
+    """``msg -> float(msg.a.b[2].c)`` for the path ``a.b[2].c``."""
+    steps: list[tuple[str, int | None]] = []
+    for part in path.split("."):
+        name, _, idx = part.partition("[")
+        steps.append((name, int(idx.rstrip("]")) if idx else None))
+
+    def get(msg: Any) -> float:
+        v = msg
+        for name, idx in steps:
+            v = getattr(v, name)
+            if idx is not None:
+                v = v[idx]
+        return float(v)
+
+    return get
+
+
+def _fields_of(msg: Any) -> str:
+    names = getattr(type(msg), "__dataclass_fields__", {})
+    return ", ".join(n for n in names if not n.startswith("_")) or "none"
+
+
+class _FieldCollector(_Collector):
+    """Columns read through field paths (FieldSource) from any message type."""
+
+    def __init__(self, topic: str, ros1: bool, key: str, source: Any) -> None:
+        super().__init__(topic, ros1)
+        self.key, self.paths, self.scale = key, list(source.fields), float(source.scale)
+        self.getters = [_field_getter(f) for f in self.paths]
+        self.t: list[int] = []
+        self.rows: list[list[float]] = []
+
+    def add(self, msg: Any, t_ns: int) -> None:
+        row = []
+        for k, (path, get) in enumerate(zip(self.paths, self.getters, strict=True)):
+            try:
+                row.append(get(msg))
+            except (AttributeError, IndexError, TypeError, ValueError) as err:
+                what = "index out of range" if isinstance(err, IndexError) else "no such field"
+                raise ReaderError(
+                    f"{self.topic}: field {path!r} (sensors.fields.{self.key}.fields[{k}]): "
+                    f"{what} in {getattr(msg, '__msgtype__', type(msg).__name__)} (fields: "
+                    f"{_fields_of(msg)}); fix the path"
+                ) from None
+        self.t.append(t_ns)
+        self.rows.append(row)
+
+    def values(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t_ns (N,), values (N, k)) scaled."""
+        return np.array(self.t, np.int64), self.scale * np.array(self.rows, np.float64)
+
+
 class _OdomCollector(_Collector):
     def __init__(self, topic: str, ros1: bool) -> None:
         super().__init__(topic, ros1)
@@ -944,6 +1000,62 @@ class BagImageLoader:
 # --------------------------------------------------------------------------- the reader
 
 
+def _field_collectors(
+    bag: Path, topics: dict[str, str | None], sensors: Any, ros1: bool
+) -> dict[str, _Collector]:
+    """Collectors of ``sensors.fields`` (wheel rates, currents from any message type).
+
+    Raises:
+        ReaderError: a configured topic is not in the bag.
+    """
+    out: dict[str, _Collector] = {}
+    for key in ("wheel_rates", "currents"):
+        source = getattr(sensors.fields, key)
+        if source is None:
+            continue
+        if source.topic not in topics:
+            raise ReaderError(
+                f"{bag}: topic {source.topic} (sensors.fields.{key}.topic) is not in the bag; "
+                f"its topics: {_topic_list(topics)}"
+            )
+        out[key] = _FieldCollector(source.topic, ros1, key, source)
+    return out
+
+
+def _field_wheels(bag: Path, cols: dict[str, _Collector], wheels: WheelData | None) -> WheelData:
+    """The wheel stream with ``sensors.fields``: rates from their fields (else the JointState
+    stream's), and currents from theirs, linearly interpolated onto the rate stamps (held at
+    the ends).
+
+    Raises:
+        ReaderError: no message on a field topic, or currents without any wheel rates.
+    """
+    for key in ("wheel_rates", "currents"):
+        col = cols.get(key)
+        if col is not None and not col.t:  # type: ignore[attr-defined]
+            raise ReaderError(
+                f"{bag}: topic {col.topic} (sensors.fields.{key}) holds no messages; record it "
+                "or unset the key"
+            )
+    if "wheel_rates" in cols:
+        t, omega = cols["wheel_rates"].values()  # type: ignore[attr-defined]
+        current = None
+    elif wheels is not None:
+        t, omega, current = wheels.t_ns, wheels.omega_rad_s, wheels.current_a
+    else:
+        raise ReaderError(
+            f"{bag}: sensors.fields.currents needs wheel rates (a JointState topic or "
+            "sensors.fields.wheel_rates)"
+        )
+    if "currents" in cols:
+        tc, cur = cols["currents"].values()  # type: ignore[attr-defined]
+        order = np.argsort(tc, kind="stable")
+        tc, cur = tc[order], cur[order]
+        x, xc = (t - t[0]).astype(np.float64), (tc - t[0]).astype(np.float64)
+        current = np.column_stack([np.interp(x, xc, cur[:, k]) for k in range(cur.shape[1])])
+    return WheelData(t_ns=t, omega_rad_s=omega, current_a=current)
+
+
 def _with_topic(bag: Path, topic: str, build: Callable[[], Any]) -> Any:
     try:
         return build()
@@ -986,6 +1098,9 @@ class RosbagReader:
             for note in res.notes:
                 log.warning("%s: %s", src.bag, note)
             collectors = self._collectors(res, src.ros1, sensors.wheel_joint_names)
+            collectors.update(_field_collectors(src.bag, topics, sensors, src.ros1))
+            if "wheel_rates" in collectors:
+                collectors.pop("wheels", None)
             by_topic: dict[str, list[_Collector]] = {}
             for c in collectors.values():
                 by_topic.setdefault(c.topic, []).append(c)
@@ -1070,6 +1185,10 @@ class RosbagReader:
                     origin = self._enu_origin(cols, config)
                     build = functools.partial(col.build, origin)  # type: ignore[attr-defined]
                 streams[stream] = _with_topic(bag, col.topic, build)
+        if "wheel_rates" in cols or "currents" in cols:
+            streams["wheels"] = _with_topic(
+                bag, "sensors.fields", lambda: _field_wheels(bag, cols, streams.get("wheels"))
+            )
         if "left_image" in cols:
             streams["stereo"] = self._stereo(src, res, cols, config)
         streams = {k: v for k, v in streams.items() if v is not None}
