@@ -124,3 +124,30 @@ def test_a_run_killed_mid_swap_gets_its_previous_output_back(tmp_path):
             raise KeyboardInterrupt
     assert _listing(out) == {"states.csv": "previous"}
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def test_a_live_writer_holds_the_folder_and_a_dead_ones_lock_is_taken_over(tmp_path):
+    out = tmp_path / "out"
+    lock = tmp_path / ".out.lock"
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        lock.write_text(f"{live.pid}\n")
+        with pytest.raises(WriterError, match=rf"another furrow process \(pid {live.pid}\)"):
+            with atomic_output_dir(out):
+                pass
+        assert lock.read_text() == f"{live.pid}\n" and not out.exists()
+    finally:
+        live.kill()
+        live.wait()
+    with atomic_output_dir(out) as tmp:  # the holder is gone: its lock is stale
+        assert lock.read_text() == f"{os.getpid()}\n"
+        (tmp / "a.txt").write_text("x")
+    assert not lock.exists() and (out / "a.txt").read_text() == "x"
+
+
+def test_an_os_error_while_filling_is_a_writer_error(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(WriterError, match=r"out: cannot write the output \(No space left"):
+        with atomic_output_dir(out):
+            raise OSError(28, "No space left on device")
+    assert not out.exists() and list(tmp_path.iterdir()) == []

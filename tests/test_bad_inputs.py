@@ -104,11 +104,12 @@ def write_synthetic(path: Path, run: Run, stereo=None, fmt: str = "ros1") -> Pat
     return write_run(run, path, fmt=fmt)  # type: ignore[arg-type]
 
 
-def good_csv_run(tmp: Path, data_root: Path) -> Path:
+def good_csv_run(tmp: Path, data_root: Path, cls: str = "CONCRETE", n: int = 2) -> Path:
+    """A real Vulpi run copied into ``tmp/good`` (CONCRETE/2: 5 patches, a few seconds)."""
     d = tmp / "good"
     d.mkdir(exist_ok=True)
     for k in ("imu", "pro"):
-        shutil.copyfile(data_root / "vulpi_husky" / "CONCRETE" / f"{k}_2.csv", d / f"{k}_2.csv")
+        shutil.copyfile(data_root / "vulpi_husky" / cls / f"{k}_{n}.csv", d / f"{k}_{n}.csv")
     return d
 
 
@@ -564,7 +565,7 @@ def test_sigint_mid_run(data_root, tmp_path):
 
 
 def test_two_runs_writing_one_out(data_root, tmp_path):
-    run = good_csv_run(tmp_path, data_root)
+    run = good_csv_run(tmp_path, data_root, "PLOUGHED", 4)  # 68 patches: holds the lock longer
     out = tmp_path / "earlier_out"
     _earlier(out)
     a = _furrow("run", str(run), "--out", str(out))
