@@ -123,8 +123,10 @@ def cross_validate(
             log.info("grouped CV: classes with one run left out: %s", ", ".join(dropped))
             t = t[~t["label"].isin(dropped)].reset_index(drop=True)
         if t["label"].nunique() < 2:
+            one = f" (one run only: {', '.join(dropped)})" if dropped else ""
             raise ClassifierError(
-                "grouped cross-validation needs two or more classes with at least two runs each"
+                "grouped cross-validation needs two or more classes with at least two runs "
+                f"each{one}; add runs or use --protocol kfold"
             )
         n_groups = t["run"].nunique()
         n_splits = min(cfg.n_splits, n_groups)
