@@ -42,17 +42,31 @@ def _root(
     _state["debug"] = debug
     _state["verbose"] = verbose
     level = logging.WARNING if quiet else (logging.DEBUG if verbose else logging.INFO)
-    from rich.logging import RichHandler
+    if sys.stderr.isatty():
+        from rich.logging import RichHandler
 
-    logging.basicConfig(
-        level=level,
-        format="%(message)s",
-        handlers=[RichHandler(show_path=False, show_time=False, markup=False)],
-        force=True,
-    )
+        handler: logging.Handler = RichHandler(show_path=False, show_time=False, markup=False)
+        fmt = "%(message)s"
+    else:  # piped or captured: one plain line per record (rich would wrap long ones)
+        handler = _StderrHandler()
+        fmt = "%(levelname)s %(message)s"
+    logging.basicConfig(level=level, format=fmt, handlers=[handler], force=True)
     if verbose < 2:
         for noisy in ("matplotlib", "PIL", "distributed", "asyncio", "numba", "numexpr"):
             logging.getLogger(noisy).setLevel(logging.WARNING)
+
+
+class _StderrHandler(logging.StreamHandler):
+    """A StreamHandler on whatever ``sys.stderr`` is when a record is written (as rich's
+    handler does), not on the stream of the moment it was made."""
+
+    @property  # type: ignore[override]
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value) -> None:
+        pass
 
 
 @config_app.command("dump")
@@ -285,6 +299,9 @@ def eval_trajectory(
 RUNS_ARGUMENT = typer.Argument(
     ..., help="Labelled runs: proprio CSV folders, bags, or folders of class image folders."
 )
+STRICT_OPTION = typer.Option(
+    False, "--strict", help="Fail on the first run that cannot serve instead of skipping it."
+)
 
 
 @app.command("train")
@@ -295,12 +312,15 @@ def train_cmd(
     ),
     out: Path = typer.Option(..., "--out", help="Model folder (model.joblib + model.json)."),
     config: list[Path] | None = CONFIG_OPTION,
+    strict: bool = STRICT_OPTION,
 ) -> None:
-    """Train a terrain classifier on the labelled patches of RUNS and save it to --out."""
+    """Train a terrain classifier on the labelled patches of RUNS and save it to --out
+    (runs that cannot serve are skipped with a warning, unless --strict)."""
     from furrow.config import load_config
     from furrow.train import train_model
 
-    result = train_model(runs, out, features, load_config(config))
+    result = train_model(runs, out, features, load_config(config), strict=strict)
+    typer.echo(result.usage.summary_line())
     counts = ", ".join(f"{k} {v}" for k, v in sorted(result.class_counts.items()))
     typer.echo(
         f"trained {result.features} on {result.n_patches} patches of {result.n_runs} runs "
@@ -339,6 +359,7 @@ def eval_classifier_cmd(
     test: list[Path] | None = typer.Option(None, "--test", help="Test runs for holdout."),
     out: Path | None = typer.Option(None, "--out", help="Write CSV, Markdown and PNG here."),
     config: list[Path] | None = CONFIG_OPTION,
+    strict: bool = STRICT_OPTION,
 ) -> None:
     """Cross-validate (or hold out) a terrain classifier: the paper's per-class tables."""
     from furrow.classify.cv import PROTOCOLS
@@ -348,7 +369,9 @@ def eval_classifier_cmd(
 
     if protocol not in PROTOCOLS:
         raise ConfigError(f"--protocol {protocol}: use one of {', '.join(PROTOCOLS)}")
-    report = evaluate_paths(runs, features, protocol, load_config(config), test or None, out)
+    report = evaluate_paths(
+        runs, features, protocol, load_config(config), test or None, out, strict=strict
+    )
     typer.echo(report.to_text(), nl=False)
     if out is not None:
         typer.echo(f"wrote {out}")
@@ -443,6 +466,7 @@ def study_slip_cmd(
     include_turning: bool = typer.Option(
         False, "--include-turning", help="Keep the patches flagged turning (default: left out)."
     ),
+    strict: bool = STRICT_OPTION,
 ) -> None:
     """Travel reduction per terrain class with bootstrap CIs (runs resampled whole)."""
     from furrow.errors import ConfigError
@@ -452,7 +476,13 @@ def study_slip_cmd(
         raise ConfigError(f"--level {level}: give a confidence level between 0 and 1, e.g. 0.95")
     bins = [float(x) for x in speed_bins.split(",")] if speed_bins else None
     res, files = write_slip_study(
-        out_dirs, out, by=by, speed_bins_m_s=bins, level=level, include_turning=include_turning
+        out_dirs,
+        out,
+        by=by,
+        speed_bins_m_s=bins,
+        level=level,
+        include_turning=include_turning,
+        strict=strict,
     )
     typer.echo(res.to_markdown())
     for f in files:
@@ -463,11 +493,12 @@ def study_slip_cmd(
 def study_localisation_cmd(
     out_dirs: list[Path] = typer.Argument(..., help="Output folders of `furrow run`."),
     out: Path | None = typer.Option(None, "--out", help="Folder for the table and box plot."),
+    strict: bool = STRICT_OPTION,
 ) -> None:
     """VO vs wheel vs fused across runs with a reference: APE, RPE, KITTI drift, NEES."""
     from furrow.eval.studies import write_localisation_study
 
-    res, files = write_localisation_study(out_dirs, out)
+    res, files = write_localisation_study(out_dirs, out, strict=strict)
     typer.echo(res.to_markdown())
     for f in files:
         typer.echo(f"wrote {f}")
@@ -525,7 +556,11 @@ def _stage_progress():
 def main() -> None:
     """Console entry point: run the app, mapping FurrowError to one line and exit code 1."""
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)
+        if code == 130:  # typer turns KeyboardInterrupt into this return value
+            raise KeyboardInterrupt
+        if isinstance(code, int) and code:
+            sys.exit(code)
     except FurrowError as err:
         if _state["debug"]:
             raise
