@@ -212,6 +212,34 @@ def test_spin_windows_have_current_not_slip(spin_and_stand):
     assert (t["t_end_ns"] - t["t_start_ns"] == 2_000_000_000).all()
 
 
+def test_spin_windows_are_not_turning_patches(spin_and_stand):
+    """A time window is not flagged turning, so patches.turning_exclude keeps a spin run's
+    windows in proprio training (the merge of issues 15 and 17); fr_net (issue 14) takes each
+    side's net current in the direction its wheels turn, as fr does."""
+    from dataclasses import replace
+
+    from furrow.train import exclude_turning_from_proprio
+
+    spin = spin_and_stand["PLOUGHED/7"]
+    gyro = spin.imu.gyro_rad_s.copy()
+    gyro[:, 2] = np.radians(30.0)  # spinning on the spot at 30 deg/s, in every frame
+    spin = replace(spin, imu=replace(spin.imu, gyro_rad_s=gyro))
+    cfg = config_from_dict(
+        {
+            "patches": {"mode": "auto", "turning_exclude": True},
+            "calibration": {"calibrated": True, "loss_current_a": [0.5, 0.5]},
+        }
+    )
+    t = proprio_feature_table(spin, cfg)
+    assert set(t["patch_kind"]) == {"time"}
+    assert (t["turn_rate_deg_s"].abs() > cfg.patches.turning_rate_deg_s).all()
+    assert not t["turning"].any()
+    assert exclude_turning_from_proprio(t, cfg)["valid_proprio"].equals(t["valid_proprio"])
+    assert t["valid_proprio"].all()
+    assert np.isfinite(t["fr_net"]).all() and (t["fr_net"] < t["fr"]).all()
+    assert (t["fr_net"] > 0).mean() > 0.9
+
+
 def test_standing_start_gives_windows_then_patches(spin_and_stand):
     run = spin_and_stand["PLOUGHED/8"]
     travel = proprio_feature_table(run)
