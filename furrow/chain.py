@@ -16,16 +16,19 @@ from pathlib import Path
 import pandas as pd
 
 from furrow.config import FurrowConfig
-from furrow.errors import ReaderError
+from furrow.errors import FurrowError, ReaderError, UnusableRunError
 from furrow.features.colour import image_folder_table, is_image_folder
 from furrow.features.proprio import VehicleStates, proprio_feature_table
 from furrow.features.table import concat_tables
 from furrow.run import Run
+from furrow.usable import RunUsage
 
 __all__ = [
     "FeaturesReport",
     "feature_table_from_paths",
+    "check_usable",
     "features_to_folder",
+    "usable_feature_table",
     "feature_tables_from_path",
     "read_patch_table",
     "run_feature_table",
@@ -150,3 +153,102 @@ def features_to_folder(run_path, out_dir, config: FurrowConfig | None = None) ->
     csv = atomic_write_text(out / "patches.csv", feats.table.to_csv(index=False))
     atomic_write_text(out / "config.yaml", dump_config(cfg))
     return FeaturesReport(csv, feats.table)
+
+
+def check_usable(
+    table: pd.DataFrame, name: str, features: str | None, need_label: bool, flagged: str = "route"
+) -> None:
+    """Raise when the FeatureTable of run ``name`` cannot serve training or evaluation: no
+    labelled patch (``need_label``), or no patch with the requested feature sets (any of them
+    under the ``route`` policy, all under ``drop``).
+
+    Raises:
+        UnusableRunError: with the reason ``no label`` or ``no <modality> features``.
+    """
+    from furrow.classify.sets import parse_feature_sets
+    from furrow.errors import DataError
+    from furrow.features.table import MODALITIES, set_available
+
+    if need_label and ("label" not in table.columns or table["label"].isna().all()):
+        raise UnusableRunError(
+            f"run {name!r}: no terrain label (name its folder after the class, or give ground "
+            "truth labels)",
+            "no label",
+        )
+    if features is None:
+        return
+    sets = parse_feature_sets(features)
+    have = {}
+    for s in sets:
+        try:
+            have[s] = bool(set_available(table, s).any())
+        except DataError:
+            have[s] = False
+    ok = all(have.values()) if flagged == "drop" else any(have.values())
+    if not ok:
+        lacking = [s for s in sets if not have[s]]
+        modality = MODALITIES[lacking[0]]
+        raise UnusableRunError(
+            f"run {name!r}: no patch has valid {', '.join(lacking)} features (of the "
+            f"requested {features}); its {modality} data are missing or flagged",
+            f"no {modality} features",
+        )
+
+
+def usable_feature_table(
+    paths: Iterable[str | Path],
+    config: FurrowConfig | None = None,
+    features: str | None = None,
+    *,
+    need_label: bool = True,
+    strict: bool = False,
+    what: str = "runs",
+) -> tuple[pd.DataFrame, RunUsage]:
+    """All usable runs at ``paths`` as one FeatureTable, and which runs were used or skipped.
+
+    Each run is read and featurised on its own (every imu_N/pro_N pair of a CSV tree
+    separately, see :func:`furrow.io.run_sources`); one that cannot serve (unreadable, no
+    patch, no label when ``need_label``, none of the ``features`` sets) is skipped with one
+    warning line, or, with ``strict``, its error is raised. A path that does not exist or is
+    no recognised input is an error either way (it names no run).
+
+    Raises:
+        ReaderError: a path is missing or not a recognised input.
+        ClassifierError: an unknown feature set in ``features``.
+        FurrowError: with ``strict``, the first unusable run's error; else when no run is left
+            (``what`` names the command in the message).
+    """
+    from furrow.classify.sets import parse_feature_sets
+    from furrow.io import run_sources
+
+    cfg = config or FurrowConfig()
+    if features is not None:
+        parse_feature_sets(features)  # a misspelt set name fails here, not once per run
+    usage = RunUsage(strict=strict)
+    flagged = cfg.classifier.flagged
+    tables: list[pd.DataFrame] = []
+
+    def accept(t: pd.DataFrame, name: str) -> None:
+        try:
+            check_usable(t, name, features, need_label, flagged)
+        except FurrowError as err:
+            usage.skip(name, err)
+            return
+        tables.append(t)
+        usage.use(name)
+
+    for raw in paths:
+        p = Path(raw)
+        if not p.exists():  # a path as typed is a mistake to fix, not a run to skip
+            raise ReaderError(f"{p}: no such file or folder; check the path")
+        if is_image_folder(p) or (p.is_dir() and (p / RUN_PATCHES).is_file()):
+            for t in usage.attempt(str(p), lambda p=p: feature_tables_from_path(p, cfg)) or []:
+                accept(t, str(pd.unique(t["run"])[0]) if len(t) else str(p))
+            continue
+        for src in run_sources(p, cfg):  # an unrecognised input fails: it holds no run
+            for run in usage.attempt(src.name, src.load) or []:
+                t = usage.attempt(run.name, lambda run=run: run_feature_table(run, cfg))
+                if t is not None:
+                    accept(t, run.name)
+    usage.require_some(what)
+    return concat_tables(tables), usage

@@ -13,7 +13,14 @@ from typing import Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from furrow.errors import ConfigError
 
@@ -125,10 +132,48 @@ class TopicConfig(_Model):
     right_info: str | None = None
 
 
+_FIELD_PATH = r"^[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?(\.[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?)*$"
+
+
+class FieldSource(_Model):
+    """Numbers read from any message type (vendor messages such as husky_msgs/HuskyStatus or
+    clearpath_platform_msgs/Power): a topic and one field path per column, attribute names
+    joined by dots with an optional array index (``measured_currents[1]``,
+    ``status.left.current``), 2 columns (left, right) or 4 (FL, RL, FR, RR). Each value is
+    multiplied by ``scale``; the message's header stamp is its time (the bag time without
+    one)."""
+
+    topic: str
+    fields: list[str]
+    scale: float = 1.0
+
+    @field_validator("fields")
+    @classmethod
+    def _paths(cls, v: list[str]) -> list[str]:
+        import re
+
+        if len(v) not in (2, 4):
+            raise ValueError("give 2 field paths (left, right) or 4 (FL, RL, FR, RR)")
+        for f in v:
+            if not re.match(_FIELD_PATH, f):
+                raise ValueError(f"{f!r} is not a field path like a.b or measured_currents[1]")
+        return v
+
+
+class FieldStreams(_Model):
+    """Wheel rates (rad/s after ``scale``) and motor currents (A after ``scale``) from message
+    fields; currents are interpolated onto the wheel-rate stamps. Wheel rates given here
+    replace the JointState stream; currents here replace JointState's effort."""
+
+    wheel_rates: FieldSource | None = None
+    currents: FieldSource | None = None
+
+
 class SensorConfig(_Model):
     """Sensor topics and extrinsics (body frame: x forward, y left, z up; REP-103)."""
 
     topics: TopicConfig = TopicConfig()
+    fields: FieldStreams = FieldStreams()
     wheel_joint_names: tuple[str, str, str, str] = (
         "front_left_wheel",
         "rear_left_wheel",
@@ -177,17 +222,34 @@ class SensorConfig(_Model):
 
 
 class PatchConfig(_Model):
-    """Ground patches: the chassis footprint, cut every ``travel_m`` of travel."""
+    """Ground patches: the chassis footprint, cut every ``travel_m`` of travel, and time
+    windows where the vehicle does not travel (``mode``)."""
 
     length_m: float = Field(0.70, gt=0)
     width_m: float = Field(0.70, gt=0)
     travel_m: float = Field(0.70, gt=0)
+    mode: Literal["travel", "time", "auto"] = Field(
+        "travel",
+        description=(
+            "travel: a patch every travel_m (the paper's); time: windows of window_s; auto: "
+            "travel patches, and time windows where the vehicle stands or turns on the spot"
+        ),
+    )
+    window_s: float = Field(2.0, gt=0, description="length of a time window (s)")
+    window_overlap: float = Field(
+        0.0, ge=0, lt=1, description="fraction of a window shared with the next (0.5: half)"
+    )
+    still_speed_m_s: float = Field(
+        0.05, gt=0, description="auto: slower mean travel speed over a window is not travel"
+    )
     min_points: int = Field(50, ge=0, description="fewer stereo points: colour/geometry flagged")
     min_samples: int = Field(5, ge=0, description="fewer IMU/wheel samples: proprio flagged")
     # Turning patches (issue 15): the paper measures slip in straight motion only; a
     # skid-steer turn makes the wheels skid sideways and the sides slip apart, so f_r and slip
     # on a turning patch measure something else. 3 deg/s: the issue's straight-patch limit on
     # the real Husky bag (mean |yaw rate| below it); at 0.5 m/s it is a 10 m turn radius.
+    # Time windows (mode time / auto) are never flagged turning: they are cut where the
+    # vehicle stands or spins on the spot, and a spin run has nothing else to train on.
     turning_rate_deg_s: float = Field(
         3.0, gt=0, description="|mean gyro yaw rate| over a patch above this: turning (deg/s)"
     )
@@ -773,7 +835,9 @@ def _read_yaml_mapping(p: Path) -> dict[str, Any]:
     if not p.is_file():
         raise ConfigError(f"{p}: config file not found; give an existing YAML file")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot read the config ({err.strerror or err})") from None
     except yaml.YAMLError as err:
         raise ConfigError(f"{p}: not valid YAML ({str(err).splitlines()[0]})") from None
     except UnicodeDecodeError:

@@ -10,11 +10,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from furrow.chain import feature_table_from_paths
+from furrow.chain import feature_table_from_paths, usable_feature_table
 from furrow.classify.model import TerrainClassifier
 from furrow.classify.persist import load_model, save_model
 from furrow.config import FurrowConfig, config_hash, dump_config
 from furrow.errors import WriterError
+from furrow.usable import RunUsage
 
 __all__ = [
     "ClassifyResult",
@@ -38,6 +39,7 @@ class TrainResult:
     n_runs: int
     submodels: list[str] = field(default_factory=list)
     class_counts: dict[str, int] = field(default_factory=dict)
+    usage: RunUsage = field(default_factory=RunUsage)
 
 
 @dataclass
@@ -55,11 +57,16 @@ class ClassifyResult:
 def exclude_turning_from_proprio(table: pd.DataFrame, cfg: FurrowConfig) -> pd.DataFrame:
     """``table`` with the proprio features of its turning patches flagged invalid
     (``valid_proprio`` false) when ``cfg.patches.turning_exclude``: proprio training keeps to
-    straight motion (the paper's condition), colour and geometry still train on them."""
+    straight motion (the paper's condition), colour and geometry still train on them. Time
+    windows (``patch_kind == "time"``) are kept: they are cut where the vehicle stands or
+    spins on the spot, and a spin run has nothing else under ``patches.mode: auto``."""
     if not cfg.patches.turning_exclude or "turning" not in table or "valid_proprio" not in table:
         return table
     out = table.copy()
-    out.loc[out["turning"].fillna(False).astype(bool), "valid_proprio"] = False
+    turning = out["turning"].fillna(False).astype(bool)
+    if "patch_kind" in out:
+        turning &= out["patch_kind"].ne("time")
+    out.loc[turning, "valid_proprio"] = False
     return out
 
 
@@ -68,23 +75,34 @@ def train_model(
     out_dir: str | Path,
     features: str | None = None,
     config: FurrowConfig | None = None,
+    strict: bool = False,
 ) -> TrainResult:
     """Extract features from the labelled runs at ``paths``, train a classifier on
     ``features`` (default ``config.classifier.features``) and save it to ``out_dir``.
 
+    A run that cannot serve (unreadable, no patch, no label, none of the sets) is skipped
+    with a warning (:func:`furrow.chain.usable_feature_table`); ``model.json`` and
+    the result's ``usage`` say which. ``strict``: fail on the first such run instead.
+
     Raises:
-        ReaderError, DataError: unreadable input.  ClassifierError: cannot train on these sets.
-        WriterError: ``out_dir`` cannot be written.
+        FurrowError: no usable run (or, with ``strict``, the first unusable run's error).
+        ClassifierError: cannot train on these sets.  WriterError: ``out_dir`` cannot be written.
     """
     cfg = config or FurrowConfig()
-    table = exclude_turning_from_proprio(feature_table_from_paths(paths, cfg), cfg)
-    model = TerrainClassifier.from_config(cfg.classifier, features).fit(table)
+    spec = features or cfg.classifier.features
+    table, usage = usable_feature_table(paths, cfg, spec, strict=strict, what="train")
+    table = exclude_turning_from_proprio(table, cfg)
+    model = TerrainClassifier.from_config(cfg.classifier, spec).fit(table)
     labelled = table[table["label"].notna()]
     out = save_model(
         model,
         out_dir,
         config_hash=config_hash(cfg),
-        extra={"trained_on": [str(p) for p in paths], "runs": sorted(labelled["run"].unique())},
+        extra={
+            "trained_on": [str(p) for p in paths],
+            "runs": sorted(labelled["run"].unique()),
+            "run_usage": usage.to_dict(),
+        },
     )
     try:
         (out / "config.yaml").write_text(dump_config(cfg))
@@ -98,6 +116,7 @@ def train_model(
         n_runs=labelled["run"].nunique(),
         submodels=[s.name for s in model.submodels_.values()],
         class_counts={str(k): int(v) for k, v in labelled["label"].value_counts().items()},
+        usage=usage,
     )
 
 

@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from furrow.errors import FurrowError
+from furrow.errors import FurrowError, UnusableRunError
 from furrow.eval.tables import to_markdown
+from furrow.usable import RunUsage
 
 __all__ = ["SlipStudy", "cluster_bootstrap_ci", "load_patch_tables", "slip_study"]
 
@@ -33,6 +34,7 @@ class SlipStudy:
     by: str
     patches: pd.DataFrame
     differences: pd.DataFrame | None = None
+    usage: RunUsage | None = None
 
     def to_markdown(self) -> str:
         pct = (
@@ -48,28 +50,31 @@ class SlipStudy:
                 if c in t:
                     t[c] = (100 * t[c]).map(lambda v: f"{v:.3f} %")
             parts.append(to_markdown(t))
-        return "\n\n".join(parts)
+        out = "\n\n".join(parts)
+        return out + (f"\n{self.usage.to_markdown()}" if self.usage is not None else "")
 
 
-def load_patch_tables(out_dirs: Sequence[str | Path]) -> pd.DataFrame:
-    """Concatenate ``patches.csv`` of each output folder, with a ``run`` column.
+def load_patch_tables(
+    out_dirs: Sequence[str | Path], usage: RunUsage | None = None
+) -> pd.DataFrame:
+    """Concatenate ``patches.csv`` of each output folder, with a ``run`` column. A folder
+    without a readable patch table with slip is skipped with a warning and recorded in
+    ``usage`` (default: a strict one, which raises instead).
 
     Raises:
-        FurrowError: a folder has no patches.csv, or it lacks the slip column.
+        FurrowError: a folder has no patches.csv or no slip column (strict ``usage``), or no
+            folder is usable.
     """
+    usage = usage if usage is not None else RunUsage(strict=True)
     frames = []
     for d in map(Path, out_dirs):
-        f = d / "patches.csv"
-        if not f.is_file():
-            raise FurrowError(f"{d}: no patches.csv; give folders written by `furrow run`")
-        df = pd.read_csv(f)
-        if "slip_mean" not in df.columns:
-            raise FurrowError(f"{f}: no slip_mean column; the run had no slip estimate")
-        df["run"] = d.name
-        df["calibration"] = _calibration_of(d)
-        frames.append(df)
-    if not frames:
+        df = usage.attempt(d.name, lambda d=d: _patch_table(d))
+        if df is not None:
+            frames.append(df)
+            usage.use(d.name)
+    if not out_dirs:
         raise FurrowError("slip study: no output folders given")
+    usage.require_some("slip study")
     return pd.concat(frames, ignore_index=True)
 
 
@@ -86,6 +91,25 @@ def _calibration_of(out_dir: Path) -> str:
         if m.get("calibrated") and m.get("calibration_sha256"):
             return str(m["calibration_sha256"])
     return "uncalibrated"
+
+
+def _patch_table(d: Path) -> pd.DataFrame:
+    f = d / "patches.csv"
+    if not f.is_file():
+        raise UnusableRunError(
+            f"{d}: no patches.csv; give folders written by `furrow run`", "no patch table"
+        )
+    try:
+        df = pd.read_csv(f)
+    except (OSError, ValueError) as err:
+        raise UnusableRunError(
+            f"{f}: cannot read ({str(err).splitlines()[0]})", "unreadable"
+        ) from None
+    if "slip_mean" not in df.columns or not np.isfinite(df["slip_mean"]).any():
+        raise UnusableRunError(f"{f}: no slip_mean; the run had no slip estimate", "no slip")
+    df["run"] = d.name
+    df["calibration"] = _calibration_of(d)
+    return df
 
 
 def cluster_bootstrap_ci(
@@ -134,6 +158,7 @@ def slip_study(
     seed: int = 0,
     level: float = 0.95,
     include_turning: bool = False,
+    usage: RunUsage | None = None,
 ) -> SlipStudy:
     """Travel reduction per terrain class: mean, std, 95 % CI, number of patches and runs,
     and ``true_mean`` (the mean of ``slip_true`` over the same patches) when the patch tables
@@ -145,8 +170,10 @@ def slip_study(
     several classes at once, e.g. 1 - 0.05 / n_classes for 95 % joint coverage).
     ``include_turning``: keep the patches flagged ``turning`` (default: left out, the paper's
     straight-motion condition; patch tables without the column keep every patch).
+    ``usage``: skip folders that cannot serve and record them (see
+    :func:`load_patch_tables`; default: fail on the first).
     """
-    df = load_patch_tables(out_dirs)
+    df = load_patch_tables(out_dirs, usage)
     if by == "auto":
         by = "label" if "label" in df and df["label"].notna().all() else "predicted_label"
     if by not in df.columns:
@@ -200,7 +227,7 @@ def slip_study(
         rows.append(row)
     table = pd.DataFrame(rows).sort_values("mean", ignore_index=True)
     diffs = _differences(table, keys, sys_parts, z) if sys_parts else None
-    return SlipStudy(table=table, by=by, patches=df, differences=diffs)
+    return SlipStudy(table=table, by=by, patches=df, differences=diffs, usage=usage)
 
 
 def _differences(
