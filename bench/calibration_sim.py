@@ -38,6 +38,9 @@ from typing import Any
 
 import numpy as np
 
+# the graph settings for furrow.sim's sensors, as bench/graph_sim.py uses them
+from graph_sim import sim_graph_config  # noqa: E402  (bench/ is on sys.path when run)
+
 from furrow.config import CalibrationConfig, FurrowConfig
 from furrow.graph import RelativeMotions, build_problem, smooth
 from furrow.run import Run
@@ -46,17 +49,17 @@ TRAIN = ("train-dirt-road", "train-unploughed", "train-gravel", "train-ploughed"
 """The paper's terrains in its order of slip (0.21 / 0.29 / 0.41 / 0.57 %)."""
 
 
-def sim_graph_config(base: FurrowConfig) -> FurrowConfig:
-    """The graph settings for furrow.sim's sensors (as bench/graph_sim.py)."""
-    cfg = base.model_copy(deep=True)
-    g = cfg.graph
-    g.gyro_noise_rad_s_sqrt_hz = math.radians(0.03) * 1.5
-    g.attitude_sigma_deg = 0.3
-    g.attitude_correlation_s = 10.0
-    g.wheel_travel_sigma_frac = 0.0005
-    g.wheel_count_jitter_s = 0.001
-    g.wheel_sigma_floor_m = 0.0005
-    return cfg
+def _streams(r: Run) -> Run:
+    """The run's streams without the images (they are not kept in the cache)."""
+    return Run(
+        name=r.name,
+        wheels=r.wheels,
+        imu=r.imu,
+        gnss=r.gnss,
+        wheel_odom=r.wheel_odom,
+        ground_truth=r.ground_truth,
+        label=r.label,
+    )
 
 
 def simulated(route: str, seed: int, cache: Path, resolution: tuple[int, int]) -> dict[str, Any]:
@@ -71,16 +74,7 @@ def simulated(route: str, seed: int, cache: Path, resolution: tuple[int, int]) -
         from furrow.sim.simulate import build_run
 
         sim = build_run(route, seed=seed, images=False, resolution=resolution)
-        r = sim.run
-        out["run"] = Run(
-            name=r.name,
-            wheels=r.wheels,
-            imu=r.imu,
-            gnss=r.gnss,
-            wheel_odom=r.wheel_odom,
-            ground_truth=r.ground_truth,
-            label=r.label,
-        )
+        out["run"] = _streams(sim.run)
         out["truth"] = sim.truth
         return out
     from furrow.estimation.vo import run_vo
@@ -89,17 +83,8 @@ def simulated(route: str, seed: int, cache: Path, resolution: tuple[int, int]) -
     t0 = time.perf_counter()
     sim = build_run(route, seed=seed, images=True, resolution=resolution)
     vo = run_vo(sim.run.stereo, sim.config.vo)
-    r = sim.run
     out = {
-        "run": Run(
-            name=r.name,
-            wheels=r.wheels,
-            imu=r.imu,
-            gnss=r.gnss,
-            wheel_odom=r.wheel_odom,
-            ground_truth=r.ground_truth,
-            label=r.label,
-        ),
+        "run": _streams(sim.run),
         "vo_result": vo,
         "vo": RelativeMotions.from_vo_result(vo),
         "config": sim.config,
