@@ -51,7 +51,9 @@ def test_slip_study_reproduces_the_catalogue_order(proprio_outputs, tmp_path):
     # every CI contains the true mean slip of its patches (from the simulator's ground truth)
     assert (t["ci_low"] <= t["true_mean"]).all() and (t["true_mean"] <= t["ci_high"]).all()
     assert np.all(t["ci_high"] - t["ci_low"] < 0.005)
-    assert {f.name for f in files} == {"slip_study.csv", "slip_study.md", "slip_study.png"}
+    names = {"slip_study.csv", "slip_study.md", "slip_study.png"}
+    names |= {"slip_study_differences.csv", "slip_study_runs.csv"}  # issues 14 and 17
+    assert {f.name for f in files} == names
     assert "true_mean" in (tmp_path / "study" / "slip_study.md").read_text()
 
 
