@@ -76,6 +76,7 @@ def simulated(route: str, seed: int, cache: Path, resolution: tuple[int, int]) -
         sim = build_run(route, seed=seed, images=False, resolution=resolution)
         out["run"] = _streams(sim.run)
         out["truth"] = sim.truth
+        out["config"] = sim.config  # today's config model (a pickled one may be older)
         return out
     from furrow.estimation.vo import run_vo
     from furrow.sim.simulate import build_run
