@@ -240,7 +240,8 @@ def calibrate(
 def _prepare(
     source, cfg: FurrowConfig, surface: str | None, has_distance: bool, vo: Any = None
 ) -> _RunData:
-    from furrow.estimation.wheel import interval_integrals, theoretical_speed
+    from furrow.estimation.wheel import theoretical_speed
+    from furrow.features.proprio import side_torque_current
     from furrow.io import input_checksum, read_run
     from furrow.run import Run
 
@@ -289,11 +290,8 @@ def _prepare(
     t_ns = speed.t_ns
     t0 = int(t_ns[0])
     t_s = (t_ns - t0) * 1e-9
-    start = np.full(t_ns.size, t0, np.int64)
-    v_side = (
-        speed.v_side_m_s if speed.v_side_m_s is not None else np.repeat(speed.v_m_s[:, None], 2, 1)
-    )
-    count_side = interval_integrals(t_ns, v_side, start, t_ns, speed.samples)
+    v_side = speed.sides_m_s()
+    count_side = speed.side_travel_m(np.full(t_ns.size, t0, np.int64), t_ns)
     # IMU at the wheel times: yaw from the gyro, pitch from the low-passed accelerometer
     R_bi = cfg.sensors.R_body_imu()
     gyro = run.imu.gyro_rad_s @ R_bi.T
@@ -314,8 +312,7 @@ def _prepare(
     flat = np.concatenate([[0.0], np.cumsum(np.diff(mean_count) * np.cos(pitch[1:]))])
     cur = None
     if run.wheels is not None and run.wheels.current_a is not None:
-        c = run.wheels.current_a
-        c = c if c.shape[1] == 2 else np.column_stack([c[:, 0] + c[:, 1], c[:, 2] + c[:, 3]])
+        c = side_torque_current(run.wheels.current_a)
         tw = (run.wheels.t_ns - t0) * 1e-9
         cur = np.column_stack([np.interp(t_s, tw, c[:, k]) for k in range(2)])
     yaw_rate_lp = np.interp(t_s, ti, _lowpass(gyro[:, 2:3], ti, 0.5)[:, 0])
@@ -548,9 +545,7 @@ def _side_fit(
         dpsi = np.diff(d.yaw_rad[idx])
         dt = np.diff(t[idx])
         moving = dc.mean(axis=1) > MIN_SPEED_M_S * dt
-        if d.count_side_m[:, 0].max() == d.count_side_m[:, 1].max() and np.allclose(
-            d.count_side_m[:, 0], d.count_side_m[:, 1]
-        ):
+        if np.allclose(d.count_side_m[:, 0], d.count_side_m[:, 1]):
             return 0.0, 0.005**2, None, None  # no sides (odometry twist): keep the prior
         Y.append((1.0 + rho_bar) * (dc[moving, 1] - dc[moving, 0]))
         # with the bias known from the standstills it is no unknown (the third column zero)
@@ -642,14 +637,12 @@ def _drivetrain_loss(
         moving = (np.abs(yaw_rate) < math.radians(STRAIGHT_YAW_RATE_DEG_S)) & (
             d.speed_side_m_s.mean(axis=1) > 0.05
         )
-        for sl in [moving]:
-            v = d.speed_side_m_s[sl] * (1.0 + rho_bar)
-            weight_side = veh.weight_n / 2 * np.cos(d.pitch_rad[sl])
-            f_rr = cfg.calibration.hard_surface_fr * weight_side
-            f_x = veh.mass_kg * d.accel_x_m_s2[sl] / 2  # grade + inertia, per side
-            i_model = (f_rr + f_x)[:, None] / per_amp
-            V.append(v)
-            I.append(d.current_side_a[sl] - i_model)
+        v = d.speed_side_m_s[moving] * (1.0 + rho_bar)
+        weight_side = veh.weight_n / 2 * np.cos(d.pitch_rad[moving])
+        f_rr = cfg.calibration.hard_surface_fr * weight_side
+        f_x = veh.mass_kg * d.accel_x_m_s2[moving] / 2  # grade + inertia, per side
+        V.append(v)
+        I.append(d.current_side_a[moving] - ((f_rr + f_x) / per_amp)[:, None])
     if not V:
         return None, None
     v, i = np.vstack(V), np.vstack(I)

@@ -51,11 +51,16 @@ class TheoreticalSpeed:
         """Integral of V_t over each interval [t0, t1] in m (keyframe wheel travel)."""
         return interval_integrals(self.t_ns, self.v_m_s, t0_ns, t1_ns, self.samples)
 
+    def sides_m_s(self) -> np.ndarray:
+        """(N, 2) the left and right sides' omega r (the odometry twist has no sides: both
+        are its forward speed)."""
+        if self.v_side_m_s is not None:
+            return self.v_side_m_s
+        return np.repeat(self.v_m_s[:, None], 2, 1)
+
     def side_travel_m(self, t0_ns: np.ndarray, t1_ns: np.ndarray) -> np.ndarray:
-        """(M, 2) integral of the left and right sides' omega r over each interval in m (the
-        odometry twist has no sides: both are its forward travel)."""
-        v = self.v_side_m_s if self.v_side_m_s is not None else np.repeat(self.v_m_s[:, None], 2, 1)
-        return interval_integrals(self.t_ns, v, t0_ns, t1_ns, self.samples)
+        """(M, 2) integral of the left and right sides' omega r over each interval in m."""
+        return interval_integrals(self.t_ns, self.sides_m_s(), t0_ns, t1_ns, self.samples)
 
     def yaw_change_rad(self, t0_ns: np.ndarray, t1_ns: np.ndarray) -> np.ndarray:
         """Integral of the wheel yaw rate over each interval in rad."""

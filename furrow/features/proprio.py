@@ -267,7 +267,7 @@ def _interp(t_to: np.ndarray, t_from: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.column_stack([np.interp(tt, tf, y[:, k]) for k in range(y.shape[1])])
 
 
-def _side_torque_current(current_a: np.ndarray) -> np.ndarray:
+def side_torque_current(current_a: np.ndarray) -> np.ndarray:
     """(N, 2) current driving each side: the side motor's current (2 columns) or the sum of
     the side's two wheel motors (4 columns, order FL, RL, FR, RR)."""
     if current_a.shape[1] == 2:
@@ -453,8 +453,9 @@ def proprio_feature_table(
         for ch in VIBRATION_CHANNELS
         for k, band in enumerate(VIBRATION_BANDS_HZ)
     }
+    loss = drivetrain_loss_current(run, cfg)
     series = {
-        kind: _motion_resistance_series(run, veh, fcfg, tilt_wheel, accel_lp, kind == "time")
+        kind: _motion_resistance_series(run, veh, fcfg, tilt_wheel, accel_lp, kind == "time", loss)
         for kind in sorted(set(spans.kind))
     }
     side_speed = np.abs(wheels.side_omega_rad_s()) * veh.wheel_radius_m
@@ -468,7 +469,6 @@ def proprio_feature_table(
         gi, gw = interval_index(imu.t_ns, a, b), interval_index(wheels.t_ns, a, b)
         m = rows.size
         part = _aggregate_motion_resistance(series[kind], gw, m)
-        part.update(_fr_net_features(run, cfg, tilt_wheel, accel_lp, gw, m, kind == "time"))
         # turning: the mean body yaw rate (gyro z) over the row (deg/s)
         part["turn_rate_deg_s"] = np.degrees(grouped_stats(gyro[:, 2], gi, m)["mean"])
         if kind == "time":
@@ -539,17 +539,20 @@ def _motion_resistance_series(
     tilt_wheel: np.ndarray,
     accel_lp: np.ndarray,
     directional: bool = False,
+    loss_a: np.ndarray | None = None,
 ) -> dict[str, np.ndarray] | None:
     """Per wheel sample: f_r (Eq. 13) of the whole vehicle and per side with the three
     compensations, and the side currents; None without currents. ``directional``: each
-    side's current is taken in the direction that side's wheels turn (time windows)."""
+    side's current is taken in the direction that side's wheels turn (time windows).
+    ``loss_a`` (N, 2), the drivetrain's loss current per side (:func:`drivetrain_loss_current`),
+    adds ``fr_net``: the configured compensation's f_r with the loss taken off first."""
     wheels = run.wheels
     if wheels.current_a is None:
         log.warning("run %r: no motor currents, motion resistance is NaN", run.name)
         return None
-    cur_side = _side_torque_current(wheels.current_a)
-    if directional:
-        cur_side = cur_side * np.where(wheels.side_omega_rad_s() < 0, -1.0, 1.0)
+    cur_side = side_torque_current(wheels.current_a)
+    sign = np.where(wheels.side_omega_rad_s() < 0, -1.0, 1.0) if directional else 1.0
+    cur_side = cur_side * sign
     loads = wheel_loads(tilt_wheel[:, 0], tilt_wheel[:, 1], veh)
     load_side = np.column_stack([loads[:, 0] + loads[:, 1], loads[:, 2] + loads[:, 3]])
     uncomp_side = np.full_like(load_side, veh.weight_n / 2)
@@ -568,6 +571,8 @@ def _motion_resistance_series(
         out["fr_uncomp" if name == "none" else f"fr_{name}"] = fr
     cur, load = variants[fcfg.load_compensation]
     out["fr"] = motion_resistance(cur.sum(1), load.sum(1), veh)
+    if loss_a is not None:
+        out["fr_net"] = motion_resistance((cur - loss_a * sign).sum(1), load.sum(1), veh)
     fr_side = motion_resistance(cur, load, veh)
     fr_side_uncomp = motion_resistance(cur_side, uncomp_side, veh)
     for k, side in enumerate(("left", "right")):
@@ -597,27 +602,19 @@ def _aggregate_motion_resistance(
         for name in (f"fr_{side}", f"fr_{side}_uncomp", f"current_{side}_a"):
             out[name] = grouped_stats(series[name], gw, n_p)["mean"]
     out["current_std_a"] = grouped_stats(series["current_total_a"], gw, n_p)["std"]
+    if "fr_net" in series:
+        out["fr_net"] = grouped_stats(series["fr_net"], gw, n_p)["mean"]
     return out
 
 
-def _fr_net_features(
-    run: Run,
-    cfg: FurrowConfig,
-    tilt_wheel: np.ndarray,
-    accel_lp: np.ndarray,
-    gw: np.ndarray,
-    n_p: int,
-    directional: bool = False,
-) -> dict[str, np.ndarray]:
-    """``fr_net``: Eq. 13's f_r from the motor current less the calibrated drivetrain loss
-    current I0 + k |v| per side (v = omega r0, the sign of the rotation), with the configured
-    load compensation; empty without a calibration's loss current or motor currents.
-    ``directional``: each side's net current is taken in the direction that side's wheels
-    turn (time windows, as :func:`_motion_resistance_series`)."""
+def drivetrain_loss_current(run: Run, cfg: FurrowConfig) -> np.ndarray | None:
+    """(N, 2) the calibrated drivetrain loss current per side at the wheel samples (A),
+    tanh(v / 2 cm/s) (I0 + k |v|) with v = omega r0, signed with the rotation; None without a
+    calibration's loss current or motor currents."""
     cal, veh = cfg.calibration, cfg.vehicle
     wheels = run.wheels
     if not cal.calibrated or cal.loss_current_a is None or wheels.current_a is None:
-        return {}
+        return None
     i0 = np.asarray(cal.loss_current_a, np.float64)
     k = np.asarray(cal.loss_current_a_per_m_s or [0.0, 0.0], np.float64)
     r0 = np.array(
@@ -627,20 +624,7 @@ def _fr_net_features(
         ]
     )
     v = wheels.side_omega_rad_s() * r0
-    loss = np.tanh(v / 0.02) * (i0 + k * np.abs(v))
-    cur = _side_torque_current(wheels.current_a) - loss
-    if directional:
-        cur = cur * np.where(v < 0, -1.0, 1.0)
-    loads = wheel_loads(tilt_wheel[:, 0], tilt_wheel[:, 1], veh)
-    load = loads.sum(axis=1)
-    if cfg.features.load_compensation == "none":
-        load = np.full(load.shape, veh.weight_n)
-    if cfg.features.load_compensation == "extended":
-        per_amp = veh.gear_ratio * veh.torque_constant_nm_a / veh.wheel_radius_m
-        fx = _interp(wheels.t_ns, run.imu.t_ns, accel_lp[:, 0])
-        cur = cur - (veh.mass_kg * fx / 2 / per_amp)[:, None]
-    fr = motion_resistance(cur.sum(axis=1), load, veh)
-    return {"fr_net": grouped_stats(fr, gw, n_p)["mean"]}
+    return np.tanh(v / 0.02) * (i0 + k * np.abs(v))
 
 
 def _slip_features(

@@ -102,9 +102,11 @@ class GraphProblem:
     constants_mean: np.ndarray = field(default_factory=lambda: np.zeros(3))
     constants_cov: np.ndarray = field(default_factory=lambda: np.diag([4e-4, 4e-4, 1e-4]))
     latent_radius: bool = False
-    initial_radius: np.ndarray | None = None
     calibrated: bool = False
     estimate_vo_scale: bool = False
+    fixed_count_factors: list | None = field(default=None, repr=False)
+    """The wheel-count factors with rho held at its prior mean, made once by
+    :meth:`with_fixed_radius` and shared by the copies made after it."""
     gnss_cov_3x3: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
     gnss_lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
@@ -153,71 +155,61 @@ class GraphProblem:
                 f"graph: {slip_sigma.shape} slip random-walk sigmas for {n} keyframes "
                 "(need N - 1 finite positive values)"
             )
-        keep = self.kinds != "slip_rw"
-        factors = [f for f, k in zip(self.factors, keep, strict=True) if k]
-        kinds = list(self.kinds[keep])
-        spans = [self.span[keep]]
-        for k in range(n - 1):
+        walk = [
+            (f, k, k + 1)
+            for k in range(n - 1)
             for f in slip_random_walk_factor(
                 k, k + 1, float(slip_sigma[k]), float(self.bias_walk_sigma[k]), kernel
-            ):
-                factors.append(f)
-                kinds.append("slip_rw")
-                spans.append(np.array([[k, k + 1]], np.int64))
+            )
+        ]
+        return self._replacing("slip_rw", walk)
+
+    def _replacing(self, kind: str, new: list[tuple], **changes: Any) -> GraphProblem:
+        """A copy whose factors of ``kind`` are ``new`` ((factor, first, last keyframe) each);
+        the other factors are shared, not copied."""
+        keep = self.kinds != kind
+        factors = [f for f, k in zip(self.factors, keep, strict=True) if k]
+        spans = self.span[keep]
+        kinds = self.kinds[keep]
+        if new:
+            factors += [f for f, _, _ in new]
+            spans = np.concatenate([spans, np.array([(a, b) for _, a, b in new], np.int64)])
+            kinds = np.concatenate([kinds, np.full(len(new), kind)])
         return replace(
             self,
             factors=factors,
             kinds=np.array(kinds),
-            span=np.concatenate(spans).reshape(-1, 2),
+            span=spans.reshape(-1, 2),
             info={**self.info},
+            **changes,
         )
 
     def warm_started(
-        self,
-        poses: np.ndarray,
-        z: np.ndarray,
-        vo_scale: float | None = None,
-        radius: np.ndarray | None = None,
+        self, poses: np.ndarray, z: np.ndarray, vo_scale: float | None = None
     ) -> GraphProblem:
         """A copy whose initial guess is ``poses`` (N, 4, 4), ``z`` (N, 6) and, when given,
-        the VO scale ``vo_scale`` and the radius scales ``radius`` (2,)."""
+        the VO scale's departure from its prior mean ``vo_scale``."""
         return replace(
             self,
             initial_poses=np.array(poses),
             initial_z=np.array(z),
             initial_vo_scale=self.initial_vo_scale if vo_scale is None else float(vo_scale),
-            initial_radius=self.initial_radius if radius is None else np.array(radius, float),
         )
 
     def with_fixed_radius(self) -> GraphProblem:
         """A copy whose wheel-count factors hold the rolling-radius scales at their prior
-        mean instead of acting on ``RADIUS_KEY`` (for the fixed-lag smoother)."""
+        mean instead of acting on ``RADIUS_KEY`` (the optimisation, the fixed-lag smoother)."""
         if not self.latent_radius:
             return self
-        keep = self.kinds != "wheel_count"
-        factors = [f for f, k in zip(self.factors, keep, strict=True) if k]
-        kinds = list(self.kinds[keep])
-        spans = [self.span[keep]]
-        fixed = wheel_count_factors(self.wheel, self.initial_z, self.constants_mean[:2], False)
-        for i, f in enumerate(fixed):
-            factors.append(f)
-            kinds.append("wheel_count")
-            spans.append(np.array([[int(self.wheel.i0[i]), int(self.wheel.i1[i])]], np.int64))
-        return replace(
-            self,
-            factors=factors,
-            kinds=np.array(kinds),
-            span=np.concatenate(spans).reshape(-1, 2),
-            latent_radius=False,
-            info={**self.info, "radius_estimated": False},
-        )
-
-    @property
-    def radius_start(self) -> np.ndarray:
-        """(2,) the radius scales the optimiser starts from."""
-        if self.initial_radius is not None:
-            return np.asarray(self.initial_radius, np.float64)
-        return np.asarray(self.constants_mean[:2], np.float64)
+        if self.fixed_count_factors is None:
+            self.fixed_count_factors = wheel_count_factors(
+                self.wheel, self.initial_z, self.constants_mean[:2], False
+            )
+        spans = zip(self.fixed_count_factors, self.wheel.i0, self.wheel.i1, strict=True)
+        new = [(f, int(a), int(b)) for f, a, b in spans]
+        out = self._replacing("wheel_count", new, latent_radius=False)
+        out.info["radius_estimated"] = False
+        return out
 
     def wheel_mask(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
         """Wheel intervals wholly inside keyframes [lo, hi)."""

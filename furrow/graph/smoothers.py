@@ -188,13 +188,14 @@ def _selected_inverse(
                 sig[(f, pa)] = blk
                 sig[(pa, f)] = blk.T
         for t in done_tail:
-            if (f, t) in sig:
-                continue
-            blk = -G @ np.vstack([sig[(p, t)] for p in parents]) if parents else None
-            if blk is None:
-                blk = np.zeros((dims[f], dims[t]))
-            sig[(f, t)] = blk
-            sig[(t, f)] = blk.T
+            if (f, t) not in sig:
+                blk = (
+                    -G @ np.vstack([sig[(p, t)] for p in parents])
+                    if parents
+                    else np.zeros((dims[f], dims[t]))
+                )
+                sig[(f, t)] = blk
+                sig[(t, f)] = blk.T
         if f in tail:
             done_tail.append(f)
     return sig
@@ -213,7 +214,10 @@ class TailPosterior:
 
     def sys_std(self, w: np.ndarray) -> float:
         """Systematic standard deviation of sum_k w_k S_k over all keyframes."""
-        g = np.asarray(w, np.float64) @ self.slip_cov
+        return self.sys_std_of(np.asarray(w, np.float64) @ self.slip_cov)
+
+    def sys_std_of(self, g: np.ndarray) -> float:
+        """sqrt(g C^-1 g^T) for a combination's covariance ``g`` (d,) with the constants."""
         return math.sqrt(max(float(g @ np.linalg.solve(self.cov, g)), 0.0))
 
     def keyframe_sys_std(self) -> np.ndarray:
@@ -315,16 +319,16 @@ class SlipPosterior:
         weights)``: the part the run's latent constants (rolling radii, VO scale) carry
         (:class:`TailPosterior`); 0 without them, NaN for an empty combination."""
         out = np.full(len(combos), np.nan)
+        c = self.constants
         for i, (idx, w) in enumerate(combos):
             idx = np.asarray(idx, np.int64)
             if idx.size == 0:
                 continue
-            if self.constants is None:
+            if c is None:
                 out[i] = 0.0
                 continue
-            full = np.zeros(self._kf.size)
-            np.add.at(full, np.searchsorted(self._kf, idx), np.asarray(w, np.float64))
-            out[i] = self.constants.sys_std(full)
+            rows = c.slip_cov[np.searchsorted(self._kf, idx)]
+            out[i] = c.sys_std_of(np.asarray(w, np.float64) @ rows)
         return out
 
     def weighted_sum_std(self, combos: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
@@ -423,11 +427,10 @@ def _result(
     stats: dict,
     slip_std_sys: np.ndarray | None = None,
     tr_std_sys: float | None = None,
-    rho: np.ndarray | None = None,
 ) -> SmoothedRun:
     travel = np.zeros(len(problem))
     travel[problem.wheel.i0] = problem.wheel.travel_m
-    rho = problem.constants_mean[:2] if rho is None else np.asarray(rho, np.float64)
+    rho = problem.constants_mean[:2]  # held at the prior mean (consider parameters)
     slip = z[:, Z_SLIP]
     sys = np.zeros(len(problem)) if slip_std_sys is None else np.asarray(slip_std_sys)
     stat = np.sqrt(np.maximum(slip_std**2 - sys**2, 0.0))
@@ -501,19 +504,14 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     # the GNSS bias state (graph.gnss_bias): the fixes go through its numpy block instead of
     # the native GNSS factors
     bias = gnss_bias_block(problem, gc)
-    no_gnss: tuple[str, ...] = ("gnss",) if bias is not None else ()
     after = bias.after() if bias is not None else None
     if bias is not None:
         bias.insert_initial(values0)
+    graph, block = _graph_and_block(opt, problem.estimate_vo_scale, bias)
     if problem.vo_scale is not None and problem.estimate_vo_scale:
-        graph = opt.graph(exclude=("vo", *no_gnss))
-        block = CombinedBlock(WheelSlipBlock(problem.wheel), VOScaleBlock(problem.vo_scale), bias)
         values0.insert(VO_SCALE_KEY, np.array([problem.initial_vo_scale]))
         lam_key = (VO_SCALE_KEY,)
         graph.add(_vo_scale_prior(problem))
-    else:
-        graph = opt.graph(exclude=no_gnss)
-        block = CombinedBlock(WheelSlipBlock(problem.wheel), bias)
     values, st = gauss_newton(
         graph,
         block,
@@ -547,13 +545,7 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
             tail += (VO_SCALE_KEY,)
             if not lam_key:
                 vals.insert(VO_SCALE_KEY, np.zeros(1))
-            graph_c = problem.graph(exclude=("vo", *no_gnss))
-            block_c = CombinedBlock(
-                WheelSlipBlock(problem.wheel), VOScaleBlock(problem.vo_scale), bias
-            )
-        else:
-            graph_c = problem.graph(exclude=no_gnss)
-            block_c = CombinedBlock(WheelSlipBlock(problem.wheel), bias)
+        graph_c, block_c = _graph_and_block(problem, True, bias)
         if tail:
             graph_c.add(constants_prior_factor(problem, tail))
         gfg = _linear_system(graph_c, block_c, vals, kf)
@@ -598,6 +590,18 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     res = _result(problem, poses, z, std, cov, tr, tr_std, "batch", stats, sys, tr_sys)
     res.slip_posterior = posterior
     return res
+
+
+def _graph_and_block(
+    problem: GraphProblem, vo_in_block: bool, bias: GnssBiasBlock | None
+) -> tuple[gtsam.NonlinearFactorGraph, CombinedBlock]:
+    """The native factors of ``problem`` and the numpy blocks beside them: the wheel-slip
+    block always; with ``vo_in_block`` (and VO-scale steps) the VO factors leave the native
+    graph for the block that scales them; with the GNSS ``bias`` block the fixes leave it
+    for that block."""
+    vo = VOScaleBlock(problem.vo_scale) if vo_in_block and problem.vo_scale is not None else None
+    exclude = (*(("vo",) if vo is not None else ()), *(("gnss",) if bias is not None else ()))
+    return problem.graph(exclude=exclude), CombinedBlock(WheelSlipBlock(problem.wheel), vo, bias)
 
 
 def _vo_scale_prior(problem: GraphProblem) -> gtsam.NonlinearFactor:
