@@ -52,20 +52,13 @@ BAND = (-0.05, 0.15)
 """A Husky driving straight on grass or pavement: travel reduction within -5 % .. +15 %."""
 
 
-def world_position_cov(T: np.ndarray, pose_cov_6x6: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) world-frame position covariance from GTSAM's body-tangent pose covariance
-    ([rot, trans]; the translation perturbation is R dt)."""
-    R = T[:, :3, :3]
-    return R @ pose_cov_6x6[:, 3:, 3:] @ np.swapaxes(R, 1, 2)
-
-
 def holdout_nees_2d(res, t_out, p_out, cov_out, lever_arm_m) -> np.ndarray:
     """Per held-out fix: horizontal NEES under graph + receiver covariance (see module doc)."""
     inside = (t_out >= res.t_ns[0]) & (t_out <= res.t_ns[-1])
     t, p, c = t_out[inside], p_out[inside], cov_out[inside]
     T = interpolate_poses(res.t_ns, res.T_world_body, t)
     ant = T[:, :3, 3] + T[:, :3, :3] @ np.asarray(lever_arm_m, float)
-    P = world_position_cov(res.T_world_body, res.pose_cov_6x6)
+    P = res.position_cov_world()
     j = np.clip(np.searchsorted(res.t_ns, t), 1, len(res) - 1)
     a = ((t - res.t_ns[j - 1]) / np.maximum(res.t_ns[j] - res.t_ns[j - 1], 1))[:, None, None]
     Pg = (1 - a) * P[j - 1] + a * P[j]

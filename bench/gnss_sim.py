@@ -37,37 +37,19 @@ from graph_sim import sim_graph_config  # noqa: E402
 
 from furrow.config import FurrowConfig  # noqa: E402
 from furrow.graph import smooth_run  # noqa: E402
-from furrow.graph.api import evaluate_against_truth  # noqa: E402
+from furrow.graph.api import evaluate_against_truth, position_nees  # noqa: E402
 from furrow.graph.simeval import vo_from_truth  # noqa: E402
 from furrow.sim import build_run, load_route  # noqa: E402
 
 
-def position_nees(res, run) -> float:
-    """Mean NEES (3 dof) of the fused keyframe positions against the truth."""
-    gt = run.ground_truth
-    t = res.t_ns.astype(float)
-    p_true = np.column_stack([np.interp(t, gt.t_ns.astype(float), c) for c in gt.position_xyz_m.T])
-    e = res.position_xyz_m - p_true
-    R = res.T_world_body[:, :3, :3]
-    S = R @ res.pose_cov_6x6[:, 3:, 3:] @ R.transpose(0, 2, 1)
-    return float(np.einsum("ni,ni->n", e, np.linalg.solve(S, e[..., None])[..., 0]).mean())
-
-
 def gnss_ate(run, lever_arm_m) -> float:
     """RMSE (m, 3-D) of the fixes against the true antenna positions."""
-    g, gt = run.gnss, run.ground_truth
-    t = g.t_ns.astype(float)
-    tt = gt.t_ns.astype(float)
-    p = np.column_stack([np.interp(t, tt, c) for c in gt.position_xyz_m.T])
     from furrow.graph.lie import interpolate_poses
+    from furrow.io.trajectory import Trajectory
 
-    T = np.tile(np.eye(4), (gt.t_ns.size, 1, 1))
-    from scipy.spatial.transform import Rotation
-
-    T[:, :3, :3] = Rotation.from_quat(gt.quat_wxyz, scalar_first=True).as_matrix()
-    T[:, :3, 3] = gt.position_xyz_m
-    Tq = interpolate_poses(gt.t_ns, T, g.t_ns)
-    ant = p + Tq[:, :3, :3] @ np.asarray(lever_arm_m, float)
+    g, gt = run.gnss, run.ground_truth
+    Tq = interpolate_poses(gt.t_ns, Trajectory.from_ground_truth(gt).T_world_body, g.t_ns)
+    ant = Tq[:, :3, 3] + Tq[:, :3, :3] @ np.asarray(lever_arm_m, float)
     return float(np.sqrt(np.mean(np.sum((g.position_enu_m - ant) ** 2, axis=1))))
 
 
@@ -84,7 +66,7 @@ def evaluate(profile: str, route: str, seed: int, gnss_bias: str = "off") -> dic
     return {
         "keyframes": len(res),
         "smooth_s": time.perf_counter() - t0,
-        "nees_position_mean": position_nees(res, sim.run),
+        "nees_position_mean": position_nees(res, sim.run)["nees_position_mean"],
         "slip_within_2sigma": float(m.get("slip_within_2sigma", np.nan)),
         "ate_fused_m": float(m["ate_fused_m"]),
         "ate_vo_m": float(m.get("ate_vo_m", np.nan)),

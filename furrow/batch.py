@@ -86,7 +86,8 @@ def run_names_for(paths: Sequence[Path]) -> list[str]:
     the folders alone would clash with another input's name.
 
     Raises:
-        FurrowError: the same input is given twice.
+        FurrowError: the same input is given twice, or two inputs in one folder share a name
+            (``x/a.bag`` and ``x/a.mcap``: no folder tells them apart).
     """
     resolved = [p.resolve() for p in paths]
     seen: dict[Path, Path] = {}
@@ -102,11 +103,17 @@ def run_names_for(paths: Sequence[Path]) -> list[str]:
     for base, idx in groups.items():
         if len(idx) == 1:
             continue
-        parents = [resolved[i].parent.parts for i in idx]
+        # the folders below the filesystem root (its anchor "/" is no name)
+        parents = [resolved[i].parent.parts[1:] for i in idx]
         for k in range(1, max(len(q) for q in parents) + 1):
             cand = ["-".join(q[-k:]) for q in parents]
             if len(set(cand)) == len(cand):
                 break
+        else:
+            raise FurrowError(
+                f"batch: {', '.join(str(paths[i]) for i in idx)} share the run name {base!r} "
+                "in one folder; rename one of them"
+            )
         if taken & set(cand):
             cand = [f"{c}-{base}" for c in cand]
         for i, c in zip(idx, cand, strict=True):

@@ -50,12 +50,11 @@ def run_feature_table(
     """
     cfg = config or FurrowConfig()
     if run.stereo is not None and states is None:
-        from furrow.estimation.vo import run_vo
+        from furrow.estimation.vo import vo_of_run
         from furrow.features.extract import run_features
         from furrow.graph import smooth_run
 
-        vo = run_vo(run.stereo, cfg.vo) if cfg.graph.use_vo else None
-        return run_features(run, smooth_run(run, cfg, vo=vo), cfg).table
+        return run_features(run, smooth_run(run, cfg, vo=vo_of_run(run, cfg)), cfg).table
     return proprio_feature_table(run, cfg, states)
 
 
@@ -142,12 +141,9 @@ def features_to_folder(run_path, out_dir, config: FurrowConfig | None = None) ->
 
     cfg = config or FurrowConfig()
     run = read_run(run_path, cfg)
-    vo = None
-    if run.stereo is not None and cfg.graph.use_vo:
-        from furrow.estimation.vo import run_vo
+    from furrow.estimation.vo import vo_of_run
 
-        vo = run_vo(run.stereo, cfg.vo)
-    feats = run_features(run, smooth_run(run, cfg, vo=vo), cfg)
+    feats = run_features(run, smooth_run(run, cfg, vo=vo_of_run(run, cfg)), cfg)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv = atomic_write_text(out / "patches.csv", feats.table.to_csv(index=False))

@@ -195,10 +195,10 @@ def travel_reduction_text(k: dict) -> str:
     systematic)' from metrics with the travel_reduction keys."""
     tr, sd = k.get("travel_reduction"), k.get("travel_reduction_std")
     text = f"travel reduction {100 * tr:.2f} %" + (f" +- {100 * sd:.2f} %" if sd else "")
-    stat, sys = k.get("travel_reduction_std_stat"), k.get("travel_reduction_std_sys")
-    if stat is not None and sys is not None:
+    stat, sd_sys = k.get("travel_reduction_std_stat"), k.get("travel_reduction_std_sys")
+    if stat is not None and sd_sys is not None:
         how = "calibrated" if k.get("calibrated") else "uncalibrated"
-        text += f" ({how}: {100 * stat:.2f} % statistical, {100 * sys:.2f} % systematic)"
+        text += f" ({how}: {100 * stat:.2f} % statistical, {100 * sd_sys:.2f} % systematic)"
     return text
 
 

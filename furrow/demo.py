@@ -177,11 +177,11 @@ class DemoResult:
             )
         tr, sd = k.get("travel_reduction"), k.get("travel_reduction_std")
         if tr is not None:
-            stat, sys = k.get("travel_reduction_std_stat"), k.get("travel_reduction_std_sys")
+            stat, sd_sys = k.get("travel_reduction_std_stat"), k.get("travel_reduction_std_sys")
             split = ""
-            if stat is not None and sys is not None:
+            if stat is not None and sd_sys is not None:
                 how = "calibrated" if k.get("calibrated") else "uncalibrated"
-                split = f"; {how}: {100 * stat:.3f} % statistical, {100 * sys:.3f} % systematic"
+                split = f"; {how}: {100 * stat:.3f} % statistical, {100 * sd_sys:.3f} % systematic"
             lines.append(
                 f"  whole run   {100 * tr:6.3f} % +- {100 * (sd or 0):.3f} % (the graph's sigma of "
                 f"the travel-weighted mean{split})"
@@ -267,12 +267,7 @@ def run_demo(
     # the test route first: it is the longest simulation and runs beside the training runs
     routes = {TEST_ROUTE: demo_route(s)} | {name: load_route(name) for name in TRAIN_ROUTES}
     if not s.realism:
-        routes = {
-            name: r.model_copy(
-                update={"settings": r.settings.model_copy(update={"realism": False})}
-            )
-            for name, r in routes.items()
-        }
+        routes = {name: r.without_realism() for name, r in routes.items()}
     sims = {name: root / "sims" / name for name in routes}
     keys = {
         name: _sim_key(
@@ -395,9 +390,7 @@ def _calibrate(root: Path, cfg: FurrowConfig, s: DemoSettings):
 
     route = load_route("reference")
     if not s.realism:
-        route = route.model_copy(
-            update={"settings": route.settings.model_copy(update={"realism": False})}
-        )
+        route = route.without_realism()
     sim = build_run(route, seed=s.seed, images=False, config=cfg)
     res = calibrate([sim.run], cfg)
     write_calibration(res, root / "calibration.yaml")

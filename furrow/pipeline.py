@@ -134,12 +134,9 @@ def _load_model(model_dir: str | Path | None):
 
 
 def _visual_odometry(run, cfg: FurrowConfig, on_pair):
-    if run.stereo is None or not cfg.graph.use_vo:
-        return None
-    from furrow.estimation.vo import run_vo
+    from furrow.estimation.vo import vo_of_run
 
-    log.info("stereo VO on %d pairs", len(run.stereo))
-    return run_vo(run.stereo, cfg.vo)
+    return vo_of_run(run, cfg)
 
 
 def _features(run, smoothed, cfg: FurrowConfig, on_frame):
@@ -470,20 +467,9 @@ def _sensors(run) -> dict[str, list[str]]:
 
 
 def _position_nees(smoothed, run) -> dict[str, float]:
-    """Mean NEES of the fused keyframe positions against the truth (3 dof; 3 when the pose
-    covariances are consistent). Only when GNSS anchored the graph in the truth's world frame
-    (ENU): without it the two frames differ by an unobservable pose and NEES means nothing."""
-    gt = run.ground_truth
-    cov = smoothed.pose_cov_6x6
-    if gt is None or gt.position_xyz_m is None or cov is None or run.gnss is None:
-        return {}
-    t = smoothed.t_ns.astype(float)
-    p_true = np.column_stack([np.interp(t, gt.t_ns.astype(float), c) for c in gt.position_xyz_m.T])
-    e = smoothed.position_xyz_m - p_true
-    R = smoothed.T_world_body[:, :3, :3]
-    S = R @ cov[:, 3:, 3:] @ R.transpose(0, 2, 1)  # body-tangent translation -> world
-    nees = np.einsum("ni,ni->n", e, np.linalg.solve(S, e[..., None])[..., 0])
-    return {"nees_position_mean": float(nees.mean()), "nees_position_dof": 3}
+    from furrow.graph.api import position_nees
+
+    return position_nees(smoothed, run)
 
 
 def _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg) -> Path:

@@ -41,14 +41,15 @@ def _times(name: str, t_ns: Any) -> np.ndarray:
     if not np.issubdtype(t.dtype, np.integer):
         raise DataError(f"{name}: t_ns must be int64 nanoseconds, got {t.dtype}")
     t = t.astype(np.int64, copy=False)
-    bad = np.flatnonzero(np.diff(t) <= 0)
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0)
     if bad.size:
         i = int(bad[0]) + 1
         raise DataError(
             f"{name}: timestamps must increase; sample {i} (t_ns={t[i]}) is not after "
             f"sample {i - 1} (t_ns={t[i - 1]}): sort the log or drop duplicated samples"
         )
-    jump = np.flatnonzero(np.diff(t) > MAX_GAP_NS)
+    jump = np.flatnonzero(dt > MAX_GAP_NS)
     if jump.size:
         i = int(jump[0]) + 1
         raise DataError(

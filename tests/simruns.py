@@ -47,7 +47,7 @@ def realism_off(route):
     from furrow.sim import load_route
 
     r = load_route(route)
-    return r.model_copy(update={"settings": r.settings.model_copy(update={"realism": False})})
+    return r.without_realism()
 
 
 def demo(tmp_path_factory) -> DemoResult:

@@ -50,3 +50,14 @@ def test_batch_over_sim_layout_names_runs_by_folder(tmp_path):
     assert sorted(p.name for p in out.iterdir() if p.is_dir()) == sorted(i.run for i in res.items)
     summary = pd.read_csv(out / "summary.csv")
     assert summary["input"].tolist() == [str(p) for p in inputs]
+
+
+def test_names_never_take_the_filesystem_root_and_same_folder_clashes_fail():
+    """``/data/run.mcap`` and ``/mnt/data/run.mcap``: names below the root ("/-data" would
+    write into the root); two inputs in one folder that share a stem cannot be told apart."""
+    assert run_names_for([Path("/data/run.mcap"), Path("/mnt/data/run.mcap")]) == [
+        "data",
+        "mnt-data",
+    ]
+    with pytest.raises(FurrowError, match=r"share the run name 'a' in one folder"):
+        run_names_for([Path("/tmp/x/a.bag"), Path("/tmp/x/a.mcap")])

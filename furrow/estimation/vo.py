@@ -74,6 +74,7 @@ __all__ = [
     "StereoVO",
     "VOResult",
     "run_vo",
+    "vo_of_run",
 ]
 
 log = logging.getLogger(__name__)
@@ -664,3 +665,13 @@ def run_vo(
     res = vo.result()
     log.info("VO: %d pairs, %d keyframes, %d failed", len(res.quality), len(res), res.n_failed)
     return res
+
+
+def vo_of_run(run, config) -> VOResult | None:
+    """Stereo VO on ``run`` (a :class:`furrow.run.Run`) with ``config`` (a FurrowConfig)
+    when the run has stereo and ``graph.use_vo`` is on, else None: the one rule every stage
+    that runs the chain follows."""
+    if run.stereo is None or not config.graph.use_vo:
+        return None
+    log.info("stereo VO on %d pairs", len(run.stereo))
+    return run_vo(run.stereo, config.vo)

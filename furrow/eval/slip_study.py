@@ -209,11 +209,10 @@ def slip_study(
         if "travel_reduction_std_sys" in g and g["travel_reduction_std_sys"].notna().any():
             # per calibration group, the patches' systematic sigmas are one error: the mean
             # of them weighs in with the group's share of the patches; groups are independent
-            share = {
-                c: (len(gg) / len(g), float(gg["travel_reduction_std_sys"].mean()))
+            sys_parts[key] = {
+                c: len(gg) / len(g) * float(gg["travel_reduction_std_sys"].mean())
                 for c, gg in g.groupby("calibration")
             }
-            sys_parts[key] = {c: w * s_ for c, (w, s_) in share.items()}
             sys = float(np.sqrt(sum(v**2 for v in sys_parts[key].values())))
             half_lo, half_hi = mean - lo, hi - mean
             row.update(
@@ -247,14 +246,15 @@ def _differences(
         pa, pb = sys_parts.get(ka, {}), sys_parts.get(kb, {})
         sys = float(np.sqrt(sum((pb.get(c, 0.0) - pa.get(c, 0.0)) ** 2 for c in set(pa) | set(pb))))
         d = float(b["mean"] - a["mean"])
+        total = float(np.hypot(stat, sys))
         row = {
             "from": " / ".join(map(str, ka)),
             "to": " / ".join(map(str, kb)),
             "difference": d,
             "stat_std": stat,
             "sys_std": sys,
-            "total_std": float(np.hypot(stat, sys)),
-            "z_score": d / max(float(np.hypot(stat, sys)), 1e-12),
+            "total_std": total,
+            "z_score": d / max(total, 1e-12),
         }
         if "true_mean" in table:
             row["true_difference"] = float(b["true_mean"] - a["true_mean"])

@@ -20,6 +20,7 @@ from furrow.run import GnssData, Run
 __all__ = [
     "SmoothReport",
     "evaluate_against_truth",
+    "position_nees",
     "reference_at_keyframes",
     "smooth_run",
     "smooth_to_folder",
@@ -109,6 +110,22 @@ class SmoothReport:
     metrics: dict[str, Any] = field(default_factory=dict)
 
 
+def position_nees(result: SmoothedRun, run: Run) -> dict[str, float]:
+    """Mean NEES of the fused keyframe positions against the truth (3 dof; 3 when the pose
+    covariances are consistent). Only when GNSS anchored the graph in the truth's world frame
+    (ENU): without it the two frames differ by an unobservable pose and NEES means nothing;
+    empty then, and without a truth or pose covariances."""
+    gt = run.ground_truth
+    S = result.position_cov_world()
+    if gt is None or gt.position_xyz_m is None or S is None or run.gnss is None:
+        return {}
+    t = result.t_ns.astype(float)
+    p_true = np.column_stack([np.interp(t, gt.t_ns.astype(float), c) for c in gt.position_xyz_m.T])
+    e = result.position_xyz_m - p_true
+    nees = np.einsum("ni,ni->n", e, np.linalg.solve(S, e[..., None])[..., 0])
+    return {"nees_position_mean": float(nees.mean()), "nees_position_dof": 3}
+
+
 def smooth_to_folder(
     run_path: str | Path, out_dir: str | Path, config: FurrowConfig | None = None
 ) -> SmoothReport:
@@ -127,13 +144,9 @@ def smooth_to_folder(
 
     cfg = config or FurrowConfig()
     run = read_run(run_path, cfg)
-    vo = None
-    if run.stereo is not None and cfg.graph.use_vo:
-        from furrow.estimation.vo import run_vo
+    from furrow.estimation.vo import vo_of_run
 
-        log.info("running stereo VO on %d pairs", len(run.stereo))
-        vo = run_vo(run.stereo, cfg.vo)
-    result = smooth_run(run, cfg, vo)
+    result = smooth_run(run, cfg, vo_of_run(run, cfg))
     metrics: dict[str, Any] = {
         "run": run.name,
         "keyframes": len(result),

@@ -121,6 +121,15 @@ class SmoothedRun:
             return None
         return self.slip_posterior.weighted_sum_std(combos)
 
+    def position_cov_world(self) -> np.ndarray | None:
+        """(N, 3, 3) world-frame covariance of the keyframe positions (m^2): GTSAM's
+        body-tangent translation block rotated into the world (the perturbation is R dt);
+        None without pose covariances."""
+        if self.pose_cov_6x6 is None:
+            return None
+        R = self.T_world_body[:, :3, :3]
+        return R @ self.pose_cov_6x6[:, 3:, 3:] @ np.swapaxes(R, 1, 2)
+
     @property
     def rpy_rad(self) -> np.ndarray:
         """(N, 3) roll, pitch, yaw in rad (Eq. 14 order)."""

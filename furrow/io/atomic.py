@@ -224,16 +224,6 @@ def atomic_output_dir(path: str | Path, *, durable: bool = True) -> Iterator[Pat
         lock.unlink(missing_ok=True)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # alive, another user's
-        return True
-    return True
-
-
 def _lock(target: Path) -> Path:
     """Take ``.<name>.lock`` beside ``target`` for this process (its pid inside).
 

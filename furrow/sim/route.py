@@ -121,6 +121,13 @@ class Route(_Model):
                 raise ValueError(f"stop at {stop.at_m} m is not before the route end ({total} m)")
         return self
 
+    def without_realism(self) -> Route:
+        """A copy simulated without the realism effects (``settings.realism: false``: r0 = r,
+        the nominal stereo rig, no drivetrain losses, the geometric track)."""
+        return self.model_copy(
+            update={"settings": self.settings.model_copy(update={"realism": False})}
+        )
+
     @property
     def length_m(self) -> float:
         """Total route length along the path (m)."""

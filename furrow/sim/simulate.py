@@ -168,13 +168,10 @@ class SimTruth:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready mapping (tuples as lists)."""
+        """A JSON-ready mapping (json writes the tuples as lists)."""
         from dataclasses import asdict
 
-        d = asdict(self)
-        for k in ("drivetrain_noload_current_a", "drivetrain_viscous_a_per_rad_s"):
-            d[k] = list(d[k])
-        return d
+        return asdict(self)
 
 
 def rolling_radius_model(settings: SimSettings, r_m: float, weight_n: float) -> RollingRadius:
@@ -464,7 +461,7 @@ def simulate(
         ConfigError: bad route, catalogue or options.
         WriterError: the bag cannot be written.
     """
-    from furrow.io.atomic import atomic_output_dir, atomic_write_text
+    from furrow.io.atomic import atomic_output_dir
     from furrow.io.bagwriter import write_run
     from furrow.io.ground_truth import GROUND_TRUTH_FILE
     from furrow.io.trajectory import Trajectory, write_tum
@@ -479,7 +476,8 @@ def simulate(
         (tmp / "route.yaml").write_text(_route_yaml(sim, seed, duration_s))
         gt = sim.run.ground_truth
         write_tum(tmp / TUM_FILE, Trajectory(gt.t_ns, gt.position_xyz_m, gt.quat_wxyz))
-        atomic_write_text(tmp / SIM_TRUTH_FILE, json.dumps(sim.truth.to_dict(), indent=1) + "\n")
+        # inside the atomic output folder: a plain write, as route.yaml's
+        (tmp / SIM_TRUTH_FILE).write_text(json.dumps(sim.truth.to_dict(), indent=1) + "\n")
         write_run(
             sim.run, tmp / "run.mcap", fmt="mcap", config=sim.config, image_format=image_format
         )
