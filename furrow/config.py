@@ -631,6 +631,22 @@ class MapConfig(_Model):
         gt=0,
         description="ground points within this horizontal distance of the path get its layers",
     )
+    far_range: bool = Field(
+        True,
+        description=(
+            "far-range terrain map (issue 16): carry the near-range labels to all the ground "
+            "the stereo camera sees, as raster layers (map_*.tif); needs stereo"
+        ),
+    )
+    far_range_m: float = Field(
+        20.0, gt=0, le=60, description="farthest ground labelled from its appearance (m)"
+    )
+    cell_m: float = Field(0.25, gt=0, description="cell of the raster layers (m)")
+    far_range_spacing_m: float = Field(
+        1.0,
+        gt=0,
+        description="a keyframe is viewed for the far-range map each time the vehicle moves this",
+    )
 
 
 class CalibrationRunRecord(_Model):

@@ -18,7 +18,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("batch", "eval"),
     ("pipeline", "chain", "train", "calibration"),
     ("mapping", "classify"),
-    ("features",),
+    ("features", "farrange"),
     ("graph",),
     ("estimation", "sim"),
     ("metrics",),
