@@ -647,6 +647,22 @@ class MapConfig(_Model):
         gt=0,
         description="a keyframe is viewed for the far-range map each time the vehicle moves this",
     )
+    far_range_stereo_m: float = Field(
+        8.0,
+        gt=0,
+        description=(
+            "far-range tiles nearer than this are put on the ground by their stereo depth, "
+            "farther ones by the keyframe's fitted ground plane (m)"
+        ),
+    )
+    far_range_tile_px: int = Field(
+        16,
+        ge=4,
+        description=(
+            "far-range tile side (px) at 320 px image width, scaled with the width; far rows "
+            "get shorter tiles (down to 4 px) so a tile spans at most ~15 % of its range"
+        ),
+    )
 
 
 class CalibrationRunRecord(_Model):
