@@ -6,3 +6,153 @@ there, at several ranges; an appearance model told the range labels the tiles co
 visible ground out to ``map.far_range_m``; the tiles' class probabilities are fused into a
 world-frame grid of ``map.cell_m`` cells (log-odds over views).
 """
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from furrow.config import FurrowConfig
+from furrow.farrange.errors import FarRangeError
+from furrow.farrange.fusion import (
+    FarRangeMap,
+    accuracy_by_range,
+    build_far_range_map,
+    dem_rmse,
+    fuse_log_odds,
+    view_weight,
+)
+from furrow.farrange.labels import UNLABELLED, label_column, label_tiles
+from furrow.farrange.model import FarRangeModel
+from furrow.farrange.tiles import TILE_FEATURES, TileLayout, TileSet, tile_layout, tile_run
+from furrow.run import Run
+
+__all__ = [
+    "TILE_FEATURES",
+    "FarRangeError",
+    "FarRangeMap",
+    "FarRangeModel",
+    "FarRangeResult",
+    "TileLayout",
+    "TileSet",
+    "UNLABELLED",
+    "accuracy_by_range",
+    "build_far_range_map",
+    "dem_rmse",
+    "far_range_map",
+    "fuse_log_odds",
+    "label_column",
+    "label_tiles",
+    "tile_layout",
+    "tile_run",
+    "view_weight",
+]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FarRangeResult:
+    """What :func:`far_range_map` made: the fused ``map``, the run's ``tiles`` with their
+    ``labels`` (seen-before-felt, "" = none; save them with ``tiles.save`` to train on), the
+    ``model`` used, the label ``column`` learnt from (None with a given model and no refit),
+    ``notes`` for the report and ``stats`` (timings, counts)."""
+
+    map: FarRangeMap
+    tiles: TileSet
+    labels: np.ndarray
+    model: FarRangeModel
+    column: str | None
+    notes: list[str] = field(default_factory=list)
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+def far_range_map(
+    run: Run,
+    smoothed: Any,
+    patches: pd.DataFrame | None,
+    cfg: FurrowConfig,
+    model: FarRangeModel | None = None,
+    on_frame: Callable[[int, int], None] | None = None,
+    refit: bool = False,
+) -> FarRangeResult:
+    """The far-range terrain map of one run.
+
+    Tiles every ``map.far_range_spacing_m`` of the smoothed path (``smoothed``: a
+    :class:`furrow.graph.result.SmoothedRun`, or anything with ``interpolate(t_ns)
+    ["T_world_body"]`` and ``position_xyz_m``), labels them from ``patches`` (the run's
+    ``patches.csv`` table: ``predicted_label`` when the classifier ran, else ``label``) by
+    the seen-before-felt rule, and classifies every tile with ``model`` (a trained far-range
+    model; with ``refit`` it is fitted again on the run's labelled tiles instead) or, without
+    one, with a range-aware model fitted on the run's own labelled tiles (self-supervised);
+    the tile probabilities are fused into the grid of ``map.cell_m``.
+
+    Raises:
+        FarRangeError: the run has no stereo, or no model was given and no tile got a label.
+    """
+    if run.stereo is None or len(run.stereo) == 0:
+        raise FarRangeError(
+            f"{run.name}: no stereo images, so no far-range map; record stereo or set "
+            "map.far_range: false"
+        )
+    notes: list[str] = []
+
+    def pose_at(t_ns: np.ndarray) -> np.ndarray:
+        return smoothed.interpolate(np.asarray(t_ns, np.int64))["T_world_body"]
+
+    tiles = tile_run(run.stereo, pose_at, cfg, on_frame=on_frame)
+    column = label_column(patches) if patches is not None and len(patches) else None
+    labels = np.full(len(tiles), UNLABELLED, dtype=object)
+    if column is not None:
+        labels = label_tiles(tiles, patches, column)
+    n_lab = int((labels != UNLABELLED).sum())
+    if model is None or refit:
+        if n_lab == 0:
+            raise FarRangeError(
+                f"{run.name}: no far-range tile lies on a labelled patch seen before it was "
+                "driven over, and no far-range model was given; classify the patches first "
+                "or give a far-range model"
+            )
+        model = (
+            FarRangeModel()
+            if model is None
+            else FarRangeModel(
+                range_aware=model.range_aware, kind=model.kind, range_edges_m=model.range_edges_m
+            )
+        )
+        model.fit(tiles.features, tiles.range_m, labels)
+        notes.append(
+            f"Far-range model fitted on the run's own {n_lab} labelled tiles ({column}): "
+            f"{', '.join(model.class_names)}."
+        )
+        if len(model.class_names) == 1:
+            notes.append(
+                f"Only {model.class_names[0]} was felt on this run, so the whole far-range map "
+                "is that class."
+            )
+    else:
+        column = None
+    proba = model.predict_proba(tiles.features, tiles.range_m)
+    xy = np.asarray(smoothed.position_xyz_m, float)[:, :2]
+    fmap = build_far_range_map(tiles, proba, model.class_names, xy, cfg.patches.width_m)
+    stats = {
+        **tiles.stats,
+        "n_tiles": len(tiles),
+        "n_labelled_tiles": n_lab,
+        "n_views": int(tiles.view_tile.size),
+        "mapped_area_m2": float(fmap.seen.sum() * fmap.cell_m**2),
+        "path_strip_area_m2": float(fmap.on_path.sum() * fmap.cell_m**2),
+    }
+    log.info(
+        "%s: far-range map %d x %d cells from %d tiles (%.3f s per keyframe)",
+        run.name,
+        *fmap.shape,
+        len(tiles),
+        tiles.stats.get("seconds_per_keyframe", float("nan")),
+    )
+    return FarRangeResult(fmap, tiles, labels, model, column, notes, stats)

@@ -61,6 +61,9 @@ __all__ = [
     "TILE_FEATURES",
     "TileLayout",
     "TileSet",
+    "fit_ground_plane",
+    "group_median",
+    "tile_features",
     "tile_keyframe",
     "tile_layout",
     "tile_run",
@@ -366,10 +369,11 @@ def fit_ground_plane(p_body: np.ndarray) -> tuple[np.ndarray, int]:
     return coef, int(keep.sum())
 
 
-def _group_median(
+def group_median(
     group: np.ndarray, values: np.ndarray, n_groups: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Median (lower median for even counts) of ``values`` per group, and the counts."""
+    """Median (lower median for even counts) of ``values`` per group (0..n_groups-1; NaN for
+    an empty group), and the counts."""
     order = np.lexsort((values, group))
     g, v = group[order], values[order]
     counts = np.bincount(g, minlength=n_groups)
@@ -444,7 +448,7 @@ def tile_keyframe(
         inside, ids[v_pt.clip(0, calib.height - 1), u_pt.clip(0, calib.width - 1)], -1
     )
     has_t = tid_pt >= 0
-    z_med, n_pts = _group_median(tid_pt[has_t], p_cam[has_t, 2], n_t)
+    z_med, n_pts = group_median(tid_pt[has_t], p_cam[has_t, 2], n_t)
     tile_h = np.repeat(layout.band_v[:, 1] - layout.band_v[:, 0], len(layout.col_u))
     matched_px = tile_h * layout.tile_px / float(k * k)
     uc, vc = layout.centres_px()
