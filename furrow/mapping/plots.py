@@ -25,6 +25,7 @@ from matplotlib.patches import Rectangle
 
 from furrow.config import VehicleConfig
 from furrow.errors import DataError
+from furrow.farrange.fusion import FarRangeMap
 from furrow.io.atomic import atomic_write_bytes
 from furrow.mapping.layers import UNLABELLED, GroundPoints, MapLayers, label_runs, run_vertices
 from furrow.metrics.trajectory import umeyama
@@ -35,6 +36,7 @@ __all__ = [
     "confusion_counts",
     "fig_to_png",
     "plot_confusion_matrix",
+    "plot_far_range_map",
     "plot_layer_strips",
     "plot_map_top_view",
     "plot_quarter_vehicle_response",
@@ -555,3 +557,46 @@ def report_figures(
             plot_quarter_vehicle_response(vehicle), dpi
         )
     return out
+
+
+def plot_far_range_map(
+    fmap: FarRangeMap,
+    path_xy_m: np.ndarray | None = None,
+    *,
+    title: str = "Far-range terrain map",
+) -> Figure:
+    """Top view of a far-range map's class grid (colour by class, faded by confidence;
+    unseen cells white) in the world frame (m), the path strip outlined and the path on top
+    (black), a legend by class."""
+    from matplotlib.patches import Patch
+
+    nx, ny = fmap.shape
+    rgba = np.ones((ny, nx, 4))
+    lab = fmap.label.T  # (ny, nx): rows are y
+    conf = np.nan_to_num(fmap.confidence.T, nan=0.0)
+    for k in range(len(fmap.class_names)):
+        m = lab == k
+        rgba[m, :3] = class_style(k)["color"][:3]
+        rgba[m, 3] = 0.35 + 0.65 * conf[m]
+    c = fmap.cell_m
+    x0, y0 = fmap.origin_xy_m - c / 2
+    extent = (x0, x0 + nx * c, y0, y0 + ny * c)
+    fig = Figure(figsize=(8, 6))
+    ax = fig.add_subplot()
+    ax.imshow(rgba, origin="lower", extent=extent, interpolation="nearest")
+    if fmap.on_path.any():
+        X = fmap.origin_xy_m[0] + c * np.arange(nx)
+        Y = fmap.origin_xy_m[1] + c * np.arange(ny)
+        ax.contour(X, Y, fmap.on_path.T.astype(float), levels=[0.5], colors="k", linewidths=0.6)
+    if path_xy_m is not None and len(path_xy_m):
+        p = np.asarray(path_xy_m, float)
+        ax.plot(p[:, 0], p[:, 1], "k-", lw=1.5, label="path")
+    handles = [
+        Patch(color=class_style(k)["color"], label=n) for k, n in enumerate(fmap.class_names)
+    ]
+    ax.legend(handles=handles, loc="best", fontsize=8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m, east)")
+    ax.set_ylabel("y (m, north)")
+    ax.set_title(title)
+    return fig
