@@ -344,7 +344,7 @@ def tile_features(rgb: np.ndarray, ids: np.ndarray, n_tiles: int) -> tuple[np.nd
         lbp = counts / counts.sum(axis=1, keepdims=True)
     feats = np.column_stack([*cols, lbp])
     rgb_mean = np.stack([mean(img[..., k][m]) for k in range(3)], axis=1)
-    return feats, np.nan_to_num(rgb_mean).clip(0, 255).astype(np.uint8)
+    return feats, np.nan_to_num(rgb_mean).round().clip(0, 255).astype(np.uint8)
 
 
 # ---------------------------------------------------------------------------------- geometry
