@@ -23,7 +23,7 @@ __all__ = ["STAGES", "PipelineResult", "run_pipeline"]
 
 log = logging.getLogger(__name__)
 
-STAGES = ("read", "vo", "graph", "features", "classify", "map", "report")
+STAGES = ("read", "vo", "graph", "features", "classify", "far range", "map", "report")
 Progress = Callable[[str, int, int], None]
 """progress(stage, done, total): ``done == total`` marks the end of a stage."""
 
@@ -84,18 +84,31 @@ def run_pipeline(
         with clock("classify"):
             patches = _with_true_slip(_classify(feats.table, model), run)
             states = _states_table(smoothed, patches)
+        with clock("far range"):
+            from furrow.farmap import run_far_range
+
+            far = run_far_range(
+                run, smoothed, patches, cfg, model_dir, lambda d, n: say("far range", d, n)
+            )
         with clock("map"):
             files = _write_tables(tmp, cfg, smoothed, vo, patches, states, run)
-            layers, map_files = _write_map(tmp, cfg, run, smoothed, states, patches, feats, model)
+            layers, map_files = _write_map(
+                tmp, cfg, run, smoothed, states, patches, feats, model, far
+            )
             files.update({p.name: p for p in map_files.paths})
+            if far is not None:
+                from furrow.farmap import SAMPLES_FILE
+
+                files["far_range_samples"] = far.samples.save(tmp / SAMPLES_FILE)
         metrics = _metrics(run, smoothed, vo, patches, model, cfg, timing)
+        metrics.update(_far_range_metrics(far, run, smoothed, vo, timing, cfg))
         metrics["config_hash"] = config_hash(cfg)
         metrics["input_checksum"] = input_checksum(src)
         metrics["input"] = str(src)
         metrics["notes"] = feature_notes + list(map_files.notes)
         with clock("report"):
             files["report"] = tmp / "report.html"
-            _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg)
+            _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg, far)
         metrics["timing_s"] = timing
         from furrow.io.trajectory import write_json
 
@@ -347,7 +360,7 @@ def _map_layers(smoothed, states: pd.DataFrame, model):
     )
 
 
-def _write_map(tmp, cfg, run, smoothed, states, patches, feats, model):
+def _write_map(tmp, cfg, run, smoothed, states, patches, feats, model, far=None):
     from furrow.mapping import ground_points_from_layers, write_terrain_map
 
     layers = _map_layers(smoothed, states, model)
@@ -367,8 +380,26 @@ def _write_map(tmp, cfg, run, smoothed, states, patches, feats, model):
         config=cfg.map,
         run_origin_lla=run.gnss.origin_lla if run.gnss is not None else None,
         patch_size_m=(cfg.patches.length_m, cfg.patches.width_m),
+        far_range=far.map if far is not None else None,
     )
+    if far is not None:
+        files.notes.extend(far.notes)
     return layers, files
+
+
+def _far_range_metrics(far, run, smoothed, vo, timing, cfg) -> dict[str, Any]:
+    """``far_range`` for metrics.json (see :func:`furrow.farmap.far_range_metrics`), or a note
+    on why the run has no far-range map."""
+    if far is None:
+        if not cfg.map.far_range:
+            return {}
+        why = "no stereo images" if run.stereo is None else "no labelled tile and no model"
+        return {"far_range": {"written": False, "reason": why}}
+    from furrow.farmap import far_range_metrics
+
+    n_vo = len(vo) if vo is not None else None
+    out = far_range_metrics(far, run, smoothed, timing.get("vo"), n_vo)
+    return {"far_range": {"written": True, **out}}
 
 
 def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
@@ -472,7 +503,7 @@ def _position_nees(smoothed, run) -> dict[str, float]:
     return position_nees(smoothed, run)
 
 
-def _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg) -> Path:
+def _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg, far=None) -> Path:
     from furrow.mapping import overview_rows, plots, write_report
 
     tracks = {"fused": (smoothed.t_ns, smoothed.position_xyz_m)}
@@ -492,6 +523,7 @@ def _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg) 
         vehicle=cfg.vehicle,
         align="se3",  # as the ATE figures of metrics.json
         left_out=left_out,
+        far_range=far.map if far is not None else None,
     )
     return write_report(
         tmp / "report.html",

@@ -80,6 +80,7 @@ def far_range_map(
     model: FarRangeModel | None = None,
     on_frame: Callable[[int, int], None] | None = None,
     refit: bool = False,
+    training: Any = None,
 ) -> FarRangeResult:
     """The far-range terrain map of one run.
 
@@ -90,7 +91,9 @@ def far_range_map(
     the seen-before-felt rule, and classifies every tile with ``model`` (a trained far-range
     model; with ``refit`` it is fitted again on the run's labelled tiles instead) or, without
     one, with a range-aware model fitted on the run's own labelled tiles (self-supervised);
-    the tile probabilities are fused into the grid of ``map.cell_m``.
+    the tile probabilities are fused into the grid of ``map.cell_m``. ``training`` (anything
+    with ``features``, ``range_m`` and ``labels`` arrays: other runs' labelled tiles) joins the
+    run's own labelled tiles when the model is fitted here.
 
     Raises:
         FarRangeError: the run has no stereo, or no model was given and no tile got a label.
@@ -111,8 +114,9 @@ def far_range_map(
     if column is not None:
         labels = label_tiles(tiles, patches, column)
     n_lab = int((labels != UNLABELLED).sum())
+    n_extra = 0 if training is None else int((np.asarray(training.labels) != UNLABELLED).sum())
     if model is None or refit:
-        if n_lab == 0:
+        if n_lab + n_extra == 0:
             raise FarRangeError(
                 f"{run.name}: no far-range tile lies on a labelled patch seen before it was "
                 "driven over, and no far-range model was given; classify the patches first "
@@ -125,7 +129,12 @@ def far_range_map(
                 range_aware=model.range_aware, kind=model.kind, range_edges_m=model.range_edges_m
             )
         )
-        model.fit(tiles.features, tiles.range_m, labels)
+        x, r, y = tiles.features, tiles.range_m, labels
+        if n_extra:
+            x = np.concatenate([x, np.asarray(training.features, float)])
+            r = np.concatenate([r, np.asarray(training.range_m, float)])
+            y = np.concatenate([y, np.asarray(training.labels, dtype=object)])
+        model.fit(x, r, y)
         notes.append(
             f"Far-range model fitted on the run's own {n_lab} labelled tiles ({column}): "
             f"{', '.join(model.class_names)}."

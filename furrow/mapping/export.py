@@ -6,6 +6,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -53,6 +54,7 @@ class TerrainMapFiles:
     geojson: GeoJsonMap
     origin_lla: tuple[float, float, float] | None
     notes: list[str] = field(default_factory=list)
+    rasters: Any = None  # furrow.mapping.rasters.RasterFiles of the far-range map, or None
 
     @property
     def paths(self) -> list[Path]:
@@ -60,6 +62,8 @@ class TerrainMapFiles:
         out = [self.geojson.path]
         if self.ply is not None:
             out += [self.ply.path, self.ply.sidecar]
+        if self.rasters is not None:
+            out += list(self.rasters.paths.values())
         return out
 
 
@@ -72,6 +76,7 @@ def write_terrain_map(
     config: MapConfig | None = None,
     run_origin_lla: Sequence[float] | None = None,
     patch_size_m: tuple[float, float] = (0.7, 0.7),
+    far_range: Any = None,
 ) -> TerrainMapFiles:
     """Write ``terrain_map.ply`` (+ ``terrain_map.meta.json``) from the ground points,
     voxel-downsampled at ``config.voxel_size_m`` with label votes, and ``terrain_map.geojson``
@@ -87,6 +92,9 @@ def write_terrain_map(
         run_origin_lla: the run's GNSS origin (``run.gnss.origin_lla``) or None.
         patch_size_m: footprint (length, width) for patch tables without length_m / width_m
             (``(config.patches.length_m, config.patches.width_m)``).
+        far_range: a :class:`furrow.farrange.FarRangeMap` or None: its ``map_*.tif`` layers
+            (:func:`furrow.mapping.rasters.write_far_range_rasters`, with ``patches`` for the
+            trafficability layers) and its class regions in the GeoJSON.
 
     Raises:
         DataError: inconsistent inputs (labels outside the class names, bad patch table).
@@ -101,8 +109,23 @@ def write_terrain_map(
             "No geodetic origin (no GNSS, no map.geodetic_origin_lla): the GeoJSON is in local "
             "metres (terrain_map_local_enu.geojson), not WGS84."
         )
+    rasters, regions = None, []
+    if far_range is not None:
+        from furrow.mapping.rasters import far_range_features, write_far_range_rasters
+
+        rasters = write_far_range_rasters(
+            folder, far_range, origin_lla=origin, local_yaw_deg=yaw, patches=patches
+        )
+        notes += rasters.notes
+        regions = far_range_features(far_range, origin, yaw, rasters.grid)
     geo = write_geojson(
-        folder, layers, patches, origin, local_yaw_deg=yaw, patch_size_m=patch_size_m
+        folder,
+        layers,
+        patches,
+        origin,
+        local_yaw_deg=yaw,
+        patch_size_m=patch_size_m,
+        extra_features=regions,
     )
     ply = None
     if points is not None and len(points):
@@ -112,4 +135,4 @@ def write_terrain_map(
     else:
         notes.append("No stereo ground points: no terrain_map.ply was written.")
         log.warning("%s: no ground points, so no %s", folder, PLY_NAME)
-    return TerrainMapFiles(ply=ply, geojson=geo, origin_lla=origin, notes=notes)
+    return TerrainMapFiles(ply=ply, geojson=geo, origin_lla=origin, notes=notes, rasters=rasters)

@@ -251,6 +251,7 @@ def terrain_geojson(
     *,
     local_yaw_deg: float = 0.0,
     patch_size_m: tuple[float, float] = (0.7, 0.7),
+    extra_features: Sequence[dict[str, Any]] = (),
 ) -> dict[str, Any]:
     """The terrain map as a GeoJSON FeatureCollection (a dict ready for ``json.dumps``).
 
@@ -262,6 +263,8 @@ def terrain_geojson(
         local_yaw_deg: angle from East to the world x axis, counter-clockwise (deg); 0 when
             the world frame is ENU (it is whenever the run has GNSS).
         patch_size_m: (length, width) of footprints whose table has no length_m / width_m.
+        extra_features: GeoJSON features in the same coordinates, appended (the far-range
+            class regions, :func:`furrow.mapping.rasters.far_range_features`).
 
     Raises:
         DataError: a bad origin or patch table.
@@ -270,6 +273,7 @@ def terrain_geojson(
     features = _path_features(layers, project)
     if patches is not None and len(patches):
         features += _patch_features(patches, project, patch_size_m)
+    features += list(extra_features)
     info: dict[str, Any] = {
         "class_names": list(layers.class_names),
         "geodetic_origin_lla": None if origin_lla is None else [float(v) for v in origin_lla],
@@ -308,6 +312,7 @@ def write_geojson(
     *,
     local_yaw_deg: float = 0.0,
     patch_size_m: tuple[float, float] = (0.7, 0.7),
+    extra_features: Sequence[dict[str, Any]] = (),
 ) -> GeoJsonMap:
     """Write :func:`terrain_geojson` atomically into ``folder`` as ``terrain_map.geojson``
     (WGS84) or, without an origin, ``terrain_map_local_enu.geojson`` with a logged warning.
@@ -317,7 +322,12 @@ def write_geojson(
         WriterError: the folder does not exist.
     """
     doc = terrain_geojson(
-        layers, patches, origin_lla, local_yaw_deg=local_yaw_deg, patch_size_m=patch_size_m
+        layers,
+        patches,
+        origin_lla,
+        local_yaw_deg=local_yaw_deg,
+        patch_size_m=patch_size_m,
+        extra_features=extra_features,
     )
     name = WGS84_GEOJSON_NAME if origin_lla is not None else LOCAL_GEOJSON_NAME
     path = Path(folder) / name

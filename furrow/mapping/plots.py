@@ -481,12 +481,14 @@ def report_figures(
     dpi: int = 110,
     align: Literal["none", "se3"] = "se3",
     left_out: list[str] | None = None,
+    far_range: FarRangeMap | None = None,
 ) -> dict[str, bytes]:
     """The report's standard figures as {caption: PNG bytes}, each only when its data exists:
     map top view, layer strips, slip by class, confusion matrix (the patch table's
     ``predicted_label`` vs its true ``label``, as furrow.classify names them; else the layers'
     ``label`` vs ``label_truth``; classes that occur in neither are left out), trajectories
-    (``align`` as in :func:`plot_trajectories`), quarter-vehicle response. For each figure or
+    (``align`` as in :func:`plot_trajectories`), quarter-vehicle response; with ``far_range``
+    the far-range class map with the path on top, second. For each figure or
     strip left out for want of data, one line saying why is appended to ``left_out``."""
     why = left_out if left_out is not None else []
     out: dict[str, bytes] = {}
@@ -497,6 +499,19 @@ def report_figures(
     out["Terrain map: top view with the path coloured by label (Fig. 15b)"] = fig_to_png(
         plot_map_top_view(layers, points, windows_xy_m=windows), dpi
     )
+    if far_range is not None:
+        caption = (
+            f"Far-range terrain map: class per {far_range.cell_m:g} m cell from its appearance "
+            "(faded where the fused posterior is uncertain), the path and its strip on top"
+        )
+        out[caption] = fig_to_png(
+            plot_far_range_map(far_range, layers.position_xyz_m[:, :2]), dpi
+        )
+    else:
+        why.append(
+            "No far-range map: the run has no stereo, map.far_range is off, or no tile could be "
+            "labelled (see the notes)."
+        )
     strips = {"f_r": "f_r", "az_rms_m_s2": "RMS a_z", "slip": "slip"}
     shown = [shown_as for key, shown_as in strips.items() if _has_values(getattr(layers, key))]
     if layers.label is not None:

@@ -1,0 +1,154 @@
+"""Far-range terrain map on simulated parcels (issue 16): accuracy by range, area, DEM, time.
+
+Training as ``furrow demo`` does it: the four single-terrain ``train-*`` presets (cut to
+``--train-duration`` s, rendered at ``--resolution``) each go through ``furrow run`` (which
+writes the run's far-range tiles, ``far_range_tiles.npz``), and ``furrow train`` fits the
+colour+proprio patch classifier and the far-range appearance model on them. Test: the
+``parcels`` preset (fields, a yard and a headland beside and across the route, so most of what
+the camera sees is ground the vehicle never touches) with ``--seeds``, each through
+``furrow run`` with the model; the run refits the far-range model with its own near-range
+patches as the patch classifier labelled them (self-supervised: proprioception supervises
+appearance).
+
+Prints per seed and pooled:
+
+- the far-range class accuracy against the simulator's truth raster (``label_map.npz``) by
+  the nearest range a cell was seen at (0-5, 5-10, 10-20 m), over cells the vehicle never
+  drove on (targets >= 90 / 80 / 70 %);
+- the mapped area against the path strip's area (target >= 20x);
+- the DEM's height RMSE against the truth within 10 m of the path (target <= 3 cm);
+- the far-range stage's time per keyframe against the VO's (same run, same machine).
+
+Simulations and the training runs' outputs are cached under ``--cache`` (reused when their
+route, seed, duration and resolution match). Everything is simulated: there is no real log
+with a far-range truth.
+
+Run: ``.venv/bin/python bench/far_range.py [--seeds 1,2,3] [--resolution 320x240]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from furrow.config import FurrowConfig
+from furrow.demo import TRAIN_ROUTES, _sim_cached, _sim_key, _simulate_task
+from furrow.pipeline import run_pipeline
+from furrow.sim import load_route
+from furrow.train import train_model
+
+BINS = ("0-5", "5-10", "10-20")
+TARGETS = {"0-5": 0.90, "5-10": 0.80, "10-20": 0.70}
+
+
+def load() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def simulated(route_name: str, seed: int, duration_s, resolution, cache: Path) -> Path:
+    route = load_route(route_name)
+    key = _sim_key(route, seed, duration_s, resolution, "jpeg")
+    folder = cache / "sims" / f"{route_name}-{seed}"
+    if not _sim_cached(folder, key):
+        t0 = time.perf_counter()
+        _simulate_task(route, key, folder, FurrowConfig())
+        print(f"  simulated {folder.name} in {time.perf_counter() - t0:.0f} s", flush=True)
+    return folder
+
+
+def processed(sim: Path, out: Path, cfg: FurrowConfig, model: Path | None = None) -> dict:
+    """``furrow run`` on ``sim`` into ``out`` (a training run's output is reused when its
+    metrics.json records the same config hash and input checksum)."""
+    from furrow.config import config_hash
+    from furrow.io import input_checksum
+
+    m = out / "metrics.json"
+    if model is None and m.is_file():
+        old = json.loads(m.read_text())
+        if old.get("config_hash") == config_hash(cfg) and old.get("input_checksum") == (
+            input_checksum(sim)
+        ):
+            return old
+    t0 = time.perf_counter()
+    res = run_pipeline(sim, out, cfg, model)
+    print(f"  furrow run {sim.name} in {time.perf_counter() - t0:.0f} s", flush=True)
+    return res.metrics
+
+
+def pct(v) -> str:
+    return "   n/a" if v is None or not np.isfinite(v) else f"{100 * v:5.1f}%"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="1,2,3")
+    ap.add_argument("--resolution", default="320x240")
+    ap.add_argument("--train-duration", type=float, default=24.0)
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/furrow_far_range"))
+    args = ap.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    res = tuple(int(v) for v in args.resolution.split("x"))
+    cfg = FurrowConfig()
+    cache = args.cache
+    print(f"far-range bench: seeds {seeds}, {res[0]}x{res[1]}; load before {load()}", flush=True)
+
+    runs = []
+    for i, name in enumerate(TRAIN_ROUTES):
+        sim = simulated(name, 100 + i, args.train_duration, res, cache)
+        processed(sim, cache / "runs" / name, cfg)
+        runs.append(cache / "runs" / name)
+    model = cache / "model"
+    t0 = time.perf_counter()
+    trained = train_model(runs, model, "colour+proprio", cfg)
+    print(
+        f"  furrow train: {trained.features} on {trained.n_patches} patches "
+        f"in {time.perf_counter() - t0:.0f} s",
+        flush=True,
+    )
+
+    rows, pooled = [], {b: [0, 0] for b in BINS}
+    for seed in seeds:
+        sim = simulated("parcels", seed, None, res, cache)
+        m = processed(sim, cache / "test" / f"parcels-{seed}", cfg, model)
+        fr = m.get("far_range", {})
+        acc = fr.get("accuracy_by_range", {})
+        for b in BINS:
+            cell = acc.get(b, {})
+            pooled[b][0] += int(cell.get("correct", 0))
+            pooled[b][1] += int(cell.get("cells", 0))
+        rows.append((seed, fr, m.get("classification", {}).get("accuracy")))
+
+    print(f"\nload after {load()}")
+    head = "seed  " + "  ".join(f"{b + ' m':>13}" for b in BINS)
+    head += "  area x strip  DEM RMSE  s/kf far  s/kf VO  patch acc"
+    print(head)
+    for seed, fr, pacc in rows:
+        acc = fr.get("accuracy_by_range", {})
+        cells = "  ".join(
+            f"{pct(acc.get(b, {}).get('accuracy'))} ({acc.get(b, {}).get('cells', 0):5d})"
+            for b in BINS
+        )
+        print(
+            f"{seed:4d}  {cells}  {fr.get('area_ratio', float('nan')):12.1f}  "
+            f"{100 * fr.get('dem_rmse_m', float('nan')):6.2f} cm  "
+            f"{fr.get('time_per_keyframe_s', float('nan')):8.3f}  "
+            f"{fr.get('vo_time_per_keyframe_s', float('nan')):7.3f}  {pct(pacc)}"
+        )
+    cells = "  ".join(
+        f"{pct(c / n if n else float('nan'))} ({n:5d})" for c, n in (pooled[b] for b in BINS)
+    )
+    print(f"pool  {cells}")
+    verdict = [
+        f"{b} m {'met' if n and c / n >= TARGETS[b] else 'MISSED'} (target {TARGETS[b]:.0%})"
+        for b, (c, n) in pooled.items()
+    ]
+    print("targets: " + "; ".join(verdict))
+
+
+if __name__ == "__main__":
+    main()
