@@ -37,10 +37,12 @@ __all__ = [
     "TopicConfig",
     "VOConfig",
     "VehicleConfig",
+    "INPUT_PRESETS",
     "VEHICLE_PRESETS",
     "config_hash",
     "dump_config",
     "load_config",
+    "with_input_preset",
 ]
 
 WHEEL_ORDER = ("front_left", "rear_left", "front_right", "rear_right")
@@ -104,6 +106,16 @@ class VehicleConfig(_Model):
 
 VEHICLE_PRESETS: dict[str, dict[str, Any]] = {
     "husky_a200": {},  # the defaults above are the paper's Husky A200 (Table 1)
+    # KITTI's recording car (Geiger et al., IJRR 2013: a VW Passat B6 station wagon); only its
+    # geometry is set: without wheel data the drive-train and quarter-vehicle fields are unused
+    "vw_passat_kitti": {
+        "track_m": 1.55,
+        "wheelbase_m": 2.71,
+        "weight_n": 17_650.0,
+        "wheel_radius_m": 0.32,
+        "cog_height_m": 0.55,
+        "undercarriage_height_m": 0.13,
+    },
 }
 
 
@@ -533,6 +545,22 @@ class GraphConfig(_Model):
     covariances: Literal["slip", "slip+pose", "none"] = Field(
         "slip+pose", description="which marginal covariances to compute"
     )
+    # --- VO-only graph (a log with stereo but no wheel data: issue 16)
+    motion_prior_accel_m_s2_sqrt_hz: float = Field(
+        2.0,
+        gt=0,
+        description=(
+            "VO-only graph: white-noise acceleration of the constant-velocity prior between "
+            "consecutive keyframe steps, m/s^2/sqrt(Hz): the steps' mean velocities may differ "
+            "by this x sqrt(dt) (0.63 m/s at 10 Hz, several times a VO step's own sigma, so "
+            "the prior bridges failed steps without fighting the VO)"
+        ),
+    )
+    motion_prior_angular_accel_rad_s2_sqrt_hz: float = Field(
+        1.0,
+        gt=0,
+        description="VO-only graph: the same for the angular velocity, rad/s^2/sqrt(Hz)",
+    )
 
     def gnss_bias_process(self) -> tuple[float, float, float] | None:
         """(sigma horizontal m, sigma vertical m, time constant s) of the GNSS bias, or None
@@ -575,6 +603,15 @@ class FeatureConfig(_Model):
             "cut-off of the zero-phase low-pass on the vertical acceleration before its patch "
             "RMS/std (0 = none): the body motion the paper's a_z features describe, not the "
             "drivetrain vibration above it"
+        ),
+    )
+    ground_range_m: float = Field(
+        6.0,
+        gt=0,
+        description=(
+            "stereo ground points are matched out to this depth (m): the near-range ground map "
+            "and the patches' colour and geometry (a camera mounted high sees the ground only "
+            "farther out: the KITTI preset sets 12 m)"
         ),
     )
     joint_patch_slip_sigma: bool = Field(
@@ -881,3 +918,54 @@ def dump_config(cfg: FurrowConfig) -> str:
 def config_hash(cfg: FurrowConfig) -> str:
     """A short stable hash of the resolved configuration (16 hex digits)."""
     return hashlib.sha256(dump_config(cfg).encode()).hexdigest()[:16]
+
+
+# --- input presets: the rig of a dataset whose files do not describe it (issue 16)
+
+INPUT_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    # KITTI odometry: the left grey camera (cam0) 1.65 m above the road, looking forward and
+    # level (Geiger et al., IJRR 2013, Fig. 3); the body origin on the road under it. From
+    # that height the image's bottom row meets flat ground 6.2 m ahead, so ground points are
+    # matched out to 12 m.
+    "kitti": {
+        "vehicle": {"preset": "vw_passat_kitti"},
+        "sensors": {"cam_xyz_m": (0.0, 0.0, 1.65), "cam_pitch_down_deg": 0.0},
+        "features": {"ground_range_m": 12.0},
+    },
+}
+"""Per reader (``furrow.io.READERS`` name): the settings its inputs imply, applied by
+:func:`with_input_preset` to whatever the user's config leaves unset."""
+
+
+def with_input_preset(cfg: FurrowConfig, reader: str) -> tuple[FurrowConfig, str | None]:
+    """``cfg`` with the :data:`INPUT_PRESETS` of ``reader`` in every field the user did not set
+    (a config file's own values win: a field counts as set when a YAML overlay or the caller
+    gave it; the vehicle is kept whole when the config names one), and a note saying what was
+    applied, or None when nothing was.
+
+    Raises:
+        ConfigError: the preset does not validate (a bug in the preset table).
+    """
+    preset = INPUT_PRESETS.get(reader)
+    if not preset:
+        return cfg, None
+    data = cfg.model_dump(mode="python")
+    applied: list[str] = []
+    for section, values in preset.items():
+        if section == "vehicle":
+            if "vehicle" not in cfg.model_fields_set:
+                data["vehicle"] = values
+                applied.append(f"vehicle {values.get('preset')}")
+            continue
+        have = getattr(cfg, section).model_fields_set
+        for key, value in values.items():
+            if key not in have:
+                data[section][key] = value
+                applied.append(f"{section}.{key} = {value}")
+    if not applied:
+        return cfg, None
+    note = (
+        f"{reader} input: its rig's settings were applied ({'; '.join(applied)}); "
+        "set them in a config (-c) to override"
+    )
+    return config_from_dict(data, f"the {reader} input preset"), note

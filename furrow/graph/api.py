@@ -36,18 +36,26 @@ def smooth_run(
     gnss: GnssData | None | Literal["run"] = "run",
 ) -> SmoothedRun:
     """Build the run's factor graph and smooth it (``graph.smoother``: batch or fixed_lag).
+    A run without wheel data (no wheels, no wheel_odom) is smoothed from VO alone with a
+    motion prior (:mod:`furrow.graph.vo_only`; slip and travel reduction NaN).
 
     ``vo``: :class:`~furrow.graph.inputs.RelativeMotions`, a VO result
     (:func:`RelativeMotions.from_vo_result`), or None. ``gnss``: ``"run"`` (the run's own
     fixes when ``graph.use_gnss``), None, or a GnssData subset.
 
     Raises:
-        DataError: no wheel data, streams that do not overlap.
+        DataError: neither wheel data nor VO, streams that do not overlap.
         EstimationError: too little data to fix the trajectory.
     """
     cfg = config or FurrowConfig()
     rel = None if vo is None else RelativeMotions.from_vo_result(vo)
     t0 = time.perf_counter()
+    if run.wheels is None and run.wheel_odom is None:  # stereo only: VO and a motion prior
+        from furrow.graph.vo_only import smooth_vo_only
+
+        result = smooth_vo_only(run, cfg, rel)
+        result.stats["build_s"] = time.perf_counter() - t0
+        return result
     problem = build_problem(run, cfg, rel, gnss)
     t_build = time.perf_counter() - t0
     result = smooth(problem, cfg)
@@ -91,7 +99,7 @@ def evaluate_against_truth(result: SmoothedRun, run: Run) -> dict[str, Any]:
             except KeyError:
                 continue
             out[f"ate_{name}_m"] = float(ape(est, ref, "se3", rotation=False).translation_m.rmse)
-    if gt.slip is not None:
+    if gt.slip is not None and np.isfinite(result.slip).any():  # no slip without wheels
         s_true = np.interp(result.t_ns.astype(float), gt.t_ns.astype(float), gt.slip)
         e = result.slip - s_true
         out["slip_rmse"] = float(np.sqrt(np.mean(e**2)))
