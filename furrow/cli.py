@@ -182,7 +182,7 @@ def smooth_cmd(
 
     rep = smooth_to_folder(run, out, load_config(config))
     m = rep.metrics
-    tr = travel_reduction_text(m)
+    tr = travel_reduction_text(m) if "travel_reduction" in m else "no wheel data: no slip"
     typer.echo(
         f"{m['keyframes']} keyframes ({m['stats'].get('vo_factors', 0)} VO, "
         f"{m['stats'].get('gnss_factors', 0)} GNSS factors), {tr}; "

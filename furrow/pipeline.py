@@ -69,6 +69,7 @@ def run_pipeline(
     clock = _Clock(timing, say)
     src = Path(input_path)
 
+    cfg, preset_note = _input_preset(cfg, src)
     with clock("read"):
         run = read_run(src, cfg)
         model = _load_model(model_dir)
@@ -92,7 +93,7 @@ def run_pipeline(
         metrics["config_hash"] = config_hash(cfg)
         metrics["input_checksum"] = input_checksum(src)
         metrics["input"] = str(src)
-        metrics["notes"] = feature_notes + list(map_files.notes)
+        metrics["notes"] = [*preset_note, *feature_notes, *map_files.notes]
         with clock("report"):
             files["report"] = tmp / "report.html"
             _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg)
@@ -133,6 +134,21 @@ def _load_model(model_dir: str | Path | None):
     return load_model(model_dir)[0]
 
 
+def _input_preset(cfg: FurrowConfig, src: Path) -> tuple[FurrowConfig, list[str]]:
+    """``cfg`` with the settings the input's kind implies where the user set none (the KITTI
+    rig: config.INPUT_PRESETS), and the note saying so (empty when nothing was applied)."""
+    from furrow.config import with_input_preset
+    from furrow.errors import ReaderError
+    from furrow.io import detect_reader
+
+    try:
+        kind = detect_reader(src).name
+    except ReaderError:
+        return cfg, []  # read_run raises the reader's own error
+    cfg, note = with_input_preset(cfg, kind)
+    return cfg, [note] if note else []
+
+
 def _visual_odometry(run, cfg: FurrowConfig, on_pair):
     from furrow.estimation.vo import vo_of_run
 
@@ -144,7 +160,9 @@ def _features(run, smoothed, cfg: FurrowConfig, on_frame):
 
     Without wheel encoders the controller's odometry stands in for the wheel rates (no motor
     currents: no f_r); without an IMU (or any wheel rates) the patches are cut on the path and
-    carry the graph's slip only. Each fallback adds a note for metrics.json and the report."""
+    carry the graph's slip only; without any wheel data (stereo only: the graph is VO alone)
+    they carry no slip, and the stitched stereo ground points give them colour and geometry.
+    Each fallback adds a note for metrics.json and the report."""
     import dataclasses
 
     from furrow.errors import DataError
@@ -160,18 +178,43 @@ def _features(run, smoothed, cfg: FurrowConfig, on_frame):
         )
     if frun.imu is not None and frun.wheels is not None:
         return run_features(frun, smoothed, cfg, on_frame=on_frame), notes
-    try:  # no IMU (or no wheel rates at all): the path's patches with the graph's slip
-        from furrow.features.extract import RunFeatures
-        from furrow.features.patches import GroundPointCloud
+    from furrow.features.extract import RunFeatures, with_stereo_features
+    from furrow.features.patches import GroundPointCloud
 
-        table = _path_patches(run, smoothed, cfg)
+    has_slip = frun.wheels is not None
+    try:  # no IMU (or no wheel rates at all): the path's patches with the graph's slip
+        table = _path_patches(run, smoothed, cfg, slip=has_slip)
     except DataError as err:
         raise DataError(f"{err}; no patch can be cut on this run") from None
+    if not has_slip:
+        notes.extend(_stereo_only_notes(run))
+        return with_stereo_features(run, smoothed, table, cfg, on_frame=on_frame), notes
     notes.append(
         f"no proprioceptive features: the run has {', '.join(run.streams())}, and they need "
         "IMU and wheel data; patches.csv holds the path's patches with the graph's slip only"
     )
     return RunFeatures(table, GroundPointCloud.empty(), np.zeros(0, np.int64)), notes
+
+
+def _stereo_only_notes(run) -> list[str]:
+    """One note per output a run without wheel data (and without an IMU) cannot give."""
+    notes = [
+        "no wheel encoders or wheel odometry: the trajectory is smoothed from stereo VO alone "
+        "with a constant-velocity prior; without wheel travel there is no slip or travel "
+        "reduction (left out of states.csv's values, patches.csv and the key figures), and no "
+        "wheel-only trajectory (wheel_tum.txt)",
+        "no motor currents: no motion resistance (f_r)",
+    ]
+    if run.imu is None:
+        notes.append(
+            "no IMU: no vertical-acceleration features (a_z), and roll and pitch are relative "
+            "to the first camera pose (taken as level), not to gravity"
+        )
+    else:
+        notes.append("the IMU is not used without wheel data (no proprioceptive features)")
+    if run.gnss is not None:
+        notes.append("GNSS is not used without wheel data: the map is in local metres")
+    return notes
 
 
 def _wheels_from_odometry(odom, cfg: FurrowConfig):
@@ -186,9 +229,10 @@ def _wheels_from_odometry(odom, cfg: FurrowConfig):
     return WheelData(t_ns=odom.t_ns, omega_rad_s=np.column_stack([left, right]))
 
 
-def _path_patches(run, smoothed, cfg: FurrowConfig) -> pd.DataFrame:
+def _path_patches(run, smoothed, cfg: FurrowConfig, slip: bool = True) -> pd.DataFrame:
     """Patches every ``patches.travel_m`` of the smoothed path with the slip's patch mean,
-    std and marginal sigma, the footprints, and the ground-truth label when there is one."""
+    std and marginal sigma (unless ``slip`` is False: a graph without wheel travel has
+    none), the footprints, and the ground-truth label when there is one."""
     from furrow.errors import DataError
     from furrow.features.patches import patch_footprints
     from furrow.features.proprio import (
@@ -206,21 +250,26 @@ def _path_patches(run, smoothed, cfg: FurrowConfig) -> pd.DataFrame:
         raise DataError(f"run {run.name!r}: travels {dist[-1]:.2f} m, less than one patch")
     bounds = patch_boundaries_ns(t, dist, cfg.patches.travel_m)
     n_p = len(bounds) - 1
-    # keyframe slip on a fine, even clock so that the patch means are time-weighted
-    tt = np.arange(int(t[0]), int(t[-1]), 10_000_000, dtype=np.int64)
-    g = patch_index(tt, bounds)
-    tf, ttf = (t - t[0]).astype(float), (tt - t[0]).astype(float)
-    st = grouped_stats(np.interp(ttf, tf, smoothed.slip), g, n_p)
-    sig = grouped_stats(np.interp(ttf, tf, smoothed.slip_std), g, n_p)["mean"]
-    from furrow.features.proprio import VehicleStates, travel_reduction_columns
+    slip_cols: dict[str, Any] = {}
+    if slip:
+        # keyframe slip on a fine, even clock so that the patch means are time-weighted
+        tt = np.arange(int(t[0]), int(t[-1]), 10_000_000, dtype=np.int64)
+        g = patch_index(tt, bounds)
+        tf, ttf = (t - t[0]).astype(float), (tt - t[0]).astype(float)
+        st = grouped_stats(np.interp(ttf, tf, smoothed.slip), g, n_p)
+        sig = grouped_stats(np.interp(ttf, tf, smoothed.slip_std), g, n_p)["mean"]
+        from furrow.features.proprio import VehicleStates, travel_reduction_columns
 
-    tr_cols = travel_reduction_columns(
-        tt,
-        VehicleStates.from_smoothed(smoothed),
-        g,
-        n_p,
-        {"slip_mean": st["mean"], "slip_sigma_mean": sig},
-    )
+        slip_cols = {"slip_mean": st["mean"], "slip_std": st["std"], "slip_sigma_mean": sig}
+        slip_cols.update(
+            travel_reduction_columns(
+                tt,
+                VehicleStates.from_smoothed(smoothed),
+                g,
+                n_p,
+                {"slip_mean": st["mean"], "slip_sigma_mean": sig},
+            )
+        )
     table = pd.DataFrame(
         {
             "patch_id": np.arange(n_p),
@@ -229,10 +278,7 @@ def _path_patches(run, smoothed, cfg: FurrowConfig) -> pd.DataFrame:
             "t_end_ns": bounds[1:],
             "distance_start_m": np.arange(n_p) * cfg.patches.travel_m,
             "distance_end_m": np.arange(1, n_p + 1) * cfg.patches.travel_m,
-            "slip_mean": st["mean"],
-            "slip_std": st["std"],
-            "slip_sigma_mean": sig,
-            **tr_cols,
+            **slip_cols,
             "valid_proprio": False,
             "valid_colour": False,
             "valid_geometric": False,
@@ -389,6 +435,9 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
         "calibrated": bool(cfg.calibration.calibrated),
         "patches": len(patches),
     }
+    if not np.isfinite(smoothed.travel_reduction):  # VO-only graph: no wheel travel, no slip
+        for name in [k for k in key if k.startswith("travel_reduction")]:
+            del key[name]
     m: dict[str, Any] = {
         "furrow_version": __version__,
         "run": run.name,

@@ -23,7 +23,7 @@ from furrow.features.table import finalize_table
 from furrow.graph.result import SmoothedRun
 from furrow.run import Run
 
-__all__ = ["RunFeatures", "run_features"]
+__all__ = ["RunFeatures", "run_features", "with_stereo_features"]
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +64,23 @@ def run_features(
     table = proprio_feature_table(run, cfg, VehicleStates.from_smoothed(smoothed))
     T_at = lambda t: smoothed.interpolate(t)["T_world_body"]  # noqa: E731
     table = patch_footprints(table, smoothed.t_ns, smoothed.T_world_body, cfg, interpolate=T_at)
+    return with_stereo_features(run, smoothed, table, cfg, frame_spacing_m, on_frame)
+
+
+def with_stereo_features(
+    run: Run,
+    smoothed: SmoothedRun,
+    table: pd.DataFrame,
+    config: FurrowConfig | None = None,
+    frame_spacing_m: float = 1.05,
+    on_frame: Callable[[int, int], None] | None = None,
+) -> RunFeatures:
+    """The patches of ``table`` (footprints on the smoothed path) with the exteroceptive set E
+    from the stitched stereo ground points (see :func:`run_features`; matched out to
+    ``features.ground_range_m``), and the points themselves: all that needs only stereo and
+    the smoothed poses. A run without stereo gets no points and invalid colour/geometry."""
+    cfg = config or FurrowConfig()
+    T_at = lambda t: smoothed.interpolate(t)["T_world_body"]  # noqa: E731
     points = GroundPointCloud.empty()
     if run.stereo is not None:
         inside = (run.stereo.t_ns >= smoothed.t_ns[0]) & (run.stereo.t_ns <= smoothed.t_ns[-1])
@@ -75,9 +92,17 @@ def run_features(
         log.info(
             "stitching ground points from %d of %d stereo frames", len(frames), len(run.stereo)
         )
-        points = stereo_ground_points(run.stereo, frames, T_at, cfg, on_frame=on_frame)
+        points = stereo_ground_points(
+            run.stereo,
+            frames,
+            T_at,
+            cfg,
+            max_range_m=cfg.features.ground_range_m,
+            on_frame=on_frame,
+        )
     group = assign_points_to_patches(points, table)
     ext = exteroceptive_features(points, group, len(table), cfg.patches.min_points)
+    table = table.drop(columns=[c for c in ext.columns if c in table.columns])
     table = pd.concat([table.reset_index(drop=True), ext], axis=1)
     if run.stereo is None:
         table["valid_colour"] = False

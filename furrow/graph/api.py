@@ -168,6 +168,9 @@ def smooth_to_folder(
         "stats": {k: v for k, v in result.stats.items() if isinstance(v, int | float | str)},
         **evaluate_against_truth(result, run),
     }
+    if not np.isfinite(result.travel_reduction):  # VO-only graph: no wheel travel, no slip
+        for name in [k for k in metrics if k.startswith(("travel_reduction", "slip_mean"))]:
+            del metrics[name]
     out = Path(out_dir)
     with atomic_output_dir(out) as tmp:
         files = result.write(tmp)

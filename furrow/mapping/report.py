@@ -138,18 +138,21 @@ def overview_rows(metrics: Mapping[str, Any]) -> list[tuple[str, str, str]]:
         )
     calibrated = bool(metrics.get("calibrated", key.get("calibrated", False)))
     sha = metrics.get("calibration_sha256", key.get("calibration_sha256"))
-    rows.append(
-        (
-            "Slip scale calibrated",
-            "yes" if calibrated else "no",
-            f"rolling radius r0 from the calibration {str(sha)[:12]}"
-            if calibrated and sha
-            else "rolling radius r0 from a calibration (furrow calibrate)"
-            if calibrated
-            else "r0 = the undeformed wheel radius with a wide prior (no `furrow calibrate`); "
-            "the travel reduction's sigma includes that",
+    used = set(sensors.get("used", [])) if sensors else None
+    if used is None or used & {"wheel encoders", "controller odometry"}:
+        # without wheel data there is no slip, hence no slip scale to calibrate
+        rows.append(
+            (
+                "Slip scale calibrated",
+                "yes" if calibrated else "no",
+                f"rolling radius r0 from the calibration {str(sha)[:12]}"
+                if calibrated and sha
+                else "rolling radius r0 from a calibration (furrow calibrate)"
+                if calibrated
+                else "r0 = the undeformed wheel radius with a wide prior (no `furrow calibrate`); "
+                "the travel reduction's sigma includes that",
+            )
         )
-    )
     tr = _num(key.get("travel_reduction"))
     if tr is not None:
         std = _num(key.get("travel_reduction_std"))

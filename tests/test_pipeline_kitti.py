@@ -1,0 +1,88 @@
+"""`furrow run` on the real KITTI excerpt (stereo only, no wheels, no IMU, no labels): the
+VO-only graph, the stitched road points and every output that needs only stereo and poses,
+with the ones that need wheels or an IMU left out with a note."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from furrow.config import FurrowConfig
+from furrow.features.dem import dem_agreement, ground_dem
+from furrow.pipeline import run_pipeline
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def kitti_run(data_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("kitti") / "out"
+    return run_pipeline(data_root / "kitti_stereo_seq1", out, FurrowConfig())
+
+
+def test_kitti_run_writes_the_outputs_with_notes(kitti_run):
+    out = kitti_run.out_dir
+    for name in (
+        "trajectory_tum.txt",
+        "vo_tum.txt",
+        "states.csv",
+        "patches.csv",
+        "terrain_map.ply",
+        "metrics.json",
+        "report.html",
+        "config.yaml",
+    ):
+        assert (out / name).is_file(), name
+    assert not (out / "wheel_tum.txt").exists()
+    m = json.loads((out / "metrics.json").read_text())
+    notes = " ".join(m["notes"])
+    assert "no wheel encoders or wheel odometry" in notes and "no IMU" in notes
+    assert "kitti input" in notes  # the KITTI rig's camera mounting
+    assert {"wheel encoders", "IMU"} <= set(m["sensors"]["missing"])
+    key = m["key_figures"]
+    assert not any(k.startswith("travel_reduction") for k in key)
+    assert key["keyframes"] == 51 and 59.0 < key["distance_m"] < 61.0
+    # the VO-only ATE against KITTI's poses: a few cm over 60 m (0.034 m when written)
+    assert key["ate_fused_m"] < 0.1, key
+    head = (out / "report.html").read_text().split("<h2", 2)[:2]
+    assert "nan" not in " ".join(head).lower()
+    assert "Slip scale calibrated" not in (out / "report.html").read_text()
+    states = pd.read_csv(out / "states.csv")
+    assert len(states) == 51 and states["slip"].isna().all()
+    assert np.all(np.abs(states["speed_m_s"] - 11.97) < 0.5)  # 1.2 m per 0.1 s frame
+    patches = pd.read_csv(out / "patches.csv")
+    assert "slip_mean" not in patches.columns
+    # the road ahead is seen from 6 m: every patch after the first few has colour features
+    assert patches["valid_colour"].iloc[10:].all()
+
+
+def test_kitti_ground_points_are_the_road_and_their_dem_agrees(kitti_run):
+    import open3d as o3d
+
+    ply = o3d.t.io.read_point_cloud(str(kitti_run.out_dir / "terrain_map.ply"))
+    xyz = ply.point.positions.numpy().astype(np.float64)
+    assert len(xyz) > 50_000
+    traj = np.loadtxt(kitti_run.out_dir / "trajectory_tum.txt")
+    # the road: within a few metres of the path sideways, near the path's height
+    side = np.interp(xyz[:, 0], traj[:, 1], traj[:, 2])
+    height = np.interp(xyz[:, 0], traj[:, 1], traj[:, 3])
+    assert np.percentile(np.abs(xyz[:, 1] - side), 95) < 8.0
+    assert np.percentile(np.abs(xyz[:, 2] - height), 95) < 0.5
+    cell = FurrowConfig().map.cell_m
+    agree = dem_agreement(xyz, cell)
+    assert agree["median_abs_dev_m"] <= 0.05, agree
+    assert agree["cells"] > 1000
+
+
+def test_ground_dem_is_the_median_per_cell():
+    xyz = np.array(
+        [[0.1, 0.1, 1.0], [0.2, 0.1, 3.0], [0.1, 0.2, 2.0], [0.3, 0.1, 5.0], [-0.1, 0.1, 7.0]]
+    )
+    dem = ground_dem(xyz, 0.25)
+    cells = {tuple(ij): (z, c) for ij, z, c in zip(dem.ij, dem.z_m, dem.count, strict=True)}
+    assert cells == {(0, 0): (2.0, 3), (1, 0): (5.0, 1), (-1, 0): (7.0, 1)}
+    agree = dem_agreement(xyz, 0.25, min_points=3)
+    assert agree["median_abs_dev_m"] == 1.0 and agree["points"] == 3 and agree["cells"] == 1
