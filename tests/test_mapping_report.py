@@ -379,3 +379,13 @@ def test_run_report_tables_in_percent_with_named_rows():
     page = render_report(title="t", summary={}, tables=tables)
     assert not re.search(r"\bnan\b|>None<", page, re.IGNORECASE)
     assert "f_r" not in page  # a column with no value is left out
+
+
+def test_overview_of_a_run_without_wheel_data_has_no_slip_rows():
+    m = _metrics()
+    for k in ("travel_reduction", "travel_reduction_std"):
+        del m["key_figures"][k]
+    m["sensors"] = {"used": ["stereo camera"], "missing": ["wheel encoders", "IMU"]}
+    rows = {a: b for a, b, _ in overview_rows(m)}
+    assert "Slip scale calibrated" not in rows and "Travel reduction" not in rows
+    assert rows["ATE, fused"] == "0.012 m"

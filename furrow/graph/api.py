@@ -146,11 +146,14 @@ def smooth_to_folder(
         ReaderError: the log cannot be read. DataError / EstimationError: see smooth_run.
         WriterError: the folder cannot be written.
     """
-    from furrow.io import read_run
+    from furrow.config import with_input_preset
+    from furrow.io import detect_reader, read_run
     from furrow.io.atomic import atomic_output_dir, atomic_write_text
     from furrow.io.trajectory import write_json
 
     cfg = config or FurrowConfig()
+    if Path(run_path).exists():  # the input's own rig (the KITTI camera) where cfg sets none
+        cfg = with_input_preset(cfg, detect_reader(Path(run_path)).name)[0]
     run = read_run(run_path, cfg)
     from furrow.estimation.vo import vo_of_run
 

@@ -139,7 +139,8 @@ def overview_rows(metrics: Mapping[str, Any]) -> list[tuple[str, str, str]]:
     calibrated = bool(metrics.get("calibrated", key.get("calibrated", False)))
     sha = metrics.get("calibration_sha256", key.get("calibration_sha256"))
     used = set(sensors.get("used", [])) if sensors else None
-    if used is None or used & {"wheel encoders", "controller odometry"}:
+    wheels = used is None or bool(used & {"wheel encoders", "controller odometry"})
+    if wheels or "travel_reduction" in key:
         # without wheel data there is no slip, hence no slip scale to calibrate
         rows.append(
             (
