@@ -36,18 +36,26 @@ def smooth_run(
     gnss: GnssData | None | Literal["run"] = "run",
 ) -> SmoothedRun:
     """Build the run's factor graph and smooth it (``graph.smoother``: batch or fixed_lag).
+    A run without wheel data (no wheels, no wheel_odom) is smoothed from VO alone with a
+    motion prior (:mod:`furrow.graph.vo_only`; slip and travel reduction NaN).
 
     ``vo``: :class:`~furrow.graph.inputs.RelativeMotions`, a VO result
     (:func:`RelativeMotions.from_vo_result`), or None. ``gnss``: ``"run"`` (the run's own
     fixes when ``graph.use_gnss``), None, or a GnssData subset.
 
     Raises:
-        DataError: no wheel data, streams that do not overlap.
+        DataError: neither wheel data nor VO, streams that do not overlap.
         EstimationError: too little data to fix the trajectory.
     """
     cfg = config or FurrowConfig()
     rel = None if vo is None else RelativeMotions.from_vo_result(vo)
     t0 = time.perf_counter()
+    if run.wheels is None and run.wheel_odom is None:  # stereo only: VO and a motion prior
+        from furrow.graph.vo_only import smooth_vo_only
+
+        result = smooth_vo_only(run, cfg, rel)
+        result.stats["build_s"] = time.perf_counter() - t0
+        return result
     problem = build_problem(run, cfg, rel, gnss)
     t_build = time.perf_counter() - t0
     result = smooth(problem, cfg)
@@ -91,7 +99,7 @@ def evaluate_against_truth(result: SmoothedRun, run: Run) -> dict[str, Any]:
             except KeyError:
                 continue
             out[f"ate_{name}_m"] = float(ape(est, ref, "se3", rotation=False).translation_m.rmse)
-    if gt.slip is not None:
+    if gt.slip is not None and np.isfinite(result.slip).any():  # no slip without wheels
         s_true = np.interp(result.t_ns.astype(float), gt.t_ns.astype(float), gt.slip)
         e = result.slip - s_true
         out["slip_rmse"] = float(np.sqrt(np.mean(e**2)))
@@ -138,11 +146,14 @@ def smooth_to_folder(
         ReaderError: the log cannot be read. DataError / EstimationError: see smooth_run.
         WriterError: the folder cannot be written.
     """
-    from furrow.io import read_run
+    from furrow.config import with_input_preset
+    from furrow.io import detect_reader, read_run
     from furrow.io.atomic import atomic_output_dir, atomic_write_text
     from furrow.io.trajectory import write_json
 
     cfg = config or FurrowConfig()
+    if Path(run_path).exists():  # the input's own rig (the KITTI camera) where cfg sets none
+        cfg = with_input_preset(cfg, detect_reader(Path(run_path)).name)[0]
     run = read_run(run_path, cfg)
     from furrow.estimation.vo import vo_of_run
 
@@ -160,6 +171,9 @@ def smooth_to_folder(
         "stats": {k: v for k, v in result.stats.items() if isinstance(v, int | float | str)},
         **evaluate_against_truth(result, run),
     }
+    if not np.isfinite(result.travel_reduction):  # VO-only graph: no wheel travel, no slip
+        for name in [k for k in metrics if k.startswith(("travel_reduction", "slip_mean"))]:
+            del metrics[name]
     out = Path(out_dir)
     with atomic_output_dir(out) as tmp:
         files = result.write(tmp)
