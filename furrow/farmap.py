@@ -155,7 +155,7 @@ def run_far_range(
     labels when a model ran, else the patches' truth labels) plus the training runs' samples
     saved with the terrain model in ``model_dir``: the training runs teach what the classes look
     like at every range, the run's own tiles how they look in this run's light."""
-    from furrow.farrange import FarRangeError, FarRangeModel, far_range_map
+    from furrow.farrange import FarRangeError, far_range_map
 
     if not cfg.map.far_range or run.stereo is None or len(run.stereo) == 0:
         return None
@@ -181,9 +181,9 @@ def run_far_range(
             f"Far-range model: {len(training)} tiles of the training runs with the run's own "
             f"{int(keep.sum())} labelled tiles."
         )
-    assert isinstance(res.model, FarRangeModel)
-    return FarRange(res, own, len(training) if training is not None else 0,
-                    time.perf_counter() - t0, notes)
+    return FarRange(
+        res, own, len(training) if training is not None else 0, time.perf_counter() - t0, notes
+    )
 
 
 def write_far_range(folder: Path, far: FarRange, origin_lla, yaw_deg: float, patches) -> Any:
@@ -241,7 +241,7 @@ def far_range_metrics(far: FarRange, run, smoothed, vo_seconds: float | None, n_
     n_kf = int(st.get("n_keyframes", len(far.result.tiles.keyframe_t_ns)))
     out: dict[str, Any] = {
         "cell_m": float(fmap.cell_m),
-        "class_names": list(fmap.class_names),
+        "class_names": list(fmap.class_names) if fmap.classified else [],
         "tiles": int(st.get("n_tiles", 0)),
         "labelled_tiles": int(st.get("n_labelled_tiles", 0)),
         "training_tiles": far.n_training_samples,
@@ -255,8 +255,9 @@ def far_range_metrics(far: FarRange, run, smoothed, vo_seconds: float | None, n_
         out["area_ratio"] = round(st["mapped_area_m2"] / st["path_strip_area_m2"], 2)
     if vo_seconds is not None and n_vo:
         out["vo_time_per_keyframe_s"] = round(vo_seconds / n_vo, 4)
+    out["classified"] = bool(fmap.classified)
     truth = truth_raster(run.source)
-    if truth is None:
+    if truth is None or not fmap.classified:
         return out
     T = _truth_alignment(smoothed, run)
     acc = accuracy_by_range(fmap, truth, T, RANGE_BINS_M)
@@ -333,8 +334,9 @@ def map_output_dir(
             f"{out}: its log {src} is gone; the far-range map needs its stereo images (move the "
             "log back or rerun `furrow run`)"
         )
-    cfg = config or (load_config([out / "config.yaml"]) if (out / "config.yaml").is_file()
-                     else FurrowConfig())
+    cfg = config or (
+        load_config([out / "config.yaml"]) if (out / "config.yaml").is_file() else FurrowConfig()
+    )
     cfg = cfg.model_copy(update={"map": cfg.map.model_copy(update={"far_range": True})})
     run = read_run(src, cfg)
     if run.stereo is None:
@@ -374,7 +376,8 @@ def _append_regions(out: Path, far: FarRange, origin, yaw, grid) -> None:
         if p.is_file():
             doc = json.loads(p.read_text())
             kept = [
-                f for f in doc.get("features", [])
+                f
+                for f in doc.get("features", [])
                 if f.get("properties", {}).get("feature_type") != "far_range_region"
             ]
             doc["features"] = kept + region_features(far, origin, yaw, grid)

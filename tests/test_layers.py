@@ -16,7 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "furrow"
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("cli", "demo"),
     ("batch", "eval"),
-    ("pipeline", "chain", "train", "calibration"),
+    ("pipeline", "chain", "train", "calibration", "farmap"),
     ("mapping", "classify"),
     ("features", "farrange"),
     ("graph",),

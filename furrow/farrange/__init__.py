@@ -115,6 +115,26 @@ def far_range_map(
         labels = label_tiles(tiles, patches, column)
     n_lab = int((labels != UNLABELLED).sum())
     n_extra = 0 if training is None else int((np.asarray(training.labels) != UNLABELLED).sum())
+    if model is None and n_lab + n_extra == 0:  # nothing felt to learn from: rgb and height only
+        notes.append(
+            "No far-range classes: no tile lies on a labelled patch seen before it was driven "
+            "over and no far-range model was given, so only the orthophoto (map_rgb.tif) and the "
+            "DEM (map_dem.tif) were made; run with a terrain model (--model) for the class layers."
+        )
+        xy = np.asarray(smoothed.position_xyz_m, float)[:, :2]
+        fmap = build_far_range_map(
+            tiles, np.ones((len(tiles), 1)), ["unclassified"], xy, cfg.patches.width_m
+        )
+        fmap.classified = False
+        stats = {
+            **tiles.stats,
+            "n_tiles": len(tiles),
+            "n_labelled_tiles": 0,
+            "n_views": int(tiles.view_tile.size),
+            "mapped_area_m2": float(fmap.seen.sum() * fmap.cell_m**2),
+            "path_strip_area_m2": float(fmap.on_path.sum() * fmap.cell_m**2),
+        }
+        return FarRangeResult(fmap, tiles, labels, None, None, notes, stats)
     if model is None or refit:
         if n_lab + n_extra == 0:
             raise FarRangeError(

@@ -75,6 +75,9 @@ class FarRangeMap:
     rgb: np.ndarray
     rgb_valid: np.ndarray
     dem_m: np.ndarray
+    classified: bool = True
+    """False for a map of appearance and height only (no labelled tile and no model: the
+    orthophoto and the DEM are real, ``label`` / ``proba`` / ``confidence`` say nothing)."""
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -499,18 +499,16 @@ def report_figures(
     out["Terrain map: top view with the path coloured by label (Fig. 15b)"] = fig_to_png(
         plot_map_top_view(layers, points, windows_xy_m=windows), dpi
     )
-    if far_range is not None:
+    if far_range is not None and far_range.classified:
         caption = (
             f"Far-range terrain map: class per {far_range.cell_m:g} m cell from its appearance "
             "(faded where the fused posterior is uncertain), the path and its strip on top"
         )
-        out[caption] = fig_to_png(
-            plot_far_range_map(far_range, layers.position_xyz_m[:, :2]), dpi
-        )
+        out[caption] = fig_to_png(plot_far_range_map(far_range, layers.position_xyz_m[:, :2]), dpi)
     else:
         why.append(
-            "No far-range map: the run has no stereo, map.far_range is off, or no tile could be "
-            "labelled (see the notes)."
+            "No far-range class map: the run has no stereo, map.far_range is off, or no tile "
+            "could be labelled (see the notes)."
         )
     strips = {"f_r": "f_r", "az_rms_m_s2": "RMS a_z", "slip": "slip"}
     shown = [shown_as for key, shown_as in strips.items() if _has_values(getattr(layers, key))]

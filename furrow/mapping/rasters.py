@@ -257,32 +257,11 @@ def _write(
     return path
 
 
-def write_far_range_rasters(
-    folder: str | Path,
-    fmap: FarRangeMap,
-    *,
-    origin_lla: Sequence[float] | None = None,
-    local_yaw_deg: float = 0.0,
-    patches: pd.DataFrame | None = None,
-    column: str | None = None,
-) -> RasterFiles:
-    """Write the ``map_*.tif`` layers of ``fmap`` into ``folder`` (module docstring); the
-    slip and f_r layers only with ``patches`` (their class means, :func:`class_tables`).
-
-    Raises:
-        WriterError: the folder does not exist or a file cannot be written.
-    """
-    folder = Path(folder)
-    grid = raster_grid(fmap, origin_lla, local_yaw_deg)
-    notes: list[str] = []
-    if grid.crs is None:
-        notes.append(
-            "No geodetic origin: the map_*.tif layers are in local metres of the run's world "
-            "frame (x east, y north) without a CRS; set map.geodetic_origin_lla to georeference."
-        )
-    common = {"crs_note": grid.crs or "local world metres, no CRS", "cell_m": f"{fmap.cell_m}"}
+def _class_layers(
+    folder: Path, grid: RasterGrid, fmap: FarRangeMap, label: np.ndarray, common: dict
+) -> dict[str, Path]:
+    """``map_class.tif`` and ``map_confidence.tif`` of a classified map."""
     names = list(fmap.class_names)
-    label = grid.sample(fmap.label.astype(np.int16), -1)
     cls = np.where(label >= 0, label, CLASS_NODATA).astype(np.uint8)
     paths: dict[str, Path] = {}
     ctab = {k: (*TAB10[k % 10], 255) for k in range(len(names))}
@@ -319,6 +298,40 @@ def write_far_range_rasters(
         },
         ["maximum posterior class probability (0-1; NaN = unseen)"],
     )
+    return paths
+
+
+def write_far_range_rasters(
+    folder: str | Path,
+    fmap: FarRangeMap,
+    *,
+    origin_lla: Sequence[float] | None = None,
+    local_yaw_deg: float = 0.0,
+    patches: pd.DataFrame | None = None,
+    column: str | None = None,
+) -> RasterFiles:
+    """Write the ``map_*.tif`` layers of ``fmap`` into ``folder`` (module docstring); the
+    slip and f_r layers only with ``patches`` (their class means, :func:`class_tables`).
+
+    Raises:
+        WriterError: the folder does not exist or a file cannot be written.
+    """
+    folder = Path(folder)
+    grid = raster_grid(fmap, origin_lla, local_yaw_deg)
+    notes: list[str] = []
+    if grid.crs is None:
+        notes.append(
+            "No geodetic origin: the map_*.tif layers are in local metres of the run's world "
+            "frame (x east, y north) without a CRS; set map.geodetic_origin_lla to georeference."
+        )
+    common = {"crs_note": grid.crs or "local world metres, no CRS", "cell_m": f"{fmap.cell_m}"}
+    names = list(fmap.class_names)
+    label = grid.sample(fmap.label.astype(np.int16), -1)
+    paths: dict[str, Path] = {}
+    if fmap.classified:
+        paths.update(_class_layers(folder, grid, fmap, label, common))
+    else:
+        notes.append("Far-range map without classes: only map_rgb.tif and map_dem.tif written.")
     rgb = grid.sample(fmap.rgb, np.uint8(0))
     alpha = np.where(grid.sample(fmap.rgb_valid, False), 255, 0).astype(np.uint8)
     paths["rgb"] = _write(
@@ -347,7 +360,7 @@ def write_far_range_rasters(
         },
         ["ground height (m; NaN = no stereo point)"],
     )
-    if patches is not None and len(patches):
+    if patches is not None and len(patches) and fmap.classified:
         tab = class_tables(patches, names, column)
         for key, what, units in (
             ("slip", "travel reduction", "fraction (0.05 = 5 %)"),
@@ -369,7 +382,7 @@ def write_far_range_rasters(
                 },
                 [f"predicted {what} ({units}; NaN = unseen or class never felt)"],
             )
-    else:
+    elif fmap.classified:
         notes.append("No patch table: map_slip.tif and map_fr.tif were not written.")
     return RasterFiles(paths, grid, notes)
 
@@ -393,6 +406,8 @@ def far_range_features(
     from rasterio.features import shapes
     from scipy import ndimage
 
+    if not fmap.classified:
+        return []
     grid = grid or raster_grid(fmap, origin_lla, local_yaw_deg)
     label = grid.sample(fmap.label.astype(np.int16), -1)
     conf = grid.sample(fmap.confidence.astype(np.float32), np.float32(np.nan))
