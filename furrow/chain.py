@@ -102,10 +102,11 @@ def feature_tables_from_path(
     p = Path(path)
     if not p.exists():
         raise ReaderError(f"{p}: no such file or folder; check the path")
+    # a `furrow run` / `furrow features` output first: its map_*.tif rasters are no photographs
+    if p.is_dir() and (p / RUN_PATCHES).is_file():
+        return [read_patch_table(p / RUN_PATCHES)]
     if is_image_folder(p):
         return [image_folder_table(p)]
-    if p.is_dir() and (p / RUN_PATCHES).is_file():  # a `furrow run` / `furrow features` output
-        return [read_patch_table(p / RUN_PATCHES)]
     cfg = config or FurrowConfig()
     return [run_feature_table(r, cfg) for r in read_runs(p, cfg)]
 

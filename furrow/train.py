@@ -40,6 +40,7 @@ class TrainResult:
     submodels: list[str] = field(default_factory=list)
     class_counts: dict[str, int] = field(default_factory=dict)
     usage: RunUsage = field(default_factory=RunUsage)
+    far_range_tiles: int = 0
 
 
 @dataclass
@@ -108,6 +109,13 @@ def train_model(
         (out / "config.yaml").write_text(dump_config(cfg))
     except OSError as err:
         raise WriterError(f"{out}: cannot write config.yaml ({err})") from None
+    # the run folders' labelled far-range tiles go with the model: each later `furrow run`
+    # fits its far-range appearance model on them and on its own (furrow.farmap)
+    from furrow.farmap import SAMPLES_FILE, gather_samples
+
+    samples = gather_samples(paths)
+    if samples is not None:
+        samples.save(out / SAMPLES_FILE)
     return TrainResult(
         model_dir=out,
         features=model.features,
@@ -117,6 +125,7 @@ def train_model(
         submodels=[s.name for s in model.submodels_.values()],
         class_counts={str(k): int(v) for k, v in labelled["label"].value_counts().items()},
         usage=usage,
+        far_range_tiles=len(samples) if samples is not None else 0,
     )
 
 
