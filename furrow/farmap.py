@@ -168,6 +168,7 @@ def run_far_range(
     except FarRangeError as err:
         log.warning("%s", err)
         return None
+    overlay_patches(res.map, patches, res.column)
     keep = res.labels != ""
     own = TrainingSamples(
         res.tiles.features[keep],
@@ -184,6 +185,37 @@ def run_far_range(
     return FarRange(
         res, own, len(training) if training is not None else 0, time.perf_counter() - t0, notes
     )
+
+
+def overlay_patches(fmap, patches: pd.DataFrame, column: str | None) -> int:
+    """Put the near-range labels on the cells of the patch footprints: ground that was felt
+    takes the patch classifier's label (colour and proprioception), not the far-range
+    appearance model's, so the class raster, the PLY and the GeoJSON's patches agree where they
+    overlap. Confidence there is the patch's top class score when it has scores, else 1.
+    Returns the number of cells set."""
+    if not fmap.classified or column is None or patches is None or not len(patches):
+        return 0
+    from furrow.features.patches import GroundPointCloud, assign_points_to_patches
+
+    X, Y = fmap.cell_centres()
+    xyz = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+    t = np.full(X.size, np.iinfo(np.int64).min, np.int64)  # "seen before" every patch
+    group = assign_points_to_patches(
+        GroundPointCloud(xyz, np.zeros((X.size, 3), np.uint8), t), patches.reset_index(drop=True)
+    )
+    names = list(fmap.class_names)
+    lab = patches[column].fillna("").astype(str).to_numpy(object)
+    idx = np.array([names.index(v) if v in names else -1 for v in lab], np.int64)
+    scores = [f"score_{c}" for c in names]
+    conf = np.ones(len(patches))
+    if all(c in patches.columns for c in scores):
+        conf = np.nanmax(patches[scores].to_numpy(float), axis=1)
+    g = group.reshape(X.shape)
+    hit = g >= 0
+    hit[hit] = idx[g[hit]] >= 0
+    fmap.label[hit] = idx[g[hit]]
+    fmap.confidence[hit] = conf[g[hit]]
+    return int(hit.sum())
 
 
 def write_far_range(folder: Path, far: FarRange, origin_lla, yaw_deg: float, patches) -> Any:

@@ -86,3 +86,35 @@ def test_ground_dem_is_the_median_per_cell():
     assert cells == {(0, 0): (2.0, 3), (1, 0): (5.0, 1), (-1, 0): (7.0, 1)}
     agree = dem_agreement(xyz, 0.25, min_points=3)
     assert agree["median_abs_dev_m"] == 1.0 and agree["points"] == 3 and agree["cells"] == 1
+
+
+def test_kitti_run_writes_the_dem_and_rgb_rasters_that_agree_with_the_points(kitti_run):
+    """Stereo only, no labels: the far-range map has appearance and height but no classes, so
+    map_rgb.tif and map_dem.tif are written (local metres, no CRS: KITTI has no GNSS) and the
+    class layers are not; the DEM raster agrees with the stitched points (median <= 5 cm)."""
+    import rasterio
+
+    from furrow.mapping.ply import read_ply
+
+    out = kitti_run.out_dir
+    assert (out / "map_rgb.tif").is_file() and (out / "map_dem.tif").is_file()
+    assert not (out / "map_class.tif").exists()
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["far_range"]["written"] and not m["far_range"]["classified"]
+    assert m["far_range"]["area_ratio"] > 20
+    pts, _ = read_ply(out / "terrain_map.ply")
+    with rasterio.open(out / "map_dem.tif") as dem:
+        assert dem.crs is None and dem.res == (0.25, 0.25)
+        assert np.isnan(dem.nodata) and dem.tags()["units"].startswith("m")
+        z = dem.read(1)
+        rows, cols = rasterio.transform.rowcol(dem.transform, pts.xyz_m[:, 0], pts.xyz_m[:, 1])
+    rows, cols = np.asarray(rows), np.asarray(cols)
+    inside = (rows >= 0) & (rows < z.shape[0]) & (cols >= 0) & (cols < z.shape[1])
+    dz = z[rows[inside], cols[inside]] - pts.xyz_m[inside, 2]
+    dz = dz[np.isfinite(dz)]
+    assert dz.size > 0.5 * len(pts.xyz_m)
+    assert np.median(np.abs(dz)) <= 0.05  # 0.013 m when written
+    with rasterio.open(out / "map_rgb.tif") as rgb:
+        assert rgb.count == 4 and rgb.dtypes[0] == "uint8"
+        alpha = rgb.read(4)
+    assert (alpha == 255).sum() * 0.25**2 > 20 * m["far_range"]["path_strip_area_m2"] * 0.5
