@@ -286,3 +286,63 @@ def test_tiles_land_on_the_simulated_ground(sim_frame):
     assert np.all(kt.range_m <= 20.0)
     # every view lies on a kept tile, within range
     assert kt.view_tile.min() >= 0 and kt.view_range_m.max() <= 20.0
+
+
+class _TruthPoses:
+    """The simulator's true poses in the shape far_range_map reads from a SmoothedRun."""
+
+    def __init__(self, sim) -> None:
+        from furrow.sim.simulate import T0_NS
+
+        self.sim, self.t0 = sim, T0_NS
+        self.t_ns = T0_NS + np.rint(sim.motion.t_s[::20] * 1e9).astype(np.int64)
+        self.T_world_body = self.interpolate(self.t_ns)["T_world_body"]
+        self.position_xyz_m = self.T_world_body[:, :3, 3]
+
+    def interpolate(self, t_ns):
+        t = np.atleast_1d(t_ns)
+        return {"T_world_body": np.stack([self.sim.T_world_body((v - self.t0) * 1e-9) for v in t])}
+
+
+def _truth_patches(sim, poses) -> pd.DataFrame:
+    """0.7 m patches of the drive with their true labels and footprints."""
+    from furrow.features.patches import patch_footprints
+
+    gt = sim.run.ground_truth
+    d = gt.extra["distance"]
+    k = np.floor(d / 0.7).astype(int)
+    rows = []
+    for p in np.unique(k):
+        idx = np.flatnonzero(k == p)
+        if d[idx[-1]] - d[idx[0]] > 0.6:
+            rows.append((gt.t_ns[idx[0]], gt.t_ns[idx[-1]], gt.labels[idx[len(idx) // 2]]))
+    tab = pd.DataFrame(rows, columns=["t_start_ns", "t_end_ns", "label"])
+    interp = lambda t: poses.interpolate(t)["T_world_body"]  # noqa: E731
+    return patch_footprints(tab, poses.t_ns, poses.T_world_body, sim.config, interpolate=interp)
+
+
+@pytest.mark.slow
+def test_self_supervised_far_range_map_of_a_simulated_run(tmp_path):
+    """Three terrains of 4 m, true poses and truth-labelled patches: the far-range map covers
+    tens of times the path strip, is right on most ground it never drove on, and its DEM
+    follows the true ground."""
+    from furrow.farrange import dem_rmse
+    from furrow.sim import build_run
+
+    route = {
+        "name": "three",
+        "segments": [{"terrain": t, "length_m": 4.0} for t in ("dirt_road", "gravel", "ploughed")],
+        "speed_m_s": 0.5,
+    }
+    sim = build_run(route, seed=4, resolution=(320, 240))
+    poses = _TruthPoses(sim)
+    res = far_range_map(sim.run, poses, _truth_patches(sim, poses), sim.config)
+    assert res.column == "label" and res.model.class_names == ["dirt_road", "gravel", "ploughed"]
+    acc = accuracy_by_range(res.map, sim.label_map())
+    assert acc["area_ratio"] > 10
+    # seed 4: 0.93 within 5 m, 0.49 over 0-20 m (far cells beyond the short route's ends)
+    assert acc["bins"][0]["accuracy"] > 0.8 and acc["accuracy"] > 0.4
+    dem = dem_rmse(res.map, sim.terrain.geometry, within_m=10)
+    assert dem["n_cells"] > 500 and dem["median_abs_m"] < 0.03
+    back = TileSet.load(res.tiles.save(tmp_path / "tiles.npz"))
+    assert len(back) == len(res.tiles) and back.view_tile.size == res.tiles.view_tile.size
