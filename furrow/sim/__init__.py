@@ -11,13 +11,14 @@ Public API:
 """
 
 from furrow.sim.catalogue import Catalogue, TerrainClass, default_catalogue, load_catalogue
-from furrow.sim.route import ROUTE_PRESETS, Route, Segment, Stop, Undulation, load_route
+from furrow.sim.route import ROUTE_PRESETS, Parcel, Route, Segment, Stop, Undulation, load_route
 from furrow.sim.settings import SimSettings
 from furrow.sim.simulate import SimResult, SimTruth, SimulatedRun, build_run, simulate
 
 __all__ = [
     "ROUTE_PRESETS",
     "Catalogue",
+    "Parcel",
     "Route",
     "Segment",
     "SimResult",

@@ -369,8 +369,7 @@ class StereoRenderer:
         else:
             # each pixel's class, one lookup in the stacked atlas for all; blend the two
             # classes only within 0.1 m of a boundary
-            s_eff = self.terrain.s_eff_at(x, y)
-            ca, cb, w = self.terrain.class_blend(s_eff, BLEND_CONTACT_M)
+            ca, cb, w = self.terrain.layout_blend(x, y, BLEND_CONTACT_M)
             first = w < 0.5
             slot = np.take(self._slot, np.where(first, ca, cb))
             ground = self._albedo(slot, x, y, level, macro, grey)
@@ -428,7 +427,7 @@ class StereoRenderer:
         y = np.asarray(y, np.float32).ravel()
         lev = np.broadcast_to(np.asarray(level, np.float32), x.shape).copy()
         macro = sample_periodic(self.macro, 0.4, x, y)
-        ca, cb, w = self.terrain.class_blend(self.terrain.s_eff_at(x, y), BLEND_CONTACT_M)
+        ca, cb, w = self.terrain.layout_blend(x, y, BLEND_CONTACT_M)
         col = self._albedo(np.take(self._slot, ca), x, y, lev, macro)
         edge = np.flatnonzero(ca != cb)
         if edge.size:

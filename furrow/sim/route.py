@@ -2,10 +2,12 @@
 
 A route is a YAML file (or a preset name, :data:`ROUTE_PRESETS`) listing segments of terrain
 (``terrain``, ``length_m``, optional ``turn_deg`` and ``grade_deg``), the cruise speed, the
-stops and the undulation of the ground. :func:`centreline` turns it into the planar path the
-vehicle follows (horizontal arc length ``s``); :func:`speed_profile` into ``s(t)``, ``v(t)``
-with smooth starts and stops. Frames: world ENU, x east, y north, heading anticlockwise from
-east (REP-103).
+stops and the undulation of the ground. Optional ``parcels`` lay terrain classes out in 2-D
+(fields, yards, headlands: polygons in world x, y, drawn in order, later on top); where no
+parcel covers the ground, the segments' classes apply along the route. :func:`centreline`
+turns it into the planar path the vehicle follows (horizontal arc length ``s``);
+:func:`speed_profile` into ``s(t)``, ``v(t)`` with smooth starts and stops. Frames: world
+ENU, x east, y north, heading anticlockwise from east (REP-103).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from furrow.sim.settings import SimSettings
 __all__ = [
     "ROUTE_PRESETS",
     "Centreline",
+    "Parcel",
     "Route",
     "Segment",
     "SpeedProfile",
@@ -48,6 +51,7 @@ ROUTE_PRESETS = (
     "olive-grove",
     "high-slip",
     "reference",
+    "parcels",
 )
 """Route presets shipped in ``furrow/sim/routes/<name>.yaml``."""
 
@@ -80,6 +84,18 @@ class Stop(_Model):
     duration_s: float = Field(gt=0)
 
 
+class Parcel(_Model):
+    """A 2-D piece of ground of one terrain class: a polygon of world (x, y) vertices (m, the
+    route's frame: ENU, the route starts at ``start_xy_m``), at least three, in either
+    orientation, not self-intersecting. A class with furrows needs ``furrow_heading_deg``:
+    the direction the furrows run (anticlockwise from east, deg; 0 and 180 are the same)."""
+
+    terrain: str
+    polygon_xy_m: list[tuple[float, float]] = Field(min_length=3)
+    furrow_heading_deg: float | None = Field(None, ge=-360, le=360)
+    name: str = ""
+
+
 class Undulation(_Model):
     """Low-frequency ground undulation: ``waves`` plane waves with random directions and
     phases, wavelengths log-uniform in [min, max], together giving an RMS ground slope of
@@ -106,6 +122,9 @@ class Route(_Model):
     start_pause_s: float = Field(2.0, ge=0)
     end_pause_s: float = Field(2.0, ge=0)
     stops: list[Stop] = Field(default_factory=list)
+    parcels: list[Parcel] = Field(
+        default_factory=list, description="2-D terrain parcels over the segments (later on top)"
+    )
     undulation: Undulation = Undulation()
     gnss: bool = True
     settings: SimSettings = SimSettings()

@@ -17,8 +17,12 @@ rendered on demand, so memory stays flat); :func:`simulate` writes it:
                           (:class:`SimTruth`): rolling radii r0 per side, the stereo rig's true
                           baseline and disparity offset, the drivetrain loss parameters
     DIR/ground_truth_tum.txt  the same poses as a TUM trajectory (t x y z qx qy qz qw)
-    DIR/label_map.npz     class of every ground cell (labels [ix, iy], class_names,
-                          cell_size_m, origin_xy_m = centre of cell [0, 0])
+    DIR/label_map.npz     the truth raster of the ground the camera can see (the route's
+                          bounding box + 25 m, 5 cm cells), all indexed [ix, iy] (x east
+                          first): labels (uint8 class index, parcels included), height_m
+                          (float32 rendered ground height z, m, at each cell centre: check a
+                          DEM against it), class_names, cell_size_m, origin_xy_m = world x, y
+                          of the centre of cell [0, 0]
     DIR/route.yaml        the resolved route (catalogue inline), loadable by load_route
 
 Everything is deterministic per seed (:mod:`furrow.sim.seeding`: one random stream per
@@ -430,6 +434,8 @@ class SimResult:
 
 def _route_yaml(sim: SimulatedRun, seed: int, duration_s: float | None) -> str:
     data = sim.route.model_dump(mode="json")
+    if not data["parcels"]:
+        del data["parcels"]  # a route without parcels writes the route.yaml of before
     data["catalogue"] = sim.catalogue.model_dump(mode="json")
     dur = f" --duration {duration_s:g}" if duration_s is not None else ""
     what = f"route {sim.route.name}, seed {seed}{dur.replace(' --', ', ')}"

@@ -16,6 +16,16 @@ but not resolved by the stereo rig (0.05 px of disparity at 2 m), so it is not r
 Classes follow the route's segments by arc length; boundaries between classes are wavy
 (a smooth random warp of about 0.1 m) and blended over 0.1 m for contact and colour and over
 1 m for furrow heights (no steps under the wheels).
+
+A route's ``parcels`` (:class:`furrow.sim.route.Parcel`) lay classes out in 2-D over that:
+each parcel's signed distance to its polygon (positive inside) plus a smooth random warp
+(:data:`PARCEL_WARP_STD_M`, shared by all parcels, so two parcels with a common edge meet
+without a gap) is rasterised once at :data:`SD_CELL_M` over the rasters' area and looked up
+bilinearly. A parcel covers a point with the weight smoothstep(sd / width + 1/2) (width
+:data:`BLEND_CONTACT_M` for contact and colour, :data:`BLEND_HEIGHT_M` for furrow heights),
+composited in order (later on top) over the segments' classes. Inside a parcel, furrows run
+along its ``furrow_heading_deg``: their phase is the coordinate across that heading. A route
+without parcels takes exactly the code paths of before (bit-identical output).
 """
 
 from __future__ import annotations
@@ -46,6 +56,10 @@ SPLIT_WAVELENGTH_M = 0.16
 BLEND_CONTACT_M = 0.10
 BLEND_HEIGHT_M = 1.0
 WARP_STD_M = 0.10
+PARCEL_WARP_STD_M = 0.2
+"""Std of the warp of parcel boundaries (m; the issue's 0.1-0.3 m), correlation ~0.6 m."""
+PARCEL_SD_CLAMP_M = 4.0
+"""Parcel signed distances are clamped to +-this (m): beyond the widest blend and warp."""
 CALIBRATION_SPEED_M_S = 0.5  # the paper's a_z figures are at 0.5 m/s
 TYRE_PATCH_M = 0.04  # half-size of the 3 x 3 tyre-envelope grid (13x5-6 tyre contact)
 
@@ -192,7 +206,12 @@ class Terrain:
             span_cls.append(c)
         self.bounds_m = np.asarray(bounds, float)
         self.span_class = np.asarray(span_cls, np.int64)
-        self.classes_used = sorted(set(span_cls))
+        self.parcels = list(route.parcels)
+        self.parcel_class = np.array(
+            [self.class_names.index(_check_class(catalogue, p.terrain)) for p in self.parcels],
+            np.int64,
+        )
+        self.classes_used = sorted(set(span_cls) | set(self.parcel_class.tolist()))
         self.has_furrows = any(
             catalogue.classes[self.class_names[c]].profile.furrow_amplitude_m > 0
             for c in self.classes_used
@@ -204,6 +223,8 @@ class Terrain:
         self.seed = int(seed)
         self._undulation(stream(seed, "undulation"))
         self._sd_raster(stream(seed, "warp"))
+        if self.parcels:
+            self._parcel_raster(stream(seed, "parcel_warp"))
         self._roughness(accel_noise_std_m_s2)
 
     # ---------------------------------------------------------------- construction
@@ -269,6 +290,92 @@ class Terrain:
         self.geo = _Raster(origin, SD_CELL_M, np.ascontiguousarray(zg.data[..., :4]))
         self.d_grad = _Raster(origin, SD_CELL_M, np.ascontiguousarray(zg.data[..., 4:]))
         self.extent_xy_m = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+
+    def _parcel_raster(self, rng: np.random.Generator) -> None:
+        """Each parcel's warped signed distance (m, positive inside, clamped to
+        +-:data:`PARCEL_SD_CLAMP_M`) on the 0.1 m grid of the other rasters, four parcels per
+        raster; and each parcel's furrow direction."""
+        from scipy.ndimage import gaussian_filter
+
+        origin = self.s_raster.origin_xy_m
+        nx, ny = self.s_raster.data.shape[:2]
+        gx = origin[0] + SD_CELL_M * np.arange(nx)
+        gy = origin[1] + SD_CELL_M * np.arange(ny)
+        warp = gaussian_filter(rng.standard_normal((nx, ny)), 0.6 / SD_CELL_M, mode="wrap")
+        warp *= PARCEL_WARP_STD_M / max(float(warp.std()), 1e-12)
+        sds = []
+        heading = []
+        for p in self.parcels:
+            prof = self.catalogue.classes[p.terrain].profile
+            if prof.furrow_amplitude_m > 0 and p.furrow_heading_deg is None:
+                raise ConfigError(
+                    f"route {self.route.name}: parcel {p.name or p.terrain} of {p.terrain} "
+                    "has furrows: give its furrow_heading_deg (the direction they run)"
+                )
+            heading.append(math.radians(p.furrow_heading_deg or 0.0))
+            sd = _polygon_signed_distance(np.asarray(p.polygon_xy_m, float), gx, gy)
+            sds.append(np.clip(sd + warp, -PARCEL_SD_CLAMP_M, PARCEL_SD_CLAMP_M))
+        self._parcel_sd_rasters = [
+            _Raster(origin, SD_CELL_M, np.stack(sds[i : i + 4], axis=-1).astype(np.float32))
+            for i in range(0, len(sds), 4)
+        ]
+        h = np.asarray(heading)
+        # furrow coordinate across the heading: q = -x sin h + y cos h
+        self._parcel_across = np.column_stack([-np.sin(h), np.cos(h)]).astype(np.float32)
+
+    def parcel_sd_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(P, ...) warped signed distance (m, positive inside) of each parcel at world
+        points (bilinear on the 0.1 m raster)."""
+        out = [r.sample(x, y) for r in self._parcel_sd_rasters]
+        return np.moveaxis(np.concatenate(out, axis=-1), -1, 0)
+
+    def _components(
+        self, x: np.ndarray, y: np.ndarray, width_m: float
+    ) -> tuple[list[np.ndarray], list[np.ndarray | int], list[int]]:
+        """The layers that make up the ground at world points, each with its weight (they
+        sum to 1), class and furrow layout: the segments' two blended classes (layout -1:
+        along the route) under the parcels (layout i: parcel i's heading), parcels
+        composited in order (later on top) with coverage smoothstep(sd / width + 1/2)."""
+        ca, cb, w = self.class_blend(self.s_eff_at(x, y), width_m)
+        sd = self.parcel_sd_at(x, y)
+        rest = np.ones(np.shape(w), np.float32)
+        weights: list[np.ndarray] = []
+        for i in range(len(self.parcels) - 1, -1, -1):
+            u = np.clip(sd[i] * np.float32(1.0 / width_m) + np.float32(0.5), 0.0, 1.0)
+            a = u * u * (3 - 2 * u)
+            weights.append(a * rest)
+            rest = rest * (1 - a)
+        weights = weights[::-1]
+        return (
+            [rest * (1 - w), rest * w, *weights],
+            [ca, cb, *self.parcel_class.tolist()],
+            [-1, -1, *range(len(self.parcels))],
+        )
+
+    def _parcel_blend(
+        self, x: np.ndarray, y: np.ndarray, width_m: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`class_blend` with the parcels: the two heaviest classes and the weight of
+        the second (a third class, at a corner of three, is left out)."""
+        per = self._class_weights(x, y, width_m)
+        ca = np.argmax(per, axis=-1)
+        wa = np.take_along_axis(per, ca[..., None], -1)[..., 0]
+        np.put_along_axis(per, ca[..., None], -1.0, axis=-1)
+        cb = np.argmax(per, axis=-1)
+        wb = np.take_along_axis(per, cb[..., None], -1)[..., 0]
+        w = (wb / np.maximum(wa + wb, 1e-12)).astype(np.float32)
+        cb = np.where(w > 0, cb, ca)
+        return ca, cb, w
+
+    def layout_blend(
+        self, x: np.ndarray, y: np.ndarray, width_m: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(class_a, class_b, w_b) at world points (each point is (1 - w_b) class_a + w_b
+        class_b), blended over ``width_m`` across the nearest boundary: of the route's
+        segments (:meth:`class_blend` of the warped arc length) or of the parcels."""
+        if not self.parcels:
+            return self.class_blend(self.s_eff_at(x, y), width_m)
+        return self._parcel_blend(x, y, width_m)
 
     def _smooth_height(self, x: np.ndarray, y: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Undulation plus the segments' grades (m) at world points with arc lengths s."""
@@ -368,7 +475,12 @@ class Terrain:
     def label_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Catalogue index of the terrain class at world points."""
         _, _, s_eff, _, _ = self.sd_at(x, y)
-        return self.span_class[np.searchsorted(self.bounds_m, s_eff)]
+        label = self.span_class[np.searchsorted(self.bounds_m, s_eff)]
+        if self.parcels:
+            sd = self.parcel_sd_at(x, y)
+            for i, c in enumerate(self.parcel_class):
+                label = np.where(sd[i] > 0, c, label)
+        return label
 
     def _furrow(
         self, c: np.ndarray, d: np.ndarray, grad_d: tuple[np.ndarray, np.ndarray]
@@ -402,13 +514,45 @@ class Terrain:
                 g = np.interp(s, self.line.s_m, slope).astype(np.float32)
                 zx += g * gs[0]
                 zy += g * gs[1]
-            if self.has_furrows:
+            if self.has_furrows and self.parcels:
+                f = self._parcel_furrows(x, y, d, gd)
+                z, zx, zy = z + f[0], zx + f[1], zy + f[2]
+            elif self.has_furrows:
                 ca, cb, w = self.class_blend(s_eff, BLEND_HEIGHT_M)
                 fa = self._furrow(ca, d, gd)
                 fb = self._furrow(cb, d, gd)
                 z += fa[0] + w * (fb[0] - fa[0])
                 zx += fa[1] + w * (fb[1] - fa[1])
                 zy += fa[2] + w * (fb[2] - fa[2])
+        return z, zx, zy
+
+    def _parcel_furrows(
+        self, x: np.ndarray, y: np.ndarray, d: np.ndarray, grad_d: tuple[np.ndarray, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Furrow height and slopes with parcels: each layer's furrows (along the route at
+        offset d below the parcels, along its heading in a parcel) weighted by the layer's
+        share over :data:`BLEND_HEIGHT_M`."""
+        wts, cls, lay = self._components(x, y, BLEND_HEIGHT_M)
+        z = np.zeros(np.shape(d), np.float32)
+        zx, zy = np.zeros_like(z), np.zeros_like(z)
+        xf = np.asarray(x, np.float32)
+        yf = np.asarray(y, np.float32)
+        for wk, ck, lk in zip(wts, cls, lay, strict=True):
+            if lk < 0:
+                c = np.asarray(ck)
+                amp = self._furrow_amp[c]
+                if not np.any((amp > 0) & (wk > 0)):
+                    continue
+                f = self._furrow(c, d, grad_d)
+            else:
+                if self._furrow_amp[ck] <= 0 or not np.any(wk > 0):
+                    continue
+                ax, ay = self._parcel_across[lk]
+                q = xf * ax + yf * ay
+                f = self._furrow(ck, q, (ax, ay))
+            z += wk * f[0]
+            zx += wk * f[1]
+            zy += wk * f[2]
         return z, zx, zy
 
     def render_geometry(
@@ -422,6 +566,9 @@ class Terrain:
             return z, zx, zy
         gdv = self.d_grad.sample(x, y)
         gd = (gdv[..., 0], gdv[..., 1])
+        if self.parcels:
+            f = self._parcel_furrows(x, y, d, gd)
+            return z + f[0], zx + f[1], zy + f[2]
         if len(self.classes_used) == 1:
             c = self.classes_used[0]
             ph = self._furrow_k[c] * d
@@ -474,6 +621,11 @@ class Terrain:
         z = z.astype(np.float64)
         if len(self.classes_used) == 1:
             z += self._rough_at(self.classes_used[0], X, Y)
+        elif self.parcels:
+            wc = self._class_weights(X, Y, BLEND_HEIGHT_M)
+            for c in self.classes_used:
+                if np.any(wc[..., c] > 0):
+                    z += wc[..., c] * self._rough_at(c, X, Y)
         else:
             _, _, s_eff, _, _ = self.sd_at(X, Y)
             ca, cb, w = self.class_blend(s_eff, BLEND_HEIGHT_M)
@@ -486,6 +638,8 @@ class Terrain:
     def contact_weights(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """(..., n_classes) weight of each catalogue class in the contact at world points
         (blended over 0.1 m across boundaries)."""
+        if self.parcels:
+            return self._class_weights(x, y, BLEND_CONTACT_M)
         _, _, s_eff, _, _ = self.sd_at(x, y)
         ca, cb, w = self.class_blend(s_eff, BLEND_CONTACT_M)
         out = np.zeros((*np.shape(s_eff), len(self.class_names)))
@@ -494,10 +648,31 @@ class Terrain:
         np.put_along_axis(add, cb[..., None], w[..., None], axis=-1)
         return out + add
 
-    def label_map(self, cell_m: float = 0.05, margin_m: float = 10.0) -> dict[str, np.ndarray]:
-        """Class of every ground cell within ``margin_m`` of the route's bounding box:
-        ``labels`` (nx, ny) uint8 indexed [ix, iy] (x east first), ``class_names``,
-        ``cell_size_m`` and ``origin_xy_m`` (world x, y of the centre of cell [0, 0])."""
+    def _class_weights(self, x: np.ndarray, y: np.ndarray, width_m: float) -> np.ndarray:
+        """(..., n_classes) float64 share of each class at world points, parcels included."""
+        wts, cls, _ = self._components(x, y, width_m)
+        out = np.zeros((*np.shape(wts[0]), len(self.class_names)))
+        for wk, ck in zip(wts, cls, strict=True):
+            if np.ndim(ck) == 0:
+                out[..., ck] += wk
+            else:
+                add = np.zeros_like(out)
+                np.put_along_axis(add, np.asarray(ck)[..., None], wk[..., None], axis=-1)
+                out += add
+        return out
+
+    def label_map(self, cell_m: float = 0.05, margin_m: float = 25.0) -> dict[str, np.ndarray]:
+        """The truth raster of the simulated ground within ``margin_m`` of the route's
+        bounding box (the ground the camera sees: it looks some 20 m ahead and aside), every
+        array indexed [ix, iy] (x east first):
+
+        - ``labels`` (nx, ny) uint8: catalogue index of the class at each cell centre
+          (:meth:`label_at`: the parcels on top of the segments' classes);
+        - ``height_m`` (nx, ny) float32: the rendered ground height z (m, world ENU) at each
+          cell centre (:meth:`geometry`: undulation, grades and furrows, no roughness);
+        - ``class_names`` (the labels' names), ``cell_size_m``, ``origin_xy_m`` (world x, y
+          of the centre of cell [0, 0]).
+        """
         line = self.line
         keep = (line.s_m >= 0) & (line.s_m <= line.length_m)
         lo = line.xy_m[keep].min(axis=0) - margin_m
@@ -505,11 +680,14 @@ class Terrain:
         gx = np.arange(lo[0], hi[0] + cell_m / 2, cell_m)
         gy = np.arange(lo[1], hi[1] + cell_m / 2, cell_m)
         labels = np.empty((gx.size, gy.size), np.uint8)
+        height = np.empty((gx.size, gy.size), np.float32)
         for i0 in range(0, gx.size, 256):  # in strips: bounded memory
             X, Y = np.meshgrid(gx[i0 : i0 + 256], gy, indexing="ij")
             labels[i0 : i0 + 256] = self.label_at(X, Y)
+            height[i0 : i0 + 256] = self.geometry(X, Y)[0]
         return {
             "labels": labels,
+            "height_m": height,
             "class_names": np.asarray(self.class_names),
             "cell_size_m": np.float64(cell_m),
             "origin_xy_m": np.asarray([gx[0], gy[0]]),
@@ -518,6 +696,32 @@ class Terrain:
     def terrain_class(self, index: int) -> TerrainClass:
         """The catalogue entry of class ``index``."""
         return self.catalogue.classes[self.class_names[index]]
+
+
+def _polygon_signed_distance(poly_xy: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """(nx, ny) signed distance (m, positive inside) from the grid gx x gy (indexed [ix, iy])
+    to the polygon ``poly_xy`` (K, 2; even-odd inside test, distance to the nearest edge);
+    cells farther than :data:`PARCEL_SD_CLAMP_M` outside its bounding box get -that."""
+    lo = poly_xy.min(axis=0) - 2 * PARCEL_SD_CLAMP_M
+    hi = poly_xy.max(axis=0) + 2 * PARCEL_SD_CLAMP_M
+    out = np.full((gx.size, gy.size), -2 * PARCEL_SD_CLAMP_M)
+    ix = np.flatnonzero((gx >= lo[0]) & (gx <= hi[0]))
+    iy = np.flatnonzero((gy >= lo[1]) & (gy <= hi[1]))
+    if ix.size == 0 or iy.size == 0:
+        return out
+    px, py = np.meshgrid(gx[ix], gy[iy], indexing="ij")
+    dist2 = np.full(px.shape, np.inf)
+    inside = np.zeros(px.shape, bool)
+    nxt = np.roll(poly_xy, -1, axis=0)
+    for (x0, y0), (x1, y1) in zip(poly_xy, nxt, strict=True):
+        ex, ey = x1 - x0, y1 - y0
+        t = np.clip(((px - x0) * ex + (py - y0) * ey) / max(ex * ex + ey * ey, 1e-12), 0.0, 1.0)
+        np.minimum(dist2, (px - x0 - t * ex) ** 2 + (py - y0 - t * ey) ** 2, out=dist2)
+        if y0 != y1:
+            crosses = ((y0 > py) != (y1 > py)) & (px < x0 + (py - y0) * ex / ey)
+            inside ^= crosses
+    out[np.ix_(ix, iy)] = np.where(inside, 1.0, -1.0) * np.sqrt(dist2)
+    return out
 
 
 def _check_class(catalogue: Catalogue, name: str) -> str:
