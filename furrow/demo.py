@@ -189,11 +189,30 @@ class DemoResult:
         if self.accuracy is not None:
             n = m.get("classification", {}).get("patches", 0)
             lines.append(f"classification: {100 * self.accuracy:.1f} % of {n} patches correct")
+        far = m.get("far_range", {})
+        if far.get("written"):
+            lines.append(far_range_line(far))
         ate = ", ".join(f"{name} {v:.3f} m" for name, v in self.ate_m.items())
         lines.append(f"ATE against the ground truth (SE(3)-aligned RMSE): {ate}")
         lines.append(f"total {self.timing_s.get('total', float('nan')):.0f} s")
         lines.append(f"report: {self.report}")
         return "\n".join(lines)
+
+
+def far_range_line(far: dict[str, Any]) -> str:
+    """One line on a run's far-range map (``metrics.json["far_range"]``)."""
+    line = f"far-range map: {far['mapped_area_m2']:.0f} m2"
+    if far.get("area_ratio"):
+        line += f", {far['area_ratio']:.0f}x the path strip"
+    acc = far.get("accuracy_by_range")
+    if acc:
+        parts = [
+            f"{b} m {100 * v['accuracy']:.1f} % ({v['cells']} cells)"
+            for b, v in acc.items()
+            if v["accuracy"] is not None
+        ]
+        line += "; accuracy off the path against the truth raster: " + ", ".join(parts)
+    return line
 
 
 def _sim_key(
