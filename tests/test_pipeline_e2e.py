@@ -174,6 +174,8 @@ def test_geojson_is_valid_wgs84_with_one_polygon_per_patch(mixed_out, patches):
             assert len(ring) >= 4 and np.array_equal(ring[0], ring[-1])
             x, y = ring[:, 0], ring[:, 1]
             assert np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]) > 0  # RFC 7946: exterior CCW
+            if f["properties"]["feature_type"] == "far_range_region":
+                continue  # the far-range class regions, tested below
             polygons[f["properties"]["patch_id"]] = ring
         else:
             assert geom["type"] == "LineString"
@@ -335,3 +337,78 @@ def test_run_without_imu_keeps_the_path_patches(tmp_path):
     assert set(p["label"]) == {"gravel"} and not p["valid_proprio"].any()
     doc = json.loads((tmp_path / "out" / "terrain_map.geojson").read_text())
     assert sum(f["geometry"]["type"] == "Polygon" for f in doc["features"]) == len(p)
+
+
+def test_far_range_rasters_read_back_and_agree_with_the_ply_and_geojson(mixed_out):
+    """The far-range layers of a run with GNSS: UTM (the simulator's origin lies in zone 34N),
+    north-up, 0.25 m, their nodata; metrics.json's accuracy_by_range against the truth raster;
+    and on the felt ground the class raster, the PLY's labels and the GeoJSON's patch labels
+    are one and the same (the patch footprints take the near-range label)."""
+    import rasterio
+
+    from furrow.mapping.ply import read_ply
+
+    m = json.loads((mixed_out / "metrics.json").read_text())
+    far = m["far_range"]
+    assert far["written"] and far["classified"]
+    assert set(far["accuracy_by_range"]) == {"0-5", "5-10", "10-20"}
+    assert far["area_ratio"] >= 20 and far["cells_off_path"] > 0
+    assert far["dem_median_abs_m"] < 0.05
+    files = {
+        k: mixed_out / f"map_{k}.tif" for k in ("class", "confidence", "rgb", "dem", "slip", "fr")
+    }
+    for name, path in files.items():
+        with rasterio.open(path) as r:
+            assert r.crs.to_epsg() == 32634, name
+            assert r.res == (0.25, 0.25) and r.transform.b == 0 and r.transform.d == 0, name
+            assert r.tags()["units"] and r.tags()["nodata"], name
+    with rasterio.open(files["class"]) as r:
+        assert r.nodata == 255 and r.dtypes[0] == "uint8"
+        cls = r.read(1)
+        names = r.tags()["class_names"].split(",")
+        to_utm = r.transform
+    assert set(names) == set(far["class_names"])
+    with rasterio.open(files["confidence"]) as r:
+        conf = r.read(1)
+    seen = cls != 255
+    assert np.isnan(conf[~seen]).all() and ((conf[seen] >= 0) & (conf[seen] <= 1)).all()
+    # the PLY's labelled points near the path centre line against the class raster
+    from pyproj import Transformer
+
+    from furrow.io.geodesy import enu_to_lla
+
+    pts, ply_names = read_ply(mixed_out / "terrain_map.ply")
+    lab = np.asarray(pts.label)
+    patches = pd.read_csv(mixed_out / "patches.csv")
+    cx, cy = patches["centre_x_m"].to_numpy(), patches["centre_y_m"].to_numpy()
+    lla = enu_to_lla(np.column_stack([cx, cy, np.zeros_like(cx)]), np.asarray(SIM_ORIGIN_LLA))
+    e, n = Transformer.from_crs("EPSG:4326", "EPSG:32634", always_xy=True).transform(
+        lla[:, 1], lla[:, 0]
+    )
+    rows, cols = rasterio.transform.rowcol(to_utm, e, n)
+    at_centre = cls[np.asarray(rows), np.asarray(cols)]
+    raster_label = np.array([names[k] if k != 255 else "" for k in at_centre], dtype=object)
+    pred = patches["predicted_label"].fillna("").astype(str).to_numpy(object)
+    known = pred != ""
+    assert (raster_label[known] == pred[known]).mean() >= 0.95
+    # the GeoJSON's patch features carry the same labels, and it holds the class regions
+    doc = json.loads((mixed_out / "terrain_map.geojson").read_text())
+    kinds = [f["properties"]["feature_type"] for f in doc["features"]]
+    assert "far_range_region" in kinds
+    geo_patch = {
+        f["properties"].get("patch_id"): f["properties"].get("predicted_label")
+        for f in doc["features"]
+        if f["properties"]["feature_type"] == "patch"
+    }
+    for pid, p in zip(patches["patch_id"], pred, strict=True):
+        if p and pid in geo_patch:
+            assert geo_patch[pid] == p
+    # the PLY labels on the path strip agree with the raster (nearest voxels to the centres)
+    if lab.size and ply_names:
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(pts.xyz_m[:, :2])
+        _, j = tree.query(np.column_stack([cx, cy]))
+        ply_lab = np.array([ply_names[k] if k >= 0 else "" for k in lab[j]], dtype=object)
+        both = known & (ply_lab != "")
+        assert (ply_lab[both] == raster_label[both]).mean() >= 0.9

@@ -118,3 +118,26 @@ def test_kitti_run_writes_the_dem_and_rgb_rasters_that_agree_with_the_points(kit
         assert rgb.count == 4 and rgb.dtypes[0] == "uint8"
         alpha = rgb.read(4)
     assert (alpha == 255).sum() * 0.25**2 > 20 * m["far_range"]["path_strip_area_m2"] * 0.5
+
+
+def test_furrow_map_remakes_the_far_range_layers_of_an_output_folder(kitti_run, tmp_path):
+    """``furrow map OUT_DIR`` on a copy of the KITTI output: the layers again, metrics.json's
+    far_range rewritten, every other file untouched."""
+    import shutil
+    import subprocess
+    import sys
+
+    out = tmp_path / "copy"
+    shutil.copytree(kitti_run.out_dir, out)
+    for name in ("map_rgb.tif", "map_dem.tif"):
+        (out / name).unlink()
+    before = (out / "states.csv").read_bytes()
+    proc = subprocess.run(
+        [sys.executable, "-m", "furrow.cli", "map", str(out)], capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "far-range map:" in proc.stdout and "x the path strip" in proc.stdout
+    assert (out / "map_rgb.tif").is_file() and (out / "map_dem.tif").is_file()
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["far_range"]["rasters"] == ["map_dem.tif", "map_rgb.tif"]
+    assert (out / "states.csv").read_bytes() == before
