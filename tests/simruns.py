@@ -50,6 +50,17 @@ def realism_off(route):
     return r.without_realism()
 
 
+def appearance_off(route):
+    """``route`` (preset name, file, mapping or Route) as a Route rendered with the look of
+    before issue 16 (``settings.appearance: false``: no cloud, white balance, soil or
+    element patches, colour drift; sun 35-65 deg), for figures measured on that look (VO
+    covariance consistency, colour accuracy on few runs); the other realism effects stay."""
+    from furrow.sim import load_route
+
+    r = load_route(route)
+    return r.model_copy(update={"settings": r.settings.model_copy(update={"appearance": False})})
+
+
 def demo(tmp_path_factory) -> DemoResult:
     """The test-sized demo: 4 training sims + the mixed test route with stereo, the training
     runs' ``furrow run`` outputs, a colour+proprio model and the test route's output."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+import simruns
 
 from furrow.classify import holdout
 from furrow.config import FurrowConfig
@@ -18,7 +19,7 @@ from furrow.eval.classifier import report_from_predictions
 from furrow.features.extract import run_features
 from furrow.features.table import concat_tables
 from furrow.graph import smooth_run
-from furrow.sim import build_run, load_route
+from furrow.sim import build_run
 
 PRESETS = {
     "ploughed": "train-ploughed",
@@ -30,7 +31,9 @@ COMPLETE = ["valid_colour", "valid_geometric", "valid_proprio"]
 
 
 def _route(preset: str, role: str) -> dict:
-    data = load_route(preset).model_dump(mode="json")
+    # the look of before issue 16: the colour figure (holdout on one run per class) was
+    # measured on it; bench/appearance_sim.py measures colour on the new look
+    data = simruns.appearance_off(preset).model_dump(mode="json")
     data["segments"][0]["length_m"] = 10.0
     data["name"] = f"{preset}-{role}"
     return data

@@ -95,6 +95,15 @@ class Appearance(_Model):
     hue_variation: float = Field(0.03, ge=0, description="low-frequency chroma variation")
     grain: float = Field(0.10, ge=0, description="fine-grain brightness contrast")
     elements: list[Element] = Field(default_factory=list)
+    # issue 16, drawn when the route's settings have soil_patches on: the share of the
+    # ground under moisture patches (darker, more saturated blobs 0.4-5 m across) and under
+    # crop residue / straw (lighter, yellower, 0.2-2 m). Reasoned guesses per class, no
+    # measurement: see the catalogue YAML.
+    moisture_fraction: float = Field(0.1, ge=0, le=0.9, description="share of wet patches")
+    residue_fraction: float = Field(0.05, ge=0, le=0.9, description="share of straw patches")
+    # with element_patches on: the share of the ground that has the scattered elements
+    # (stones, leaf spots); elsewhere they thin out to bare ground, in patches 1-10 m across
+    element_cover: float = Field(1.0, ge=0.05, le=1, description="share with the elements")
 
 
 class TerrainClass(_Model):

@@ -43,6 +43,9 @@
 # - appearance: sRGB 0-255; base_rgb chosen to read as the paper's colour words; dirt road and
 #   unploughed are both light brown a few DN apart (the paper's main colour confusion),
 #   ploughed darker and redder (its c1c2c3 clearly apart), gravel near-neutral grey.
+#   moisture_fraction, residue_fraction (the share of the ground under wet and under straw
+#   patches) and element_cover (the share that keeps the scattered elements) are drawn when
+#   the route's settings have soil_patches / element_patches on (issue 16).
 
 classes:
   ploughed:
@@ -63,6 +66,10 @@ classes:
       variation: 0.07
       hue_variation: 0.02
       grain: 0.12
+      # issue 16, reasoned shares (no measurement):
+      # ploughed: turned soil holds water in the furrows; some stubble turned in
+      moisture_fraction: 0.25
+      residue_fraction: 0.1
       elements:
         # soil clods 3-6 cm across, slightly darker, cracks between them
         - {kind: clods, rgb: [82, 58, 43], rgb_jitter: 8, cell_m: 0.05, fill: 1.0,
@@ -80,6 +87,11 @@ classes:
       variation: 0.09
       hue_variation: 0.02
       grain: 0.10
+      # issue 16, reasoned shares (no measurement):
+      # unploughed: dry, stubble and straw left on it; leaves in clusters
+      moisture_fraction: 0.1
+      residue_fraction: 0.3
+      element_cover: 0.5
       elements:
         # desiccated leaves (olive leaves are 4-8 cm long, 1-1.5 cm wide): white/grey spots
         - {kind: spots, rgb: [206, 202, 192], rgb_jitter: 14, cell_m: 0.09, fill: 0.30,
@@ -100,6 +112,11 @@ classes:
       variation: 0.08
       hue_variation: 0.02
       grain: 0.10
+      # issue 16, reasoned shares (no measurement):
+      # dirt road: puddle marks in the wheel ruts; pebbles in patches
+      moisture_fraction: 0.15
+      residue_fraction: 0.1
+      element_cover: 0.6
       elements:
         # small rock fragments 1-2.5 cm, grey-beige (the paper: similarities with gravel)
         - {kind: stones, rgb: [186, 180, 168], rgb_jitter: 20, cell_m: 0.07, fill: 0.35,
@@ -119,6 +136,11 @@ classes:
       variation: 0.05
       hue_variation: 0.015
       grain: 0.06
+      # issue 16, reasoned shares (no measurement):
+      # gravel: drains fast; stones nearly everywhere
+      moisture_fraction: 0.1
+      residue_fraction: 0.05
+      element_cover: 0.9
       elements:
         # packed pebbles 1.6-2.8 cm across, white to mid grey
         - {kind: stones, rgb: [198, 196, 190], rgb_jitter: 22, cell_m: 0.028, fill: 1.0,
@@ -144,6 +166,10 @@ classes:
       variation: 0.06
       hue_variation: 0.02
       grain: 0.10
+      # issue 16, reasoned shares (no measurement):
+      # soft ploughed: moist soil
+      moisture_fraction: 0.35
+      residue_fraction: 0.05
       elements:
         - {kind: clods, rgb: [66, 48, 37], rgb_jitter: 8, cell_m: 0.06, fill: 1.0,
            radius_m: [0.02, 0.035], relief: 0.4}
@@ -171,6 +197,10 @@ classes:
       variation: 0.05
       hue_variation: 0.01
       grain: 0.12                   # fine texture of the float finish
+      # issue 16, reasoned shares (no measurement):
+      # concrete: a few damp stains
+      moisture_fraction: 0.05
+      residue_fraction: 0.02
       elements:
         # fine aggregate and pores showing through: small darker and lighter specks
         - {kind: spots, rgb: [128, 126, 122], rgb_jitter: 10, cell_m: 0.02, fill: 0.35,

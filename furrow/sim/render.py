@@ -29,12 +29,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
 
 from furrow.run import StereoCalibration
 from furrow.sim.seeding import stream
+from furrow.sim.settings import SimSettings
 from furrow.sim.terrain import BLEND_CONTACT_M, Terrain, spectral_tile
 from furrow.sim.texture import (
     AMBIENT,
@@ -63,19 +65,48 @@ SKY_ZENITH = np.array([118.0, 152.0, 200.0], np.float32)
 
 @dataclass(frozen=True)
 class Lighting:
-    """Sun direction (world unit vector towards the sun) and camera exposure gain."""
+    """Sun direction (world unit vector towards the sun), camera exposure gain, the diffuse
+    share of the light ``ambient`` (0.45 clear sky, towards 1 overcast), the run's cloud
+    cover (0-1: the share of the ground under cloud shadow, when they are drawn) and the
+    light's colour after the camera's white balance, ``rgb_gain``."""
 
     sun_dir: np.ndarray
     exposure: float
+    ambient: float = AMBIENT
+    cloud: float = 0.0
+    rgb_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     @classmethod
-    def random(cls, rng: np.random.Generator) -> Lighting:
+    def random(cls, rng: np.random.Generator, settings: SimSettings | None = None) -> Lighting:
         """A morning-to-afternoon sun (elevation 35-65 deg, any azimuth) and exposure
-        0.9-1.1: runs at different hours, as in the paper's data collection."""
-        el = math.radians(rng.uniform(35.0, 65.0))
+        0.9-1.1: runs at different hours, as in the paper's data collection. With
+        ``settings`` (issue 16): the elevation over ``sun_elevation_deg`` when
+        ``sun_spread`` is on, and a cloud cover uniform in [0, ``cloud_cover_max``] that
+        raises the diffuse share from 0.45 to 0.45 + 0.55 cover when ``cloud_cover`` is on,
+        and white-balance gains when ``white_balance`` is on. The first three draws are those
+        of before, so runs without them light the same."""
+        lo, hi = 35.0, 65.0
+        if settings is not None and settings.appearance_on("sun_spread"):
+            lo, hi = settings.sun_elevation_deg
+        el = math.radians(rng.uniform(lo, hi))
         az = rng.uniform(0.0, 2 * math.pi)
         sun = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-        return cls(sun, float(rng.uniform(0.9, 1.1)))
+        exposure = float(rng.uniform(0.9, 1.1))
+        if settings is None:
+            return cls(sun, exposure)
+        ambient, cloud, gain = AMBIENT, 0.0, (1.0, 1.0, 1.0)
+        if settings.appearance_on("cloud_cover"):
+            cloud = float(rng.uniform(0.0, settings.cloud_cover_max))
+            ambient = AMBIENT + (1.0 - AMBIENT) * cloud
+        if settings.appearance_on("white_balance"):
+            a = float(rng.uniform(-settings.white_balance_rb, settings.white_balance_rb))
+            g = float(rng.uniform(-settings.white_balance_g, settings.white_balance_g))
+            gain = (1.0 + a, 1.0 + g, 1.0 - a)
+        return cls(sun, exposure, ambient, cloud, gain)
+
+
+STRAW_RGB = np.array([205.0, 182.0, 128.0], np.float32)
+"""Colour of dry crop residue (straw, stubble) patches (sRGB)."""
 
 
 class StereoRenderer:
@@ -91,6 +122,9 @@ class StereoRenderer:
         noise_dn: std of the sensor noise in digital numbers.
         baseline_m: the rig's true baseline (m; default: the calibration's).
         disparity_offset_px: rendered disparity minus fx B_true / Z (px; default 0).
+        settings: the run's settings, for the appearance effects of issue 16 (cloud shadows,
+            moisture and straw patches, colour drift; default: none of them).
+        frame_period_s: time between frames (s), for the cloud shadows' drift.
     """
 
     def __init__(
@@ -103,8 +137,12 @@ class StereoRenderer:
         noise_dn: float = 1.5,
         baseline_m: float | None = None,
         disparity_offset_px: float = 0.0,
+        settings: SimSettings | None = None,
+        frame_period_s: float = 0.0,
     ) -> None:
         self.terrain, self.cal, self.lighting = terrain, calibration, lighting
+        on = settings.appearance_on if settings is not None else (lambda _: False)
+        self.settings, self.frame_period_s = settings, float(frame_period_s)
         self.baseline_m = float(calibration.baseline_m if baseline_m is None else baseline_m)
         self.disparity_offset_px = float(disparity_offset_px)
         self.T_body_cam = np.asarray(T_body_cam, float)
@@ -139,10 +177,18 @@ class StereoRenderer:
         near_range = cam_h / max(-bottom[2] / np.linalg.norm(bottom), 0.05)
         self.texel_m, self.tile_n = texel_for(near_range / calibration.fx)
         tiles: dict[int, TextureTile] = {}
+        bare: dict[int, TextureTile] = {}
+        patchy = on("element_patches")
         for c in terrain.classes_used:
             app = terrain.terrain_class(c).appearance
             rng = stream(seed, "texture", terrain.class_names[c])
-            tiles[c] = make_texture(app, rng, self.texel_m, self.tile_n, lighting.sun_dir)
+            made = make_texture(
+                app, rng, self.texel_m, self.tile_n, lighting.sun_dir, lighting.ambient, patchy
+            )
+            if patchy:
+                tiles[c], bare[c] = made
+            else:
+                tiles[c] = made
         # large-scale brightness and chroma, 102 m period: hides the tile's repetition
         # (brightness, chroma) at 0.4 m texels, wavelengths 1.6-25 m
         self.macro = np.stack(
@@ -157,12 +203,59 @@ class StereoRenderer:
         ) * np.float32(self.noise_dn)
         # all classes in one atlas; slot[c] = class c's place in it
         used = terrain.classes_used
-        self.atlas, self._slot_rows = stack_tiles([tiles[c] for c in used])
+        # with element patches, the bare tiles follow the others: slot + len(used)
+        self.atlas, self._slot_rows = stack_tiles(
+            [tiles[c] for c in used] + [bare[c] for c in used if patchy]
+        )
         self._slot = np.zeros(len(terrain.class_names), np.intp)
         self._slot[used] = np.arange(len(used))
         apps = [terrain.terrain_class(c).appearance for c in used]
         self._var = np.array([0.5 * a.variation for a in apps], np.float32)
         self._hue = np.array([a.hue_variation for a in apps], np.float32)
+        self._base_luma = np.array([np.dot(a.base_rgb, LUMA) for a in apps], np.float32)
+        self._appearance_fields(seed, apps, on)
+
+    def _appearance_fields(self, seed: int, apps: list, on: Any) -> None:
+        """The world-fixed fields of issue 16's appearance effects that are on (None when
+        off): cloud shadows (1 m cells, 256 m period, wavelengths 15-80 m), colour drift
+        (brightness, red-blue and green chroma; 1 m cells, wavelengths 4-60 m) and the
+        moisture and straw patch fields (0.1 m cells, 51 m period, wavelengths 0.4-5 m and
+        0.2-2 m) with each class's threshold for its share of the ground."""
+        from scipy.special import ndtri
+
+        self._cloud = self._drift = self._patches = self._elements = None
+        if on("element_patches"):
+            self._elements = spectral_tile(stream(seed, "element_cover"), 256, 0.25, 2.0, 1.0, 10.0)
+            cover = np.clip([a.element_cover for a in apps], 1e-6, 1 - 1e-6)
+            self._element_thr = ndtri(1.0 - cover).astype(np.float32)
+            self._element_thr[np.asarray([a.element_cover for a in apps]) >= 1.0] = -np.inf
+        s = self.settings
+        if on("cloud_shadows") and self.lighting.cloud > 0:
+            self._cloud = spectral_tile(stream(seed, "cloud"), 256, 1.0, 2.0, 15.0, 80.0)
+            # threshold so that the cloud cover's share of the ground is shadowed; soft edges
+            # over +-0.5 std of the field (several metres)
+            self._cloud_thr = float(ndtri(1.0 - self.lighting.cloud))
+            ang = stream(seed, "wind").uniform(0, 2 * np.pi)
+            self._wind = s.cloud_wind_m_s * np.array([math.cos(ang), math.sin(ang)])
+        if on("colour_drift"):
+            self._drift = np.stack(
+                [spectral_tile(stream(seed, "drift", k), 256, 1.0, 2.0, 4.0, 60.0) for k in "bcg"],
+                axis=-1,
+            ) * np.array(
+                [s.colour_drift_brightness, s.colour_drift_chroma, 0.5 * s.colour_drift_chroma],
+                np.float32,
+            )
+        if on("soil_patches"):
+            self._patches = np.stack(
+                [
+                    spectral_tile(stream(seed, "moisture"), 512, 0.1, 2.0, 0.4, 5.0),
+                    spectral_tile(stream(seed, "residue"), 512, 0.1, 2.0, 0.2, 2.0),
+                ],
+                axis=-1,
+            )
+            frac = np.array([[a.moisture_fraction, a.residue_fraction] for a in apps])
+            self._patch_thr = ndtri(1.0 - np.clip(frac, 1e-6, 1 - 1e-6)).astype(np.float32)
+            self._wet = np.float32(s.moisture_darkening)
 
     # ------------------------------------------------------------------ geometry
     def _rays(
@@ -330,7 +423,7 @@ class StereoRenderer:
         return T
 
     # ------------------------------------------------------------------ shading
-    def _shade(self, r: dict[str, np.ndarray], grey: bool = False) -> np.ndarray:
+    def _shade(self, r: dict[str, np.ndarray], grey: bool = False, frame: int = 0) -> np.ndarray:
         """Colour of every pixel (ground or sky) before noise: (N, 3) RGB, or (N,) luminance
         with ``grey``, float32."""
         f32 = np.float32
@@ -359,30 +452,39 @@ class StereoRenderer:
         level = np.log2(np.maximum(footprint * f32(1.0 / self.texel_m), 1e-6)) - 0.5
         sun = self.lighting.sun_dir.astype(f32)
         lam = np.maximum((sun[2] - zx * sun[0] - zy * sun[1]) * inv_n, 0.0)
-        shade = (AMBIENT + (1 - AMBIENT) * lam) * f32(
-            self.lighting.exposure / (AMBIENT + (1 - AMBIENT) * sun[2])
-        )
+        if self._cloud is not None:
+            lam *= 1.0 - self.cloud_shadow(x, y, frame)
+        amb = self.lighting.ambient
+        shade = (amb + (1 - amb) * lam) * f32(self.lighting.exposure / (amb + (1 - amb) * sun[2]))
         macro = sample_periodic(self.macro, 0.4, x, y)
+        fields = self._fields(x, y)
         used = self.terrain.classes_used
         if len(used) == 1:
-            ground = self._albedo(np.zeros(idx.size, np.intp), x, y, level, macro, grey)
+            ground = self._albedo(np.zeros(idx.size, np.intp), x, y, level, macro, grey, fields)
         else:
             # each pixel's class, one lookup in the stacked atlas for all; blend the two
             # classes only within 0.1 m of a boundary
             ca, cb, w = self.terrain.layout_blend(x, y, BLEND_CONTACT_M)
             first = w < 0.5
             slot = np.take(self._slot, np.where(first, ca, cb))
-            ground = self._albedo(slot, x, y, level, macro, grey)
+            ground = self._albedo(slot, x, y, level, macro, grey, fields)
             edge = np.flatnonzero((w > 0) & (w < 1) & (ca != cb))
             if edge.size:
                 other = np.take(self._slot, np.where(first[edge], cb[edge], ca[edge]))
-                col = self._albedo(other, x[edge], y[edge], level[edge], macro[edge], grey)
+                fe = None if fields is None else fields[edge]
+                col = self._albedo(other, x[edge], y[edge], level[edge], macro[edge], grey, fe)
                 w_other = np.where(first[edge], w[edge], 1.0 - w[edge])
                 ground[edge] += (col - ground[edge]) * (w_other if grey else w_other[:, None])
         # aerial perspective, faded fully into the haze before the ground is cut at T_MAX
         # (no artificial horizon edge)
         fade = np.clip((f32(T_MAX_M) - t) * f32(1.0 / (0.4 * T_MAX_M)), 0.0, 1.0)
         fog = np.exp(rng_m * f32(-1.0 / HAZE_M)) * fade * fade * (3 - 2 * fade)
+        if self.lighting.rgb_gain != (1.0, 1.0, 1.0):
+            wb = np.asarray(self.lighting.rgb_gain, f32)
+            if grey:
+                ground *= f32(wb @ LUMA)
+            else:
+                ground *= wb
         if grey:
             ground *= shade * fog
             ground += horizon * (1.0 - fog)
@@ -390,6 +492,32 @@ class StereoRenderer:
             ground *= (shade * fog)[:, None]
             ground += horizon * (1.0 - fog)[:, None]
         out[idx] = ground
+        return out
+
+    def cloud_shadow(self, x: np.ndarray, y: np.ndarray, frame: int = 0) -> np.ndarray:
+        """Share of the direct sun the clouds take away at world points in frame ``frame``
+        (0 without cloud shadows): the cloud field, moved with the wind, over the run's
+        cover threshold, smoothstep over +-0.5 std, times ``cloud_shadow_depth``."""
+        if self._cloud is None:
+            return np.zeros(np.shape(x), np.float32)
+        t = np.float32(frame * self.frame_period_s)
+        c = sample_periodic(
+            self._cloud, 1.0, x - np.float32(self._wind[0]) * t, y - np.float32(self._wind[1]) * t
+        )
+        u = np.clip(c - np.float32(self._cloud_thr) + np.float32(0.5), 0.0, 1.0)
+        return u * u * (3 - 2 * u) * np.float32(self.settings.cloud_shadow_depth)
+
+    def _fields(self, x: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+        """(N, 5) float32 [drift brightness, drift red-blue, drift green, moisture field,
+        straw field] at world points (zeros for the effects that are off), or None when all
+        are off."""
+        if self._drift is None and self._patches is None:
+            return None
+        out = np.zeros((np.size(x), 5), np.float32)
+        if self._drift is not None:
+            out[:, :3] = sample_periodic(self._drift, 1.0, x, y)
+        if self._patches is not None:
+            out[:, 3:] = sample_periodic(self._patches, 0.1, x, y)
         return out
 
     def _albedo(
@@ -400,20 +528,57 @@ class StereoRenderer:
         level: np.ndarray,
         macro: np.ndarray,
         grey: bool = False,
+        fields: np.ndarray | None = None,
     ) -> np.ndarray:
         """Albedo at world points of the classes in atlas ``slot`` (per point), (N, 3) or
         (N,) luminance with ``grey``: the class's texture at mip ``level``, modulated by the
         large-scale brightness (column 0 of ``macro``) and, in colour, chroma (column 1; its
-        effect on luminance, under 1 DN, is left out of the grey image)."""
+        effect on luminance, under 1 DN, is left out of the grey image). With ``fields``
+        (:meth:`_fields`, issue 16): the colour drift's brightness and chroma, then moisture
+        patches (darker by ``moisture_darkening``, 30 % more saturated, luminance-neutral)
+        and straw patches (60 % towards :data:`STRAW_RGB`, keeping the texture's relative
+        brightness) where the class's share of each field is exceeded (soft over 0.8 std)."""
         base = None if len(self._slot_rows) == 1 else np.take(self._slot_rows, slot)
         col = sample_texture(self.atlas, x, y, level, grey, base)
+        if self._elements is not None:
+            thr = np.take(self._element_thr, slot)
+            part = np.flatnonzero(np.isfinite(thr))
+            if part.size:
+                f = sample_periodic(self._elements, 0.25, x[part], y[part])
+                u = np.clip((f - thr[part]) * np.float32(1.25) + np.float32(0.5), 0.0, 1.0)
+                keep = u * u * (3 - 2 * u)
+                rows = np.take(self._slot_rows, slot[part] + len(self._var))
+                bare = sample_texture(self.atlas, x[part], y[part], level[part], grey, rows)
+                mix = keep if grey else keep[:, None]
+                col[part] = bare + (col[part] - bare) * mix
         gain = 1.0 + np.take(self._var, slot) * macro[:, 0]
+        if fields is not None and self._drift is not None:
+            gain = gain * np.maximum(1.0 + fields[:, 0], 0.2)
+        if self._patches is not None and fields is not None:
+            thr = np.take(self._patch_thr, slot, axis=0)
+            u = np.clip((fields[:, 3:] - thr) * np.float32(1.25) + np.float32(0.5), 0.0, 1.0)
+            patch = u * u * (3 - 2 * u)
+            wet, straw = patch[:, 0], patch[:, 1] * np.float32(0.6)
+            rel = (col if grey else col @ LUMA) / np.take(self._base_luma, slot)
         if grey:
-            return col * gain
+            col = col * gain
+            if self._patches is not None and fields is not None:
+                col *= 1.0 - self._wet * wet
+                col += (np.float32(STRAW_RGB @ LUMA) * rel * gain - col) * straw
+            return col
         chroma = np.take(self._hue, slot) * macro[:, 1]
+        green = 1.0
+        if fields is not None and self._drift is not None:
+            chroma = chroma + fields[:, 1]
+            green = 1.0 + fields[:, 2]
         col[:, 0] *= gain * (1.0 + chroma)
-        col[:, 1] *= gain
+        col[:, 1] *= gain * green
         col[:, 2] *= gain * (1.0 - chroma)
+        if self._patches is not None and fields is not None:
+            lum = (col @ LUMA)[:, None]
+            col = lum + (col - lum) * (1.0 + np.float32(0.3) * wet)[:, None]
+            col *= (1.0 - self._wet * wet)[:, None]
+            col += (STRAW_RGB[None, :] * (rel * gain)[:, None] - col) * straw[:, None]
         return col
 
     def ground_albedo(
@@ -427,12 +592,14 @@ class StereoRenderer:
         y = np.asarray(y, np.float32).ravel()
         lev = np.broadcast_to(np.asarray(level, np.float32), x.shape).copy()
         macro = sample_periodic(self.macro, 0.4, x, y)
+        fields = self._fields(x, y)
         ca, cb, w = self.terrain.layout_blend(x, y, BLEND_CONTACT_M)
-        col = self._albedo(np.take(self._slot, ca), x, y, lev, macro)
+        col = self._albedo(np.take(self._slot, ca), x, y, lev, macro, False, fields)
         edge = np.flatnonzero(ca != cb)
         if edge.size:
+            fe = None if fields is None else fields[edge]
             other = self._albedo(
-                np.take(self._slot, cb[edge]), x[edge], y[edge], lev[edge], macro[edge]
+                np.take(self._slot, cb[edge]), x[edge], y[edge], lev[edge], macro[edge], False, fe
             )
             col[edge] += (other - col[edge]) * w[edge][:, None]
         return col
@@ -441,7 +608,7 @@ class StereoRenderer:
         """Camera ``cam``'s uint8 image (0: left RGB (H, W, 3), 1: right grey (H, W))."""
         h, w = self.cal.height, self.cal.width
         r = self.raycast(self.T_world_cam(T_world_body, cam), T_world_body, cam)
-        img = self._shade(r, grey=cam == 1)
+        img = self._shade(r, grey=cam == 1, frame=frame)
         n = img.size
         off = int(
             stream(self.seed, "image_noise", f"{frame}/{cam}").integers(0, self._noise.size - n)
@@ -450,6 +617,12 @@ class StereoRenderer:
         np.maximum(img, 0.0, out=img)
         out = cv2.convertScaleAbs(img)  # round half to even and saturate to uint8
         return out.reshape(h, w, 3) if cam == 0 else out.reshape(h, w)
+
+    def camera_image(self, T_world_body: np.ndarray, camera: int = 0, frame: int = 0) -> np.ndarray:
+        """One camera's uint8 image for the body pose ``T_world_body`` (4x4): camera 0 (left,
+        (H, W, 3) RGB) or 1 (right, (H, W) grey), with the noise and cloud shadows of frame
+        ``frame`` (the same pixels :meth:`render` gives)."""
+        return self._camera_image(T_world_body, camera, frame)
 
     def render(self, T_world_body: np.ndarray, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """Stereo pair for the body pose ``T_world_body`` (4x4): left (H, W, 3) RGB uint8 and

@@ -224,6 +224,58 @@ class SimSettings(BaseModel):
     # the inner side skids (negative slip) and the outer side slips more. Off: chi = 1 (the
     # wheels roll on the geometric track, the simulator of before issue 15).
     skid_steer: bool = Field(True, description="False: wheels on the geometric track (chi = 1)")
+    # --- appearance (issue 16): the rendered ground no easier to classify than real
+    # photographs. ``appearance: false`` (or ``realism: false``) renders the images of
+    # before issue 16 exactly; each effect has its own switch. bench/appearance_sim.py
+    # measures colour_ext on simulated near-range patches against the real photographs.
+    appearance: bool = Field(True, description="False: every appearance effect below off")
+    # Sun elevation per run, uniform in this span (before: 35-65 deg). 15 deg is an early
+    # morning or late afternoon sun in the Italian spring the paper drove in (at 40 N the
+    # sun's noon elevation is 50 deg at the equinox, 73 deg at midsummer).
+    sun_spread: bool = Field(True, description="False: sun elevation 35-65 deg")
+    sun_elevation_deg: tuple[float, float] = Field((15.0, 70.0))
+    # Cloud cover per run, uniform in [0, cloud_cover_max]: the diffuse share of the light
+    # rises from 0.45 (clear sky, AMBIENT) towards 1 (overcast: no sun shading, the relief of
+    # clods and stones flattens). 0.45 clear-sky diffuse share, 0.8-1 overcast: the usual
+    # diffuse fractions of global irradiance (e.g. Erbs et al. 1982's correlation).
+    cloud_cover: bool = Field(True, description="False: clear sky, diffuse share 0.45")
+    cloud_cover_max: float = Field(0.9, ge=0, le=1)
+    # The colour of the light and the camera's white balance per run: daylight runs from
+    # about 4500 K (low sun) to 7500 K (overcast, shade) and a camera's automatic white
+    # balance leaves part of it: red and blue gains 1 +- a, a uniform in +-white_balance_rb
+    # (0.08: about +-1000 K around 5500 K), green 1 + uniform +-white_balance_g.
+    white_balance: bool = Field(True, description="False: neutral light and camera")
+    white_balance_rb: float = Field(0.08, ge=0, le=0.5)
+    white_balance_g: float = Field(0.03, ge=0, le=0.5)
+    # Soft cloud shadows moving with the wind: a world-fixed field (wavelengths 15-80 m)
+    # thresholded to the run's cloud cover, edges a few metres soft, which takes
+    # cloud_shadow_depth of the direct sun away; it drifts at cloud_wind_m_s.
+    cloud_shadows: bool = Field(True, description="False: no cloud shadows")
+    cloud_shadow_depth: float = Field(0.85, ge=0, le=1, description="direct sun blocked")
+    cloud_wind_m_s: float = Field(3.0, ge=0, description="speed of the shadows over ground")
+    # Moisture and crop-residue patches (per class: the catalogue's moisture_fraction and
+    # residue_fraction). Wet soil reflects about 0.6x as much as dry soil of the same kind
+    # (Lobell and Asner 2002, "Moisture effects on soil reflectance": reflectance falls
+    # exponentially with moisture, 30-50 % across the visible band; a patch is partly
+    # wet): darken by moisture_darkening and saturate by 30 %; straw mixes towards (205, 182, 128).
+    soil_patches: bool = Field(True, description="False: no moisture or straw patches")
+    moisture_darkening: float = Field(0.3, ge=0, lt=1)
+    # Scattered elements (pebbles on a road, fallen leaves on a headland) are not spread
+    # evenly: they thin out to bare ground over patches 1-10 m across, the share of the
+    # ground that keeps them the catalogue's element_cover per class (reasoned, not measured).
+    element_patches: bool = Field(True, description="False: elements spread evenly")
+    # Colour drift within a parcel: a world-fixed low-frequency field (wavelengths 4-60 m)
+    # of brightness (relative std) and c1c2c3-chroma (std of the red-blue and green gains).
+    # From the real photographs (../shared/data/terrain_images, the soil-like classes
+    # gravel, ground, compacted; ``bench/appearance_sim.py --real-stats`` prints them): the
+    # per-image mean luma spreads by 19-25 % (relative std) within a class and the mean c1
+    # by 0.04-0.07 rad, c2 by 0.02-0.07, c3 by 0.07-0.11 rad. The simulator's lighting
+    # (exposure 0.9-1.1, white balance) gives part of it, the drift the rest: 0.15
+    # brightness; chroma set so that the simulated near-range patches' spread of mean
+    # c1c2c3 per class comes to the real one (the bench prints both).
+    colour_drift: bool = Field(True, description="False: the large-scale field of before")
+    colour_drift_brightness: float = Field(0.15, ge=0, le=0.5)
+    colour_drift_chroma: float = Field(0.06, ge=0, le=0.5)
 
     @model_validator(mode="before")
     @classmethod
@@ -273,6 +325,13 @@ class SimSettings(BaseModel):
     def drivetrain_losses_on(self) -> bool:
         """Whether the currents carry the drivetrain losses (realism and drivetrain_losses)."""
         return self.realism and self.drivetrain_losses
+
+    def appearance_on(self, effect: str) -> bool:
+        """Whether the appearance effect ``effect`` (``sun_spread``, ``cloud_cover``,
+        ``white_balance``, ``cloud_shadows``, ``soil_patches``, ``element_patches``,
+        ``colour_drift``) is on: realism, appearance
+        and its own switch."""
+        return self.realism and self.appearance and bool(getattr(self, effect))
 
     @property
     def accel_noise_std_m_s2(self) -> float:

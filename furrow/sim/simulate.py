@@ -367,7 +367,7 @@ def build_run(
     if images:
         from furrow.sim.render import Lighting, StereoRenderer
 
-        lighting = Lighting.random(stream(seed, "light"))
+        lighting = Lighting.random(stream(seed, "light"), settings)
         renderer = StereoRenderer(
             terrain,
             calib,
@@ -377,6 +377,8 @@ def build_run(
             settings.image_noise_dn,
             baseline_m=sim_truth.baseline_true_m,
             disparity_offset_px=sim_truth.disparity_offset_px,
+            settings=settings,
+            frame_period_s=1.0 / settings.camera_rate_hz,
         )
         t_end = float(motion.t_s[-1])
         cam_t = np.arange(CAMERA_OFFSET_S, t_end, 1.0 / settings.camera_rate_hz)

@@ -57,10 +57,13 @@ def _smoothstep(e0: float, e1: float, x: np.ndarray) -> np.ndarray:
     return u * u * (3 - 2 * u)
 
 
-def _shade(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray, sun: np.ndarray) -> np.ndarray:
-    """Lambertian shading relative to flat ground (1.0 on a flat surface)."""
+def _shade(
+    nx: np.ndarray, ny: np.ndarray, nz: np.ndarray, sun: np.ndarray, ambient: float = AMBIENT
+) -> np.ndarray:
+    """Lambertian shading relative to flat ground (1.0 on a flat surface), with the diffuse
+    share ``ambient`` of the light."""
     lam = np.maximum(nx * sun[0] + ny * sun[1] + nz * sun[2], 0.0)
-    return (AMBIENT + (1 - AMBIENT) * lam) / (AMBIENT + (1 - AMBIENT) * sun[2])
+    return (ambient + (1 - ambient) * lam) / (ambient + (1 - ambient) * sun[2])
 
 
 def _worley(rng: np.random.Generator, el: Element, n: int, texel: float) -> tuple[np.ndarray, ...]:
@@ -119,9 +122,15 @@ def make_texture(
     texel_m: float,
     n: int,
     sun_dir: np.ndarray,
-) -> TextureTile:
+    ambient: float = AMBIENT,
+    with_bare: bool = False,
+) -> TextureTile | tuple[TextureTile, TextureTile]:
     """Build class ``appearance``'s periodic tile (n x n texels of ``texel_m``; n a power of
-    two) lit by the unit vector ``sun_dir`` (world, towards the sun), with its mip pyramid."""
+    two) lit by the unit vector ``sun_dir`` (world, towards the sun) with the diffuse share
+    ``ambient`` (overcast: the elements' relief shading flattens), with its mip pyramid.
+    ``with_bare``: also the same tile without its scattered elements (stones, spots; clods
+    stay), for ground where they thin out (the same random draws: the first tile is the one
+    made without it)."""
     base = np.asarray(appearance.base_rgb, np.float32)
     mottle = spectral_tile(rng, n, texel_m, 2.0, 0.05, min(0.6, n * texel_m / 2))
     grain = spectral_tile(rng, n, texel_m, 0.5, 2.5 * texel_m, 0.05)
@@ -129,7 +138,13 @@ def make_texture(
     bright = (1.0 + 0.5 * appearance.variation * mottle) * (1.0 + appearance.grain * grain)
     tint = np.array([1.0, 0.0, -1.0], np.float32) * appearance.hue_variation
     rgb = base[None, None, :] * bright[..., None] * (1.0 + chroma[..., None] * tint)
+    # the shadows in cracks and around stones come from the direct sun: they weaken with the
+    # diffuse share (1 for the clear sky of AMBIENT, 0 overcast)
+    direct = (1.0 - ambient) / (1.0 - AMBIENT)
+    bare = None
     for el in appearance.elements:
+        if with_bare and bare is None and el.kind != "clods":
+            bare = rgb.copy()
         q, ux, uy, gap, cell_id, nc = _worley(rng, el, n, texel_m)
         # per-element jitter: mostly brightness, a little chroma
         jitter = rng.standard_normal((nc * nc, 1)).astype(np.float32) * el.rgb_jitter
@@ -142,22 +157,31 @@ def make_texture(
             crack = 1.0 - _smoothstep(0.0, 2.5 * texel_m, gap)
             hump = np.sqrt(np.clip(1.0 - (q / max(q.max(), 1e-6)) ** 2, 0.0, 1.0))
             qn = np.clip(q * 0.5, 0.0, 0.999)
-            shade = _shade(ux * qn, uy * qn, np.sqrt(1 - qn**2), sun_dir)
+            shade = _shade(ux * qn, uy * qn, np.sqrt(1 - qn**2), sun_dir, ambient)
             shade = 1.0 + el.relief * (shade - 1.0)
             mix = 0.6 + 0.4 * hump
             rgb = (rgb * (1 - mix[..., None]) + col * mix[..., None]) * shade[..., None]
-            rgb *= (1.0 - 0.45 * el.relief * crack)[..., None]
+            rgb *= (1.0 - 0.45 * el.relief * direct * crack)[..., None]
+            if bare is not None:
+                bare = rgb.copy()  # clods are the ground itself: in the bare tile too
             continue
         r_m = float(np.mean(el.radius_m))
         alpha = np.clip((1.0 - q) * r_m / texel_m + 0.5, 0.0, 1.0)
         qc = np.clip(q, 0.0, 0.999)
         if el.kind == "stones":
-            shade = _shade(ux * qc, uy * qc, np.sqrt(1.0 - qc**2), sun_dir)
+            shade = _shade(ux * qc, uy * qc, np.sqrt(1.0 - qc**2), sun_dir, ambient)
             shade = 1.0 + el.relief * (shade - 1.0)
             ring = _smoothstep(1.35, 1.0, q) * (1.0 - alpha)  # contact shadow around it
-            rgb *= (1.0 - 0.25 * el.relief * ring)[..., None]
+            rgb *= (1.0 - 0.25 * el.relief * direct * ring)[..., None]
             col = col * shade[..., None]
         rgb = rgb * (1 - alpha[..., None]) + col * alpha[..., None]
+    tile = _pyramid(texel_m, rgb)
+    if not with_bare:
+        return tile
+    return tile, (tile if bare is None else _pyramid(texel_m, bare))
+
+
+def _pyramid(texel_m: float, rgb: np.ndarray) -> TextureTile:
     rgb = np.clip(rgb, 0, 255).astype(np.float32)
     levels = [rgb]
     while levels[-1].shape[0] > 4:

@@ -1,0 +1,219 @@
+"""Is the simulated ground's appearance no easier than the real world's? colour_ext on
+simulated near-range ground patches against its 5-fold accuracy on the real photographs.
+
+No VO or graph: each run of the four training classes (presets ``train-<class>``: ploughed,
+unploughed, dirt road, gravel; ``--seeds`` runs each, a different seed per run, so a
+different sun, cloud cover and ground) is simulated with its truth poses, and at a keyframe
+every ``--spacing`` m of travel the left camera's image is rendered and the patch
+``--ahead`` m in front of the body (``--half-width`` m to each side) is cut out along its
+projected outline: the near-range patch the classifier sees. Its colour_ext features are
+those of the real photographs (:func:`furrow.features.colour.image_colour_features` and
+:func:`~furrow.features.colour.colour_ext_features`), and the protocol is theirs: the same
+classifier and folds code (:func:`furrow.eval.classifier.evaluate_classifier`, ``kfold``,
+stratified 5-fold). ``grouped`` (no run on both sides) is printed too. The real photographs
+(``FURROW_DATA``/terrain_images, 5 classes x 60) are classified in the same run when present.
+
+Prints the simulated accuracy with the appearance effects of issue 16 off (``before``: the
+look of before) and on (``after``, the defaults), and the real figure beside them.
+``--real-stats`` prints the within-class spread of brightness and c1c2c3 over the real
+photographs, from which the colour-drift defaults in furrow/sim/settings.py come.
+
+Usage: .venv/bin/python bench/appearance_sim.py [--seeds 4] [--data DIR] [--real-stats]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from furrow.eval.classifier import evaluate_classifier
+from furrow.features.colour import (
+    COLOUR_EXT_FEATURES,
+    COLOUR_FEATURES,
+    c1c2c3,
+    colour_ext_features,
+    image_colour_features,
+    image_folder_table,
+)
+from furrow.features.table import finalize_table
+from furrow.sim import build_run, load_route
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+CLASSES = ("ploughed", "unploughed", "dirt_road", "gravel")
+LUMA = np.array([0.299, 0.587, 0.114])
+
+
+def patch_crop(sim, t_s: float, frame: int, ahead_m: tuple[float, float], half_width_m: float):
+    """The left image at time ``t_s`` (frame ``frame``) cropped to the projected outline of
+    the ground patch ``ahead_m`` in front of the body, +-``half_width_m`` aside: (rgb, mask),
+    or None when the patch is not wholly in view."""
+    r = sim.renderer
+    T = sim.T_world_body(t_s)
+    img = r.camera_image(T, 0, frame)
+    u = np.linspace(ahead_m[0], ahead_m[1], 8)
+    v = np.linspace(-half_width_m, half_width_m, 8)
+    edge = np.concatenate(
+        [
+            np.column_stack([u, np.full(8, v[0])]),
+            np.column_stack([np.full(8, u[-1]), v]),
+            np.column_stack([u[::-1], np.full(8, v[-1])]),
+            np.column_stack([np.full(8, u[0]), v[::-1]]),
+        ]
+    )
+    xy = T[:2, 3] + edge @ T[:2, :2].T
+    z = sim.terrain.geometry(xy[:, 0], xy[:, 1])[0]
+    Tc = r.T_world_cam(T, 0)
+    pc = (np.column_stack([xy, z]) - Tc[:3, 3]) @ Tc[:3, :3]
+    cal = r.cal
+    uv = np.column_stack(
+        [cal.fx * pc[:, 0] / pc[:, 2] + cal.cx, cal.fy * pc[:, 1] / pc[:, 2] + cal.cy]
+    )
+    if (
+        np.any(pc[:, 2] <= 0.1)
+        or uv.min() < 0
+        or np.any(uv.max(0) > [cal.width - 1, cal.height - 1])
+    ):
+        return None
+    lo = np.floor(uv.min(0)).astype(int)
+    hi = np.ceil(uv.max(0)).astype(int) + 1
+    mask = np.zeros(img.shape[:2], np.uint8)
+    cv2.fillPoly(mask, [np.round(uv).astype(np.int32)], 1)
+    sl = (slice(lo[1], hi[1]), slice(lo[0], hi[0]))
+    return img[sl], mask[sl] > 0
+
+
+def sim_table(
+    appearance: bool, seeds: int, resolution: tuple[int, int], spacing_m: float, ahead_m, half_m
+) -> pd.DataFrame:
+    """Near-range patches of ``seeds`` runs per class, with the appearance effects on or off."""
+    rows = []
+    for k, cls in enumerate(CLASSES):
+        route = load_route(f"train-{cls.replace('_', '-')}")
+        settings = route.settings.model_copy(update={"appearance": appearance})
+        route = route.model_copy(update={"settings": settings})
+        for j in range(seeds):
+            seed = 100 * k + j + 1
+            sim = build_run(route, seed=seed, resolution=resolution)
+            m = sim.motion
+            marks = np.arange(spacing_m, m.s_m[-1] - ahead_m[1], spacing_m)
+            t_marks = np.interp(marks, m.s_m + 1e-9 * np.arange(m.s_m.size), m.t_s)
+            for t in t_marks:
+                frame = int(np.argmin(np.abs(sim.camera_t_s - t)))
+                t_f = float(sim.camera_t_s[frame])
+                got = patch_crop(sim, t_f, frame, ahead_m, half_m)
+                if got is None:
+                    continue
+                rgb, mask = got
+                row = {
+                    "patch_id": len(rows),
+                    "run": f"{cls}-{seed}",
+                    "source": f"sim:{cls}:{seed}:{frame}",
+                    "label": cls,
+                    "n_points": int(mask.sum()),
+                }
+                row.update(zip(COLOUR_FEATURES, image_colour_features(rgb, mask), strict=True))
+                row.update(zip(COLOUR_EXT_FEATURES, colour_ext_features(rgb, mask), strict=True))
+                rows.append(row)
+    return finalize_table(pd.DataFrame(rows))
+
+
+def spread(table: pd.DataFrame) -> pd.DataFrame:
+    """Per class: the spread of the patches' mean c1c2c3 (std, rad)."""
+    if table.empty:
+        return pd.DataFrame()
+    return table.groupby("label")[["c1_mean", "c2_mean", "c3_mean"]].std().round(4)
+
+
+def real_stats(folder: Path) -> None:
+    """Within-class spread of the real photographs' mean brightness (relative std) and mean
+    c1c2c3 (std, rad): what the colour drift is set to match."""
+    from furrow.features.colour import _load_rgba
+
+    print("real photographs, per class: mean luma, its relative std; std of mean c1 c2 c3")
+    for d in sorted(p for p in folder.iterdir() if p.is_dir()):
+        lum, cc = [], []
+        for f in sorted(d.iterdir()):
+            rgb, m = _load_rgba(f)
+            px = rgb[m].astype(float)
+            lum.append((px @ LUMA).mean())
+            cc.append(c1c2c3(px).mean(0))
+        lum, cc = np.array(lum), np.array(cc)
+        print(
+            f"  {d.name:10s} {lum.mean():6.1f} {lum.std() / lum.mean():.3f}  "
+            + " ".join(f"{v:.4f}" for v in cc.std(0))
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path(os.environ.get("FURROW_DATA", DATA)))
+    ap.add_argument("--seeds", type=int, default=4, help="runs per class")
+    ap.add_argument("--resolution", default="320x240")
+    ap.add_argument("--spacing", type=float, default=0.7, help="keyframe spacing, m")
+    ap.add_argument("--ahead", type=float, nargs=2, default=(1.3, 2.0), help="patch, m ahead")
+    ap.add_argument(
+        "--half-width",
+        type=float,
+        default=0.35,
+        help="patch half width, m (the pipeline patch: 0.7 x 0.7 m)",
+    )
+    ap.add_argument("--only", choices=("before", "after"), default=None)
+    ap.add_argument("--real-stats", action="store_true")
+    args = ap.parse_args()
+    from furrow.sim.simulate import parse_resolution
+
+    res = parse_resolution(args.resolution)
+    summary = []
+    photos = args.data / "terrain_images"
+    if photos.is_dir():
+        if args.real_stats:
+            real_stats(photos)
+        real = image_folder_table(photos)
+        rep = evaluate_classifier(real, "colour_ext", "kfold")
+        summary.append(
+            ["real photographs (5 classes)", len(real), "kfold", 100 * rep.overall_accuracy]
+        )
+    else:
+        print(f"{photos}: not found (set FURROW_DATA); the real figure is left out")
+    modes = {"before": False, "after": True}
+    for name, on in modes.items():
+        if args.only and args.only != name:
+            continue
+        t0 = time.perf_counter()
+        table = sim_table(on, args.seeds, res, args.spacing, args.ahead, args.half_width)
+        dt = time.perf_counter() - t0
+        print(
+            f"simulated, appearance {name}: {len(table)} patches in {dt:.0f} s; "
+            "spread of the patches' mean c1c2c3 per class (rad):"
+        )
+        print(spread(table).to_string())
+        for protocol in ("kfold", "grouped"):
+            rep = evaluate_classifier(table, "colour_ext", protocol)
+            summary.append(
+                [
+                    f"simulated, appearance {name} (4 classes)",
+                    len(table),
+                    protocol,
+                    100 * rep.overall_accuracy,
+                ]
+            )
+            if protocol == "kfold":
+                conf = pd.DataFrame(rep.confusion, index=rep.classes, columns=rep.classes)
+                print(f"confusion (rows true, columns predicted), kfold:\n{conf.to_string()}")
+    print("=== colour_ext accuracy (%) ===")
+    s = pd.DataFrame(summary, columns=["data", "patches", "protocol", "accuracy"])
+    print(s.round(1).to_string(index=False))
+    la = os.getloadavg()
+    print(
+        f"load average (1/5/15 min): {la[0]:.2f} {la[1]:.2f} {la[2]:.2f} on {os.cpu_count()} cores"
+    )
+
+
+if __name__ == "__main__":
+    main()
