@@ -116,7 +116,8 @@ def simulate_cmd(
     route: str = typer.Argument(
         ...,
         help="Route YAML or preset: train-ploughed, train-unploughed, train-dirt-road, "
-        "train-gravel, mixed, olive-grove, high-slip, reference (concrete, for calibration).",
+        "train-gravel, mixed, olive-grove, high-slip, reference (concrete, for calibration), "
+        "parcels (2-D fields, a yard and a headland beside and under the path).",
     ),
     out: Path = typer.Option(..., "--out", help="Output folder (replaced if it exists)."),
     seed: int = typer.Option(0, "--seed", help="Random seed: same seed, same run."),

@@ -147,6 +147,7 @@ def test_route_presets():
         "olive-grove",
         "high-slip",
         "reference",
+        "parcels",
     }
     for name in ROUTE_PRESETS:
         r = load_route(name)
@@ -158,6 +159,12 @@ def test_route_presets():
     assert [s.terrain for s in load_route("mixed").segments] == ["dirt_road", "gravel"]
     assert {s.terrain for s in load_route("olive-grove").segments} == {"unploughed"}
     assert {s.terrain for s in load_route("reference").segments} == {"concrete"}
+    assert {p.terrain for p in load_route("parcels").parcels} == {
+        "ploughed",
+        "unploughed",
+        "dirt_road",
+        "gravel",
+    }
 
 
 def test_speed_profile_starts_and_stops():
