@@ -340,8 +340,10 @@ def test_self_supervised_far_range_map_of_a_simulated_run(tmp_path):
     assert res.column == "label" and res.model.class_names == ["dirt_road", "gravel", "ploughed"]
     acc = accuracy_by_range(res.map, sim.label_map())
     assert acc["area_ratio"] > 10
-    # seed 4: 0.93 within 5 m, 0.49 over 0-20 m (far cells beyond the short route's ends)
-    assert acc["bins"][0]["accuracy"] > 0.8 and acc["accuracy"] > 0.4
+    # seed 4: 0.93 within 5 m; 0.37 over 0-20 m against the truth raster of the whole
+    # visible area (the route's box + 25 m): on a 12 m route most far cells lie beyond its
+    # ends, seen only from far off. bench/far_range.py measures the far bins on parcels.
+    assert acc["bins"][0]["accuracy"] > 0.8 and acc["accuracy"] > 0.3
     dem = dem_rmse(res.map, sim.terrain.geometry, within_m=10)
     assert dem["n_cells"] > 500 and dem["median_abs_m"] < 0.03
     back = TileSet.load(res.tiles.save(tmp_path / "tiles.npz"))
