@@ -49,6 +49,14 @@ def test_demo_writes_the_contract_and_sensible_figures(demo):
     assert demo.test.metrics["calibrated"] is True
     stages = set(demo.timing_s)
     assert {"furrow train", "furrow run test", "total"} <= stages
+    # the far-range map: its rasters, the training runs' tiles with the model, its accuracy
+    for layer in ("class", "confidence", "rgb", "dem", "slip", "fr"):
+        assert (demo.test.out_dir / f"map_{layer}.tif").is_file(), layer
+    assert (demo.model_dir / "far_range_samples.npz").is_file()
+    far = demo.test.metrics["far_range"]
+    assert far["training_tiles"] > 0 and far["area_ratio"] >= 20
+    assert "far-range map:" in text and "accuracy off the path" in text
+    assert far["accuracy_by_range"]["0-5"]["accuracy"] >= 0.7
 
 
 @pytest.mark.slow
