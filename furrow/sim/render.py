@@ -546,6 +546,8 @@ class StereoRenderer:
             if part.size:
                 f = sample_periodic(self._elements, 0.25, x[part], y[part])
                 u = np.clip((f - thr[part]) * np.float32(1.25) + np.float32(0.5), 0.0, 1.0)
+                thin = u < 1.0
+                part, u = part[thin], u[thin]
                 keep = u * u * (3 - 2 * u)
                 rows = np.take(self._slot_rows, slot[part] + len(self._var))
                 bare = sample_texture(self.atlas, x[part], y[part], level[part], grey, rows)
@@ -554,17 +556,21 @@ class StereoRenderer:
         gain = 1.0 + np.take(self._var, slot) * macro[:, 0]
         if fields is not None and self._drift is not None:
             gain = gain * np.maximum(1.0 + fields[:, 0], 0.2)
+        sel = None
         if self._patches is not None and fields is not None:
             thr = np.take(self._patch_thr, slot, axis=0)
             u = np.clip((fields[:, 3:] - thr) * np.float32(1.25) + np.float32(0.5), 0.0, 1.0)
+            sel = np.flatnonzero(u.max(axis=1) > 0)
+            u = u[sel]
             patch = u * u * (3 - 2 * u)
             wet, straw = patch[:, 0], patch[:, 1] * np.float32(0.6)
-            rel = (col if grey else col @ LUMA) / np.take(self._base_luma, slot)
+            rel = (col[sel] if grey else col[sel] @ LUMA) / np.take(self._base_luma, slot[sel])
         if grey:
             col = col * gain
-            if self._patches is not None and fields is not None:
-                col *= 1.0 - self._wet * wet
-                col += (np.float32(STRAW_RGB @ LUMA) * rel * gain - col) * straw
+            if sel is not None and sel.size:
+                c = col[sel] * (1.0 - self._wet * wet)
+                c += (np.float32(STRAW_RGB @ LUMA) * rel * gain[sel] - c) * straw
+                col[sel] = c
             return col
         chroma = np.take(self._hue, slot) * macro[:, 1]
         green = 1.0
@@ -574,11 +580,13 @@ class StereoRenderer:
         col[:, 0] *= gain * (1.0 + chroma)
         col[:, 1] *= gain * green
         col[:, 2] *= gain * (1.0 - chroma)
-        if self._patches is not None and fields is not None:
-            lum = (col @ LUMA)[:, None]
-            col = lum + (col - lum) * (1.0 + np.float32(0.3) * wet)[:, None]
-            col *= (1.0 - self._wet * wet)[:, None]
-            col += (STRAW_RGB[None, :] * (rel * gain)[:, None] - col) * straw[:, None]
+        if sel is not None and sel.size:
+            c = col[sel]
+            lum = (c @ LUMA)[:, None]
+            c = lum + (c - lum) * (1.0 + np.float32(0.3) * wet)[:, None]
+            c *= (1.0 - self._wet * wet)[:, None]
+            c += (STRAW_RGB[None, :] * (rel * gain[sel])[:, None] - c) * straw[:, None]
+            col[sel] = c
         return col
 
     def ground_albedo(

@@ -322,6 +322,43 @@ class Terrain:
         h = np.asarray(heading)
         # furrow coordinate across the heading: q = -x sin h + y cos h
         self._parcel_across = np.column_stack([-np.sin(h), np.cos(h)]).astype(np.float32)
+        self._furrow_weight_raster(gx, gy)
+
+    def _furrow_weight_raster(self, gx: np.ndarray, gy: np.ndarray) -> None:
+        """The share of each furrowed layer in the furrow heights (blend over
+        :data:`BLEND_HEIGHT_M`) on the 0.1 m grid, so that a height lookup is one bilinear
+        sample and a cosine per furrowed layer (the blend is smooth over 1 m: bilinear within
+        1e-2 of it). Layers: each furrowed class of the segments (furrows along the route)
+        and each furrowed parcel (along its heading)."""
+        self._furrow_layers: list[tuple[int, int]] = []  # (class, layout: -1 route, i parcel)
+        if not self.has_furrows:
+            return
+        chans = []
+        for i0 in range(0, gx.size, 256):  # in strips: bounded memory
+            X, Y = np.meshgrid(gx[i0 : i0 + 256], gy, indexing="ij")
+            wts, cls, lay = self._components(X, Y, BLEND_HEIGHT_M)
+            per: dict[tuple[int, int], np.ndarray] = {}
+            for wk, ck, lk in zip(wts, cls, lay, strict=True):
+                if lk < 0:
+                    for c in np.unique(ck):
+                        if self._furrow_amp[c] > 0:
+                            key = (int(c), -1)
+                            per[key] = per.get(key, 0.0) + np.where(ck == c, wk, 0.0)
+                elif self._furrow_amp[ck] > 0:
+                    per[(int(ck), lk)] = wk
+            chans.append(per)
+        keys = sorted({k for per in chans for k in per})
+        self._furrow_layers = keys
+        data = np.zeros((gx.size, gy.size, max(len(keys), 1)), np.float32)
+        for j, per in enumerate(chans):
+            for m, key in enumerate(keys):
+                if key in per:
+                    data[j * 256 : (j + 1) * 256, :, m] = per[key]
+        origin = self.s_raster.origin_xy_m
+        self._furrow_w = [
+            _Raster(origin, SD_CELL_M, np.ascontiguousarray(data[..., i : i + 4]))
+            for i in range(0, data.shape[-1], 4)
+        ]
 
     def parcel_sd_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """(P, ...) warped signed distance (m, positive inside) of each parcel at world
@@ -529,27 +566,23 @@ class Terrain:
     def _parcel_furrows(
         self, x: np.ndarray, y: np.ndarray, d: np.ndarray, grad_d: tuple[np.ndarray, np.ndarray]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Furrow height and slopes with parcels: each layer's furrows (along the route at
-        offset d below the parcels, along its heading in a parcel) weighted by the layer's
-        share over :data:`BLEND_HEIGHT_M`."""
-        wts, cls, lay = self._components(x, y, BLEND_HEIGHT_M)
+        """Furrow height and slopes with parcels: each furrowed layer's furrows (along the
+        route at offset d below the parcels, along its heading in a parcel) weighted by the
+        layer's share over :data:`BLEND_HEIGHT_M` (from the 0.1 m raster of the shares)."""
         z = np.zeros(np.shape(d), np.float32)
         zx, zy = np.zeros_like(z), np.zeros_like(z)
+        if not self._furrow_layers:
+            return z, zx, zy
+        w = np.concatenate([r.sample(x, y) for r in self._furrow_w], axis=-1)
         xf = np.asarray(x, np.float32)
         yf = np.asarray(y, np.float32)
-        for wk, ck, lk in zip(wts, cls, lay, strict=True):
+        for m, (c, lk) in enumerate(self._furrow_layers):
+            wk = w[..., m]
             if lk < 0:
-                c = np.asarray(ck)
-                amp = self._furrow_amp[c]
-                if not np.any((amp > 0) & (wk > 0)):
-                    continue
                 f = self._furrow(c, d, grad_d)
             else:
-                if self._furrow_amp[ck] <= 0 or not np.any(wk > 0):
-                    continue
                 ax, ay = self._parcel_across[lk]
-                q = xf * ax + yf * ay
-                f = self._furrow(ck, q, (ax, ay))
+                f = self._furrow(c, xf * ax + yf * ay, (ax, ay))
             z += wk * f[0]
             zx += wk * f[1]
             zy += wk * f[2]
