@@ -142,3 +142,17 @@ def test_element_patches_thin_the_leaves_out(ground):
     ]
     cover = default_catalogue().classes["unploughed"].appearance.element_cover
     assert bright[1] < (cover + 0.25) * bright[0]
+
+
+def test_albedo_where_no_element_thins_out(ground):
+    # points where the elements all stay (a renderer call with nothing to mix in) keep the
+    # texture of before; an empty call works too
+    from furrow.sim.texture import sample_periodic
+
+    r = _renderer(ground, only("element_patches"))
+    x, y = _grid(step=0.5, size=40.0)
+    kept = sample_periodic(r._elements, 0.25, x, y) > r._element_thr[0] + 1.0
+    assert kept.sum() > 10
+    got = r.ground_albedo(x[kept], y[kept])
+    np.testing.assert_array_equal(got, _renderer(ground, only()).ground_albedo(x[kept], y[kept]))
+    assert r.ground_albedo(x[:0], y[:0]).shape == (0, 3)

@@ -548,6 +548,7 @@ class StereoRenderer:
                 u = np.clip((f - thr[part]) * np.float32(1.25) + np.float32(0.5), 0.0, 1.0)
                 thin = u < 1.0
                 part, u = part[thin], u[thin]
+            if part.size:
                 keep = u * u * (3 - 2 * u)
                 rows = np.take(self._slot_rows, slot[part] + len(self._var))
                 bare = sample_texture(self.atlas, x[part], y[part], level[part], grey, rows)

@@ -128,6 +128,8 @@ def remap_points(
         rows = np.clip(rows, -1.0, h)
         cols = np.clip(cols, -1.0, w)
     n = rows.size
+    if n == 0:
+        return np.zeros((*shape, *img.shape[2:]), img.dtype)
     pad = (-n) % _REMAP_COLS
     if pad:
         rows = np.concatenate([rows, np.zeros(pad, np.float32)])
