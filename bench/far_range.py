@@ -62,13 +62,16 @@ def simulated(route_name: str, seed: int, duration_s, resolution, cache: Path) -
 
 
 def processed(sim: Path, out: Path, cfg: FurrowConfig, model: Path | None = None) -> dict:
-    """``furrow run`` on ``sim`` into ``out`` (a training run's output is reused when its
-    metrics.json records the same config hash and input checksum)."""
+    """``furrow run`` on ``sim`` into ``out`` (an output is reused when its metrics.json records
+    the same config hash and input checksum, and, for a test run, is newer than the model)."""
     from furrow.config import config_hash
     from furrow.io import input_checksum
 
     m = out / "metrics.json"
-    if model is None and m.is_file():
+    newer = model is None or (
+        m.is_file() and m.stat().st_mtime > (model / "model.json").stat().st_mtime
+    )
+    if newer and m.is_file():  # a test run is reused only when made with this very model
         old = json.loads(m.read_text())
         if old.get("config_hash") == config_hash(cfg) and old.get("input_checksum") == (
             input_checksum(sim)
