@@ -106,13 +106,17 @@ def main() -> None:
         processed(sim, cache / "runs" / name, cfg)
         runs.append(cache / "runs" / name)
     model = cache / "model"
-    t0 = time.perf_counter()
-    trained = train_model(runs, model, "colour+proprio", cfg)
-    print(
-        f"  furrow train: {trained.features} on {trained.n_patches} patches "
-        f"in {time.perf_counter() - t0:.0f} s",
-        flush=True,
-    )
+    stamp = model / "model.json"
+    if not stamp.is_file() or any(
+        (r / "metrics.json").stat().st_mtime > stamp.stat().st_mtime for r in runs
+    ):
+        t0 = time.perf_counter()
+        trained = train_model(runs, model, "colour+proprio", cfg)
+        print(
+            f"  furrow train: {trained.features} on {trained.n_patches} patches, "
+            f"{trained.far_range_tiles} far-range tiles, in {time.perf_counter() - t0:.0f} s",
+            flush=True,
+        )
 
     rows, pooled = [], {b: [0, 0] for b in BINS}
     for seed in seeds:
