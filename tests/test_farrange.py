@@ -285,7 +285,8 @@ def test_tiles_land_on_the_simulated_ground(sim_frame):
     assert (kt.source == 0).sum() > 0 and (kt.source == 1).sum() > 0
     assert np.all(kt.range_m <= 20.0)
     # every view lies on a kept tile, within range
-    assert kt.view_tile.min() >= 0 and kt.view_range_m.max() <= 20.0
+    # a view is a cell centre inside a tile that reaches 20 m: up to half a cell beyond
+    assert kt.view_tile.min() >= 0 and kt.view_range_m.max() <= 20.0 + 0.25
 
 
 class _TruthPoses:
