@@ -17,7 +17,11 @@ Prints per seed and pooled:
   drove on (targets >= 90 / 80 / 70 %);
 - the mapped area against the path strip's area (target >= 20x);
 - the DEM's height RMSE against the truth within 10 m of the path (target <= 3 cm);
-- the far-range stage's time per keyframe against the VO's (same run, same machine).
+- the far-range stage's time per keyframe against the VO's (same run, same machine);
+- the same accuracies with the true near-range labels in place of the patch classifier's
+  (``furrow map`` on a copy of the output whose patches.csv keeps only the truth ``label``),
+  which separates the far-range method's own error from the near-range classifier's that it
+  inherits end to end.
 
 Simulations and the training runs' outputs are cached under ``--cache`` (reused when their
 route, seed, duration and resolution match). Everything is simulated: there is no real log
@@ -83,6 +87,56 @@ def processed(sim: Path, out: Path, cfg: FurrowConfig, model: Path | None = None
     return res.metrics
 
 
+def with_true_near_labels(out: Path, model: Path) -> dict:
+    """``furrow map`` on a copy of the test output whose patches.csv has only the truth
+    labels: the far-range map self-supervised from correct near-range labels."""
+    import shutil
+
+    import pandas as pd
+
+    from furrow.farmap import map_output_dir
+
+    copy = out.parent / f"{out.name}-true-near"
+    shutil.rmtree(copy, ignore_errors=True)
+    shutil.copytree(out, copy)
+    p = pd.read_csv(copy / "patches.csv")
+    drop = [c for c in p.columns if c.startswith(("predicted", "score_"))]
+    p.drop(columns=drop).to_csv(copy / "patches.csv", index=False)
+    return map_output_dir(copy, model)
+
+
+def table(rows, title: str) -> None:
+    print(f"\n{title}")
+    head = "seed  " + "  ".join(f"{b + ' m':>13}" for b in BINS)
+    print(head + "  area x strip  DEM RMSE  s/kf far  s/kf VO  patch acc")
+    pooled = {b: [0, 0] for b in BINS}
+    for seed, fr, pacc in rows:
+        acc = fr.get("accuracy_by_range", {})
+        for b in BINS:
+            pooled[b][0] += int(acc.get(b, {}).get("correct", 0))
+            pooled[b][1] += int(acc.get(b, {}).get("cells", 0))
+        cells = "  ".join(
+            f"{pct(acc.get(b, {}).get('accuracy'))} ({acc.get(b, {}).get('cells', 0):5d})"
+            for b in BINS
+        )
+        dem = fr.get("dem_rmse_m")
+        print(
+            f"{seed:4d}  {cells}  {fr.get('area_ratio') or float('nan'):12.1f}  "
+            f"{100 * (dem if dem is not None else float('nan')):6.2f} cm  "
+            f"{fr.get('time_per_keyframe_s') or float('nan'):8.3f}  "
+            f"{fr.get('vo_time_per_keyframe_s') or float('nan'):7.3f}  {pct(pacc)}"
+        )
+    cells = "  ".join(
+        f"{pct(c / n if n else float('nan'))} ({n:5d})" for c, n in (pooled[b] for b in BINS)
+    )
+    print(f"pool  {cells}")
+    verdict = [
+        f"{b} m {'met' if n and c / n >= TARGETS[b] else 'MISSED'} (target {TARGETS[b]:.0%})"
+        for b, (c, n) in pooled.items()
+    ]
+    print("targets: " + "; ".join(verdict))
+
+
 def pct(v) -> str:
     return "   n/a" if v is None or not np.isfinite(v) else f"{100 * v:5.1f}%"
 
@@ -118,43 +172,18 @@ def main() -> None:
             flush=True,
         )
 
-    rows, pooled = [], {b: [0, 0] for b in BINS}
+    rows, oracle = [], []
     for seed in seeds:
         sim = simulated("parcels", seed, None, res, cache)
-        m = processed(sim, cache / "test" / f"parcels-{seed}", cfg, model)
-        fr = m.get("far_range", {})
-        acc = fr.get("accuracy_by_range", {})
-        for b in BINS:
-            cell = acc.get(b, {})
-            pooled[b][0] += int(cell.get("correct", 0))
-            pooled[b][1] += int(cell.get("cells", 0))
-        rows.append((seed, fr, m.get("classification", {}).get("accuracy")))
+        out = cache / "test" / f"parcels-{seed}"
+        m = processed(sim, out, cfg, model)
+        pacc = m.get("classification", {}).get("accuracy")
+        rows.append((seed, m.get("far_range", {}), pacc))
+        oracle.append((seed, with_true_near_labels(out, model), None))
 
     print(f"\nload after {load()}")
-    head = "seed  " + "  ".join(f"{b + ' m':>13}" for b in BINS)
-    head += "  area x strip  DEM RMSE  s/kf far  s/kf VO  patch acc"
-    print(head)
-    for seed, fr, pacc in rows:
-        acc = fr.get("accuracy_by_range", {})
-        cells = "  ".join(
-            f"{pct(acc.get(b, {}).get('accuracy'))} ({acc.get(b, {}).get('cells', 0):5d})"
-            for b in BINS
-        )
-        print(
-            f"{seed:4d}  {cells}  {fr.get('area_ratio', float('nan')):12.1f}  "
-            f"{100 * fr.get('dem_rmse_m', float('nan')):6.2f} cm  "
-            f"{fr.get('time_per_keyframe_s', float('nan')):8.3f}  "
-            f"{fr.get('vo_time_per_keyframe_s', float('nan')):7.3f}  {pct(pacc)}"
-        )
-    cells = "  ".join(
-        f"{pct(c / n if n else float('nan'))} ({n:5d})" for c, n in (pooled[b] for b in BINS)
-    )
-    print(f"pool  {cells}")
-    verdict = [
-        f"{b} m {'met' if n and c / n >= TARGETS[b] else 'MISSED'} (target {TARGETS[b]:.0%})"
-        for b, (c, n) in pooled.items()
-    ]
-    print("targets: " + "; ".join(verdict))
+    table(rows, "end to end: near-range labels from the colour+proprio patch classifier")
+    table(oracle, "the far-range method alone: the true near-range labels (furrow map)")
 
 
 if __name__ == "__main__":
