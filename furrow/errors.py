@@ -13,6 +13,7 @@ __all__ = [
     "ConfigError",
     "DataError",
     "EstimationError",
+    "FarRangeError",
     "FurrowError",
     "NoPatchError",
     "ReaderError",
@@ -52,6 +53,10 @@ class UnusableRunError(DataError):
     def __init__(self, message: str, reason: str) -> None:
         super().__init__(message)
         self.reason = reason
+
+
+class FarRangeError(DataError):
+    """A far-range map cannot be made from this run (no stereo, nothing to learn from)."""
 
 
 class EstimationError(FurrowError):

@@ -1,11 +1,7 @@
-"""Errors of the far-range map."""
+"""Errors of the far-range map (defined with the others in :mod:`furrow.errors`)."""
 
 from __future__ import annotations
 
-from furrow.errors import DataError
+from furrow.errors import FarRangeError
 
 __all__ = ["FarRangeError"]
-
-
-class FarRangeError(DataError):
-    """A far-range map cannot be made from this run (no stereo, nothing to learn from)."""
