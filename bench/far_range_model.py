@@ -1,0 +1,81 @@
+"""Range-aware against range-blind far-range tile models on simulated parcels (issue 16).
+
+Tiles of the cached ``parcels`` runs of ``bench/far_range.py`` (their smoothed poses from the
+``furrow run`` outputs), every tile labelled by the simulator's truth raster at its ground
+centre; the models are fitted on the tiles of all but one seed and scored on the held-out
+seed's tiles, per range bin. Both models see the same features; the range-aware one also
+gets one-hot range bins and their interactions with the features (``FarRangeModel``).
+
+Run after ``bench/far_range.py``: ``.venv/bin/python bench/far_range_model.py
+[--seeds 1,2,3] [--cache /tmp/furrow_far_range]``
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from furrow.config import load_config
+from furrow.farmap import _PosesFromFile, truth_raster
+from furrow.farrange import FarRangeModel, tile_run
+from furrow.io import read_run
+
+BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0))
+
+
+def tiles_with_truth(cache: Path, seed: int):
+    sim = cache / "sims" / f"parcels-{seed}"
+    out = cache / "test" / f"parcels-{seed}"
+    cfg = load_config([out / "config.yaml"])
+    run = read_run(sim, cfg)
+    poses = _PosesFromFile(out / "trajectory_tum.txt")
+    tiles = tile_run(run.stereo, lambda t: poses.interpolate(t)["T_world_body"], cfg)
+    truth = truth_raster(sim)
+    # the smoothed frame is the truth's up to the SE(3) the ATE removes: a few cm, far below
+    # the truth raster's blur at class boundaries, so tiles are looked up directly
+    o, cs, lab = truth["origin_xy_m"], float(truth["cell_size_m"]), truth["labels"]
+    i = np.clip(np.rint((tiles.xyz_m[:, 0] - o[0]) / cs).astype(int), 0, lab.shape[0] - 1)
+    j = np.clip(np.rint((tiles.xyz_m[:, 1] - o[1]) / cs).astype(int), 0, lab.shape[1] - 1)
+    names = np.asarray([str(n) for n in truth["class_names"]], dtype=object)
+    return tiles, names[lab[i, j]]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="1,2,3")
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/furrow_far_range"))
+    args = ap.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    data = {s: tiles_with_truth(args.cache, s) for s in seeds}
+    print(
+        "held-out seed  model         "
+        + "  ".join(f"{lo:g}-{hi:g} m" for lo, hi in BINS)
+        + "   all"
+    )
+    total = {True: [0, 0], False: [0, 0]}
+    for test in seeds:
+        train = [s for s in seeds if s != test]
+        x = np.concatenate([data[s][0].features for s in train])
+        r = np.concatenate([data[s][0].range_m for s in train])
+        y = np.concatenate([data[s][1] for s in train])
+        tt, ty = data[test]
+        for aware in (True, False):
+            model = FarRangeModel(range_aware=aware).fit(x, r, y)
+            ok = model.predict(tt.features, tt.range_m) == ty
+            cells = []
+            for lo, hi in BINS:
+                m = (tt.range_m >= lo) & (tt.range_m < hi)
+                cells.append(f"{100 * ok[m].mean():6.1f} %" if m.any() else "    n/a")
+            total[aware][0] += int(ok.sum())
+            total[aware][1] += ok.size
+            name = "range-aware" if aware else "range-blind"
+            print(f"{test:13d}  {name:<12}  " + "  ".join(cells) + f"  {100 * ok.mean():5.1f} %")
+    for aware in (True, False):
+        c, n = total[aware]
+        print(f"pooled {'range-aware' if aware else 'range-blind'}: {100 * c / n:.1f} % of {n}")
+
+
+if __name__ == "__main__":
+    main()
