@@ -83,7 +83,10 @@ def test_stitched_colour_means_match_the_ground_albedo(fs, monkeypatch):
     import furrow.sim.render as render
 
     monkeypatch.setattr(render, "HAZE_M", 1e9)
-    sim = build_run("train-ploughed", seed=2, duration_s=16.0, resolution=(320, 240))
+    # the look of before issue 16: white balance and cloud shadows tint what the camera sees
+    # away from the albedo by design (they are light, not ground)
+    route = simruns.appearance_off("train-ploughed")
+    sim = build_run(route, seed=2, duration_s=16.0, resolution=(320, 240))
     cfg = sim.config
     smoothed = smooth_run(sim.run, cfg)
     feats = run_features(sim.run, smoothed, cfg)

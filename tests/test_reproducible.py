@@ -1,6 +1,6 @@
 """Reproducibility: the same input and config twice, in this process and in a fresh one
-(another hash seed), give byte-identical CSV, TUM, PLY and GeoJSON outputs; only the stage
-timings of metrics.json may differ."""
+(another hash seed), give byte-identical CSV, TUM, PLY, GeoJSON and GeoTIFF outputs; only the
+stage timings of metrics.json may differ."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from furrow.pipeline import run_pipeline
 
 pytestmark = pytest.mark.slow
 
-COMPARED = (".csv", ".txt", ".ply", ".geojson", ".json")
+COMPARED = (".csv", ".txt", ".ply", ".geojson", ".json", ".tif")
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +35,8 @@ def _digest(folder):
         if p.name == "metrics.json":
             m = json.loads(p.read_text())
             m.pop("timing_s", None)
+            for key in ("time_s", "time_per_keyframe_s", "vo_time_per_keyframe_s"):
+                m.get("far_range", {}).pop(key, None)  # the far-range stage's timings
             out[p.name] = m
         else:
             out[p.name] = hashlib.sha256(p.read_bytes()).hexdigest()
