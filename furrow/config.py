@@ -700,6 +700,15 @@ class MapConfig(_Model):
             "get shorter tiles (down to 4 px) so a tile spans at most ~15 % of its range"
         ),
     )
+    far_range_model: Literal["hgb", "linear"] = Field(
+        "hgb",
+        description=(
+            "far-range tile model (furrow.farrange.model): hgb = gradient boosting with the "
+            "range as a feature, linear = logistic regression with range-bin interactions; on "
+            "the simulated parcels hgb was right on 67.7 % of the 10-20 m cells against 57.0 % "
+            "(true near-range labels, bench/far_range.py)"
+        ),
+    )
 
 
 class CalibrationRunRecord(_Model):

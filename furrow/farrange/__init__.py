@@ -143,7 +143,7 @@ def far_range_map(
                 "or give a far-range model"
             )
         model = (
-            FarRangeModel()
+            FarRangeModel(kind=cfg.map.far_range_model)
             if model is None
             else FarRangeModel(
                 range_aware=model.range_aware, kind=model.kind, range_edges_m=model.range_edges_m
