@@ -3,8 +3,9 @@
 Tiles of the cached ``parcels`` runs of ``bench/far_range.py`` (their smoothed poses from the
 ``furrow run`` outputs), every tile labelled by the simulator's truth raster at its ground
 centre; the models are fitted on the tiles of all but one seed and scored on the held-out
-seed's tiles, per range bin. Both models see the same features; the range-aware one also
-gets one-hot range bins and their interactions with the features (``FarRangeModel``).
+seed's tiles, per range bin. Both kinds of ``FarRangeModel`` (gradient boosting, the default,
+and logistic regression) see the same features; range-aware, gradient boosting also gets the
+range, and the linear model one-hot range bins and their interactions with the features.
 
 Run after ``bench/far_range.py``: ``.venv/bin/python bench/far_range_model.py
 [--seeds 1,2,3] [--cache /tmp/furrow_far_range]``
@@ -54,27 +55,28 @@ def main() -> None:
         + "  ".join(f"{lo:g}-{hi:g} m" for lo, hi in BINS)
         + "   all"
     )
-    total = {True: [0, 0], False: [0, 0]}
+    kinds = ("hgb", "linear")
+    total = {(k, a): [0, 0] for k in kinds for a in (True, False)}
     for test in seeds:
         train = [s for s in seeds if s != test]
         x = np.concatenate([data[s][0].features for s in train])
         r = np.concatenate([data[s][0].range_m for s in train])
         y = np.concatenate([data[s][1] for s in train])
         tt, ty = data[test]
-        for aware in (True, False):
-            model = FarRangeModel(range_aware=aware).fit(x, r, y)
+        for kind, aware in total:
+            model = FarRangeModel(range_aware=aware, kind=kind).fit(x, r, y)
             ok = model.predict(tt.features, tt.range_m) == ty
             cells = []
             for lo, hi in BINS:
                 m = (tt.range_m >= lo) & (tt.range_m < hi)
                 cells.append(f"{100 * ok[m].mean():6.1f} %" if m.any() else "    n/a")
-            total[aware][0] += int(ok.sum())
-            total[aware][1] += ok.size
-            name = "range-aware" if aware else "range-blind"
+            total[kind, aware][0] += int(ok.sum())
+            total[kind, aware][1] += ok.size
+            name = f"{kind} {'aware' if aware else 'blind'}"
             print(f"{test:13d}  {name:<12}  " + "  ".join(cells) + f"  {100 * ok.mean():5.1f} %")
-    for aware in (True, False):
-        c, n = total[aware]
-        print(f"pooled {'range-aware' if aware else 'range-blind'}: {100 * c / n:.1f} % of {n}")
+    for (kind, aware), (c, n) in total.items():
+        how = "range-aware" if aware else "range-blind"
+        print(f"pooled {kind} {how}: {100 * c / n:.1f} % of {n}")
 
 
 if __name__ == "__main__":
