@@ -8,6 +8,7 @@ handler in :func:`main` turns a FurrowError into a one-line message and exit cod
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -593,7 +594,12 @@ def main() -> None:
         sys.exit(1)
     except KeyboardInterrupt:
         typer.echo("furrow: interrupted", err=True)
-        sys.exit(130)
+        # the outputs are already cleaned up (unwinding ran the atomic writers' exits); leave
+        # at once: a pending interrupt during the interpreter's shutdown (library threads,
+        # atexit hooks) would otherwise turn the exit code into -SIGINT (seen once under load)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
     except Exception as err:  # usage errors: typer bundles its own click (typer._click)
         from typer import Abort, Exit
         from typer._click import ClickException
