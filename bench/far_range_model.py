@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from furrow.config import load_config
-from furrow.farmap import _PosesFromFile, truth_raster
+from furrow.farmap import PosesFromFile, truth_raster
 from furrow.farrange import FarRangeModel, tile_run
 from furrow.io import read_run
 
@@ -31,7 +31,7 @@ def tiles_with_truth(cache: Path, seed: int):
     out = cache / "test" / f"parcels-{seed}"
     cfg = load_config([out / "config.yaml"])
     run = read_run(sim, cfg)
-    poses = _PosesFromFile(out / "trajectory_tum.txt")
+    poses = PosesFromFile(out / "trajectory_tum.txt")
     tiles = tile_run(run.stereo, lambda t: poses.interpolate(t)["T_world_body"], cfg)
     truth = truth_raster(sim)
     # the smoothed frame is the truth's up to the SE(3) the ATE removes: a few cm, far below

@@ -423,17 +423,12 @@ def map_cmd(
 ) -> None:
     """The far-range terrain map of an existing run output: map_*.tif layers, class regions."""
     from furrow.config import load_config
+    from furrow.demo import far_range_line
     from furrow.farmap import map_output_dir
 
     cfg = load_config(config) if config else None
     fig = map_output_dir(out_dir, model, cfg)
-    line = f"far-range map: {fig['mapped_area_m2']:.0f} m2"
-    if fig.get("area_ratio"):
-        line += f" ({fig['area_ratio']:.0f}x the path strip)"
-    for b, v in fig.get("accuracy_by_range", {}).items():
-        if v["accuracy"] is not None:
-            line += f"; {b} m {100 * v['accuracy']:.1f} % of {v['cells']} cells"
-    typer.echo(line)
+    typer.echo(far_range_line(fig))
     typer.echo("layers: " + ", ".join(str(out_dir / n) for n in fig.get("rasters", [])))
 
 

@@ -311,7 +311,7 @@ def far_range_metrics(far: FarRange, run, smoothed, vo_seconds: float | None, n_
     return out
 
 
-class _PosesFromFile:
+class PosesFromFile:
     """The smoothed poses of an output folder (``trajectory_tum.txt``) with the interface the
     far-range map uses: ``t_ns``, ``position_xyz_m``, ``T_world_body``, ``interpolate``."""
 
@@ -348,7 +348,7 @@ def map_output_dir(
     """
     from furrow.config import load_config
     from furrow.io import read_run
-    from furrow.io.atomic import atomic_write_text
+    from furrow.io.trajectory import write_json
     from furrow.mapping.export import resolve_origin
 
     out = Path(out_dir)
@@ -373,7 +373,7 @@ def map_output_dir(
     run = read_run(src, cfg)
     if run.stereo is None:
         raise FurrowError(f"{src}: the log has no stereo images, so no far-range map")
-    poses = _PosesFromFile(out / "trajectory_tum.txt")
+    poses = PosesFromFile(out / "trajectory_tum.txt")
     patches = pd.read_csv(out / "patches.csv")
     far = run_far_range(run, poses, patches, cfg, model_dir, on_frame)
     if far is None:
@@ -389,20 +389,16 @@ def map_output_dir(
     metrics["far_range"] = figures
     metrics.setdefault("notes", [])
     metrics["notes"] = [n for n in metrics["notes"] if not n.startswith("Far-range")] + far.notes
-    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=_json) + "\n")
+    write_json(out / "metrics.json", metrics)
     return figures
-
-
-def region_features(far: FarRange, origin, yaw, grid) -> list[dict[str, Any]]:
-    from furrow.mapping.rasters import far_range_features
-
-    return far_range_features(far.map, origin, yaw, grid)
 
 
 def _append_regions(out: Path, far: FarRange, origin, yaw, grid) -> None:
     """Replace the far-range class regions in the folder's GeoJSON by ``far``'s."""
     from furrow.io.atomic import atomic_write_text
+    from furrow.mapping.rasters import far_range_features
 
+    regions = far_range_features(far.map, origin, yaw, grid)
     for name in ("terrain_map.geojson", "terrain_map_local_enu.geojson"):
         p = out / name
         if p.is_file():
@@ -412,11 +408,5 @@ def _append_regions(out: Path, far: FarRange, origin, yaw, grid) -> None:
                 for f in doc.get("features", [])
                 if f.get("properties", {}).get("feature_type") != "far_range_region"
             ]
-            doc["features"] = kept + region_features(far, origin, yaw, grid)
+            doc["features"] = kept + regions
             atomic_write_text(p, json.dumps(doc, allow_nan=False, separators=(",", ":")) + "\n")
-
-
-def _json(v: Any) -> Any:
-    if isinstance(v, np.generic):
-        return v.item()
-    raise TypeError(f"not JSON serialisable: {type(v).__name__}")

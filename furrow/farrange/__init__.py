@@ -115,60 +115,53 @@ def far_range_map(
         labels = label_tiles(tiles, patches, column)
     n_lab = int((labels != UNLABELLED).sum())
     n_extra = 0 if training is None else int((np.asarray(training.labels) != UNLABELLED).sum())
-    if model is None and n_lab + n_extra == 0:  # nothing felt to learn from: rgb and height only
+    classified = model is not None or n_lab + n_extra > 0
+    if not classified:  # nothing felt to learn from: orthophoto and height only
         notes.append(
             "No far-range classes: no tile lies on a labelled patch seen before it was driven "
             "over and no far-range model was given, so only the orthophoto (map_rgb.tif) and the "
             "DEM (map_dem.tif) were made; run with a terrain model (--model) for the class layers."
         )
-        xy = np.asarray(smoothed.position_xyz_m, float)[:, :2]
-        fmap = build_far_range_map(
-            tiles, np.ones((len(tiles), 1)), ["unclassified"], xy, cfg.patches.width_m
-        )
-        fmap.classified = False
-        stats = {
-            **tiles.stats,
-            "n_tiles": len(tiles),
-            "n_labelled_tiles": 0,
-            "n_views": int(tiles.view_tile.size),
-            "mapped_area_m2": float(fmap.seen.sum() * fmap.cell_m**2),
-            "path_strip_area_m2": float(fmap.on_path.sum() * fmap.cell_m**2),
-        }
-        return FarRangeResult(fmap, tiles, labels, None, None, notes, stats)
-    if model is None or refit:
-        if n_lab + n_extra == 0:
-            raise FarRangeError(
-                f"{run.name}: no far-range tile lies on a labelled patch seen before it was "
-                "driven over, and no far-range model was given; classify the patches first "
-                "or give a far-range model"
-            )
-        model = (
-            FarRangeModel(kind=cfg.map.far_range_model)
-            if model is None
-            else FarRangeModel(
-                range_aware=model.range_aware, kind=model.kind, range_edges_m=model.range_edges_m
-            )
-        )
-        x, r, y = tiles.features, tiles.range_m, labels
-        if n_extra:
-            x = np.concatenate([x, np.asarray(training.features, float)])
-            r = np.concatenate([r, np.asarray(training.range_m, float)])
-            y = np.concatenate([y, np.asarray(training.labels, dtype=object)])
-        model.fit(x, r, y)
-        notes.append(
-            f"Far-range model fitted on the run's own {n_lab} labelled tiles ({column}): "
-            f"{', '.join(model.class_names)}."
-        )
-        if len(model.class_names) == 1:
-            notes.append(
-                f"Only {model.class_names[0]} was felt on this run, so the whole far-range map "
-                "is that class."
-            )
-    else:
         column = None
-    proba = model.predict_proba(tiles.features, tiles.range_m)
+        names, proba = ["unclassified"], np.ones((len(tiles), 1))
+    else:
+        if model is None or refit:
+            if n_lab + n_extra == 0:
+                raise FarRangeError(
+                    f"{run.name}: no far-range tile lies on a labelled patch seen before it was "
+                    "driven over, and the refit has nothing else to learn from; classify the "
+                    "patches first or keep the given far-range model"
+                )
+            model = (
+                FarRangeModel(kind=cfg.map.far_range_model)
+                if model is None
+                else FarRangeModel(
+                    range_aware=model.range_aware,
+                    kind=model.kind,
+                    range_edges_m=model.range_edges_m,
+                )
+            )
+            x, r, y = tiles.features, tiles.range_m, labels
+            if n_extra:
+                x = np.concatenate([x, np.asarray(training.features, float)])
+                r = np.concatenate([r, np.asarray(training.range_m, float)])
+                y = np.concatenate([y, np.asarray(training.labels, dtype=object)])
+            model.fit(x, r, y)
+            notes.append(
+                f"Far-range model fitted on the run's own {n_lab} labelled tiles ({column}): "
+                f"{', '.join(model.class_names)}."
+            )
+            if len(model.class_names) == 1:
+                notes.append(
+                    f"Only {model.class_names[0]} was felt on this run, so the whole far-range "
+                    "map is that class."
+                )
+        else:
+            column = None
+        names, proba = model.class_names, model.predict_proba(tiles.features, tiles.range_m)
     xy = np.asarray(smoothed.position_xyz_m, float)[:, :2]
-    fmap = build_far_range_map(tiles, proba, model.class_names, xy, cfg.patches.width_m)
+    fmap = build_far_range_map(tiles, proba, names, xy, cfg.patches.width_m)
+    fmap.classified = classified
     stats = {
         **tiles.stats,
         "n_tiles": len(tiles),

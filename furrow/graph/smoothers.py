@@ -72,6 +72,19 @@ def time_ordering(
     return order
 
 
+def solver_stats(st, t0: float) -> dict:
+    """The Gauss-Newton run's figures for ``SmoothedRun.stats``: iterations, errors, whether
+    it converged, its time and the covariance pass's (since ``t0``, perf_counter)."""
+    return {
+        "iterations": st.iterations,
+        "initial_error": st.initial_error,
+        "final_error": st.final_error,
+        "converged": st.converged,
+        "optimise_s": st.seconds,
+        "marginals_s": time.perf_counter() - t0,
+    }
+
+
 def gauss_newton(
     graph: gtsam.NonlinearFactorGraph,
     block: WheelSlipBlock,
@@ -566,14 +579,7 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
                 tr_sys = tail_post.sys_std(w / wsum)
         posterior = SlipPosterior(gfg, kf, tail, tail_post, after)
 
-    stats = {
-        "iterations": st.iterations,
-        "initial_error": st.initial_error,
-        "final_error": st.final_error,
-        "converged": st.converged,
-        "optimise_s": st.seconds,
-        "marginals_s": time.perf_counter() - t0,
-    }
+    stats = solver_stats(st, t0)
     lam = float(problem.constants_mean[2]) + dlam if problem.vo_scale is not None else None
     stats.update(_constants_stats(problem, lam, dlam if lam_key else None, tail_post))
     if bias is not None:

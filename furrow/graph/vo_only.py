@@ -123,7 +123,7 @@ def smooth_vo_only(
         EstimationError: fewer than 3 keyframes, or the system is singular.
     """
     from furrow.graph.builder import select_keyframes, vo_dead_reckoning
-    from furrow.graph.smoothers import _selected_inverse, gauss_newton, start_at
+    from furrow.graph.smoothers import _selected_inverse, gauss_newton, solver_stats, start_at
 
     cfg = config or FurrowConfig()
     gc = cfg.graph
@@ -215,12 +215,7 @@ def smooth_vo_only(
         "motion_prior_angular_accel_rad_s2_sqrt_hz": gc.motion_prior_angular_accel_rad_s2_sqrt_hz,
         "slip_note": NO_WHEELS_REASON,
         "unused_streams": unused,
-        "iterations": st.iterations,
-        "initial_error": st.initial_error,
-        "final_error": st.final_error,
-        "converged": st.converged,
-        "optimise_s": st.seconds,
-        "marginals_s": time.perf_counter() - t0,
+        **solver_stats(st, t0),
         "duration_s": float((t_kf[-1] - t_kf[0]) * 1e-9),
     }
     log.info(
