@@ -52,8 +52,12 @@ def field_route(minutes: float) -> dict:
 
 
 DRIVER = r"""
-import json, sys, time
+import json, resource, sys, time
 from pathlib import Path
+
+def cpu_s():
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
 
 def hwm_kb():
     for line in Path("/proc/self/status").read_text().splitlines():
@@ -69,9 +73,11 @@ def reset_hwm():
 
 stages, order, current = {}, [], [None]
 t_stage = [time.perf_counter()]
+c_stage = [cpu_s()]
 
 def close(stage):
-    stages[stage] = {"peak_rss_mb": hwm_kb() / 1024, "wall_s": time.perf_counter() - t_stage[0]}
+    stages[stage] = {"peak_rss_mb": hwm_kb() / 1024, "wall_s": time.perf_counter() - t_stage[0],
+                     "cpu_s": cpu_s() - c_stage[0]}
 
 def progress(stage, done, total):
     if stage != current[0]:
@@ -81,14 +87,16 @@ def progress(stage, done, total):
         order.append(stage)
         reset_hwm()
         t_stage[0] = time.perf_counter()
+        c_stage[0] = cpu_s()
 
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), cpu_s()
 from furrow.pipeline import run_pipeline
 res = run_pipeline(sys.argv[1], sys.argv[2], progress=progress)
 if current[0] is not None:
     close(current[0])
-wall = time.perf_counter() - t0
-print(json.dumps({"wall_s": wall, "timing_s": res.timing_s, "stages": stages, "order": order,
+wall, cpu = time.perf_counter() - t0, cpu_s() - c0
+print(json.dumps({"wall_s": wall, "cpu_s": cpu, "timing_s": res.timing_s, "stages": stages,
+                  "order": order,
                   "peak_rss_mb_process": max(s["peak_rss_mb"] for s in stages.values()),
                   "key": res.key_figures()}))
 """
@@ -154,17 +162,18 @@ def main() -> None:
         per_min = r["wall_s"] / minutes
         print(
             f"\n=== {minutes:g}-minute run ({args.resolution}; simulated in {t_sim:.0f} s) ===\n"
-            f"furrow run: {r['wall_s']:.1f} s = {per_min:.2f} s per minute of log; "
+            f"furrow run: {r['wall_s']:.1f} s = {per_min:.2f} s per minute of log "
+            f"(CPU {r.get('cpu_s', float('nan')) / minutes:.2f} s per minute); "
             f"peak RSS {r['peak_rss_mb_process']:.0f} MB; "
             f"{r['key'].get('keyframes', 0)} keyframes, {r['key'].get('distance_m', 0):.0f} m",
             flush=True,
         )
-        print(f"{'stage':>10} {'wall s':>8} {'s/min':>7} {'peak RSS MB':>12}")
+        print(f"{'stage':>10} {'wall s':>8} {'s/min':>7} {'CPU s/min':>9} {'peak RSS MB':>12}")
         for stage in r["order"]:
             st = r["stages"][stage]
             print(
                 f"{stage:>10} {st['wall_s']:8.1f} {st['wall_s'] / minutes:7.2f} "
-                f"{st['peak_rss_mb']:12.0f}",
+                f"{st.get('cpu_s', float('nan')) / minutes:9.2f} {st['peak_rss_mb']:12.0f}",
                 flush=True,
             )
     if len(lengths) >= 2:
@@ -176,6 +185,11 @@ def main() -> None:
             f"wall time per minute of log {pb:.2f} vs {pa:.2f} s ({100 * (pb / pa - 1):+.1f} %, "
             "goal within 20 %)"
         )
+        if "cpu_s" in a and "cpu_s" in b:  # CPU time is what the load of other jobs leaves alone
+            ca, cb = a["cpu_s"] / a["minutes"], b["cpu_s"] / b["minutes"]
+            print(
+                f"CPU time per minute of log {cb:.2f} vs {ca:.2f} s ({100 * (cb / ca - 1):+.1f} %)"
+            )
         for stage in a["order"]:
             if stage in b["stages"]:
                 ra = b["stages"][stage]["peak_rss_mb"] / a["stages"][stage]["peak_rss_mb"]
