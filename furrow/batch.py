@@ -10,8 +10,11 @@ from __future__ import annotations
 import json
 import logging
 import os
+import secrets
+import socket
 import time
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,6 +25,7 @@ from furrow.config import FurrowConfig, config_hash
 from furrow.errors import FurrowError
 from furrow.eval.tables import to_markdown
 from furrow.io import input_checksum
+from furrow.io.atomic import batch_attempt
 
 __all__ = [
     "BatchItem",
@@ -140,18 +144,22 @@ def _run_one(
     config: FurrowConfig,
     model_dir: Path | None,
     cv_threads: int | None = None,
+    batch_id: str | None = None,
 ) -> BatchItem:
     """Run one task; any error becomes a failed item with a one-line message.
 
     ``cv_threads`` caps OpenCV's thread pool in this worker (a local cluster splits the cores
-    between its workers instead of letting each worker's OpenCV take them all)."""
+    between its workers instead of letting each worker's OpenCV take them all). ``batch_id``
+    marks the task's output folder as this batch's: when the scheduler retries the task after
+    losing its worker, the retry takes over the lost attempt's lock (furrow.io.atomic)."""
     t0 = time.perf_counter()
     if cv_threads is not None:
         import cv2
 
         cv2.setNumThreads(cv_threads)
     try:
-        figures = task(inp, out_dir, config, model_dir) or {}
+        with batch_attempt(batch_id) if batch_id else nullcontext():
+            figures = task(inp, out_dir, config, model_dir) or {}
         return BatchItem(
             inp.name, str(inp), str(out_dir), "ok", time.perf_counter() - t0, figures=figures
         )
@@ -270,9 +278,18 @@ def run_batch(
             ) from None
         try:
             cv_threads = _cores_per_worker(client)
+            batch_id = f"{socket.gethostname()}:{os.getpid()}:{secrets.token_hex(6)}"
             futures = {
                 client.submit(
-                    _run_one, task, paths[i], out / names[i], cfg, mdir, cv_threads, pure=False
+                    _run_one,
+                    task,
+                    paths[i],
+                    out / names[i],
+                    cfg,
+                    mdir,
+                    cv_threads,
+                    batch_id,
+                    pure=False,
                 ): i
                 for i in todo
             }

@@ -45,6 +45,11 @@ def six_sims(tmp_path_factory) -> list[Path]:
     return [_simulate(j) / "run.mcap" for j in jobs]
 
 
+def _state(pid: int) -> str:
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return stat[stat.rindex(")") + 2]
+
+
 def _dask(*args: str, log: Path) -> subprocess.Popen:
     exe = Path(sys.executable).with_name("dask")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
@@ -53,7 +58,10 @@ def _dask(*args: str, log: Path) -> subprocess.Popen:
     )
 
 
-def test_batch_survives_a_killed_worker(six_sims, tmp_path):
+@pytest.mark.parametrize("reaped", [True, False], ids=["reaped", "zombie"])
+def test_batch_survives_a_killed_worker(six_sims, tmp_path, reaped):
+    """The killed worker is either reaped at once (its pid is gone) or left a zombie, which
+    still answers kill(pid, 0): the retried run must take its folder over either way."""
     from dask.distributed import Client
 
     port = _free_port()
@@ -91,6 +99,14 @@ def test_batch_survives_a_killed_worker(six_sims, tmp_path):
                 time.sleep(1.0)
                 killed = busy[0]
                 os.kill(pids[killed], signal.SIGKILL)
+                worker = next(p for p in procs if p.pid == pids[killed])
+                if reaped:
+                    worker.wait(timeout=30)
+                else:  # nobody waits for it: a zombie until the end of the test
+                    deadline_z = time.monotonic() + 10
+                    while _state(worker.pid) != "Z" and time.monotonic() < deadline_z:
+                        time.sleep(0.02)
+                    assert _state(worker.pid) == "Z"
             time.sleep(0.2)
         assert killed is not None, "no worker ever took a task"
         stdout, stderr = batch.communicate(timeout=900)
