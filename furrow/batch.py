@@ -23,9 +23,9 @@ import pandas as pd
 
 from furrow.config import FurrowConfig, config_hash
 from furrow.errors import FurrowError
-from furrow.eval.tables import to_markdown
 from furrow.io import input_checksum
 from furrow.io.atomic import batch_attempt
+from furrow.io.markdown import to_markdown
 
 __all__ = [
     "BatchItem",

@@ -20,8 +20,8 @@ from furrow.errors import FurrowError, ReaderError, UnusableRunError
 from furrow.features.colour import image_folder_table, is_image_folder
 from furrow.features.proprio import VehicleStates, proprio_feature_table
 from furrow.features.table import concat_tables
+from furrow.io.usable import RunUsage
 from furrow.run import Run
-from furrow.usable import RunUsage
 
 __all__ = [
     "FeaturesReport",

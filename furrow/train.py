@@ -15,7 +15,7 @@ from furrow.classify.model import TerrainClassifier
 from furrow.classify.persist import load_model, save_model
 from furrow.config import FurrowConfig, config_hash, dump_config
 from furrow.errors import WriterError
-from furrow.usable import RunUsage
+from furrow.io.usable import RunUsage
 
 __all__ = [
     "ClassifyResult",

@@ -21,7 +21,7 @@ from furrow.config import config_from_dict
 from furrow.errors import FurrowError, NoPatchError, ReaderError, UnusableRunError
 from furrow.features.proprio import interval_index, patch_spans, proprio_feature_table
 from furrow.io import run_sources
-from furrow.usable import RunUsage
+from furrow.io.usable import RunUsage
 
 
 @pytest.fixture(scope="module")

@@ -20,6 +20,7 @@ import pandas as pd
 from furrow.classify.cv import Predictions, cross_validate, holdout
 from furrow.config import ClassifierConfig, FurrowConfig
 from furrow.errors import ClassifierError, WriterError
+from furrow.io.usable import RunUsage
 from furrow.metrics.classifier import (
     METRIC_COLUMNS,
     confusion_matrix,
@@ -27,7 +28,6 @@ from furrow.metrics.classifier import (
     overall_accuracy,
     per_class_metrics,
 )
-from furrow.usable import RunUsage
 
 __all__ = [
     "ClassifierReport",

@@ -20,8 +20,8 @@ import numpy as np
 import pandas as pd
 
 from furrow.errors import FurrowError, UnusableRunError
-from furrow.eval.tables import to_markdown
-from furrow.usable import RunUsage
+from furrow.io.markdown import to_markdown
+from furrow.io.usable import RunUsage
 
 __all__ = ["SlipStudy", "cluster_bootstrap_ci", "load_patch_tables", "slip_study"]
 

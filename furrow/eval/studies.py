@@ -14,8 +14,8 @@ import pandas as pd
 
 from furrow.errors import FurrowError, UnusableRunError
 from furrow.eval.slip_study import SlipStudy, slip_study
-from furrow.eval.tables import to_markdown
-from furrow.usable import RunUsage
+from furrow.io.markdown import to_markdown
+from furrow.io.usable import RunUsage
 
 __all__ = [
     "LocalisationStudy",

@@ -8,8 +8,8 @@ line instead of stopping the command, and the command's summary and outputs carr
 2)"``). With ``strict`` the first unusable run's error is raised instead. The command fails,
 with one line, only when no run is left (:meth:`RunUsage.require_some`).
 
-This module sits with the data model (it imports only :mod:`furrow.errors`), so every layer
-above can use it.
+This module sits in io, below the jobs and the studies that both use it (it imports only
+:mod:`furrow.errors`), so every layer above can use it.
 """
 
 from __future__ import annotations
