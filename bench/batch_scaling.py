@@ -5,7 +5,7 @@ each, with stereo images (VO, stitched ground points, colour features: the full 
 to ``--duration`` seconds. Each measurement processes all of them into a fresh output root,
 so nothing is skipped. Two figures per worker count:
 
-- cold: :func:`furrow.batch.run_batch` as ``furrow batch`` calls it, starting and closing its
+- cold: :func:`furrow.jobs.batch.run_batch` as ``furrow batch`` calls it, starting and closing its
   own LocalCluster (worker start-up and the first imports in each worker included);
 - warm: the same call on a cluster started beforehand whose workers have imported the
   pipeline (a season of hundreds of runs amortises the start-up; this is the steady rate).
@@ -27,7 +27,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from furrow.batch import local_cluster, run_batch
+from furrow.jobs.batch import local_cluster, run_batch
 
 ROUTES = ("train-ploughed", "train-unploughed", "train-dirt-road", "train-gravel")
 
@@ -47,7 +47,7 @@ def _simulate(args: tuple[str, int, Path, float, bool]) -> Path:
 
 
 def _warm_up() -> None:
-    import furrow.pipeline  # noqa: F401
+    import furrow.jobs.run  # noqa: F401
     from furrow.estimation import vo  # noqa: F401
     from furrow.graph import api  # noqa: F401
     from furrow.mapping import plots  # noqa: F401

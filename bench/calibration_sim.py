@@ -154,7 +154,7 @@ def main() -> None:
     ap.add_argument("--resolution", default="320x240")
     ap.add_argument("--cache", default="/tmp/furrow_calibration_sim")
     args = ap.parse_args()
-    from furrow.calibration import calibrate
+    from furrow.jobs.calibrate import calibrate
     from furrow.sim.simulate import parse_resolution
 
     res_px = parse_resolution(args.resolution)

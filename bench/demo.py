@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from furrow.demo import DemoSettings, run_demo
+from furrow.jobs.demo import DemoSettings, run_demo
 
 
 def load() -> str:

@@ -41,10 +41,10 @@ from pathlib import Path
 import numpy as np
 
 from furrow.config import FurrowConfig
-from furrow.demo import TRAIN_ROUTES, _sim_cached, _sim_key, _simulate_task
-from furrow.pipeline import run_pipeline
+from furrow.jobs.demo import TRAIN_ROUTES, _sim_cached, _sim_key, _simulate_task
+from furrow.jobs.run import run_pipeline
+from furrow.jobs.train import train_model
 from furrow.sim import load_route
-from furrow.train import train_model
 
 BINS = ("0-5", "5-10", "10-20")
 TARGETS = {"0-5": 0.90, "5-10": 0.80, "10-20": 0.70}
@@ -94,7 +94,7 @@ def with_true_near_labels(out: Path, model: Path) -> dict:
 
     import pandas as pd
 
-    from furrow.farmap import map_output_dir
+    from furrow.jobs.map import map_output_dir
 
     copy = out.parent / f"{out.name}-true-near"
     shutil.rmtree(copy, ignore_errors=True)

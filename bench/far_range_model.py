@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from furrow.config import load_config
-from furrow.farmap import PosesFromFile, truth_raster
 from furrow.farrange import FarRangeModel, tile_run
 from furrow.io import read_run
+from furrow.jobs.map import PosesFromFile, truth_raster
 
 BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0))
 

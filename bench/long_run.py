@@ -90,7 +90,7 @@ def progress(stage, done, total):
         c_stage[0] = cpu_s()
 
 t0, c0 = time.perf_counter(), cpu_s()
-from furrow.pipeline import run_pipeline
+from furrow.jobs.run import run_pipeline
 res = run_pipeline(sys.argv[1], sys.argv[2], progress=progress)
 if current[0] is not None:
     close(current[0])

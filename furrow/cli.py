@@ -105,7 +105,7 @@ def demo_cmd(
     """Simulate four training runs and a mixed test route, train a colour+proprio model, run
     the pipeline on the test route and print slip per terrain, accuracy and ATE."""
     from furrow.config import load_config
-    from furrow.demo import run_demo
+    from furrow.jobs.demo import run_demo
 
     _quiet_dask()
     result = run_demo(out, load_config(config), on_stage=lambda msg: typer.echo(msg, err=True))
@@ -221,8 +221,8 @@ def calibrate_cmd(
 ) -> None:
     """Zero-condition rolling radius per side, VO scale, effective track and drivetrain loss
     from reference runs: a config overlay to load with -c (travel reduction, ASABE S296)."""
-    from furrow.calibration import calibrate, write_calibration
     from furrow.config import load_config
+    from furrow.jobs.calibrate import calibrate, write_calibration
 
     res = calibrate(
         runs,
@@ -319,7 +319,7 @@ def train_cmd(
     """Train a terrain classifier on the labelled patches of RUNS and save it to --out
     (runs that cannot serve are skipped with a warning, unless --strict)."""
     from furrow.config import load_config
-    from furrow.train import train_model
+    from furrow.jobs.train import train_model
 
     result = train_model(runs, out, features, load_config(config), strict=strict)
     typer.echo(result.usage.summary_line())
@@ -340,7 +340,7 @@ def classify_cmd(
 ) -> None:
     """Label every patch of RUN with a trained model; write --out/patches.csv."""
     from furrow.config import load_config
-    from furrow.train import classify_paths
+    from furrow.jobs.train import classify_paths
 
     result = classify_paths(run, model, out, load_config(config))
     counts = ", ".join(f"{k} {v}" for k, v in sorted(result.label_counts.items()))
@@ -386,8 +386,8 @@ def features_cmd(
     config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """Terrain features per ground patch on the smoothed path: writes patches.csv."""
-    from furrow.chain import features_to_folder
     from furrow.config import load_config
+    from furrow.jobs.chain import features_to_folder
 
     rep = features_to_folder(run, out, load_config(config))
     t = rep.table
@@ -404,7 +404,7 @@ def run_cmd(
 ) -> None:
     """The main job: smoothed trajectory with slip, terrain features, labels, map and report."""
     from furrow.config import load_config
-    from furrow.pipeline import run_pipeline
+    from furrow.jobs.run import run_pipeline
 
     with _stage_progress() as progress:
         res = run_pipeline(run, out, load_config(config), model, progress=progress)
@@ -423,8 +423,8 @@ def map_cmd(
 ) -> None:
     """The far-range terrain map of an existing run output: map_*.tif layers, class regions."""
     from furrow.config import load_config
-    from furrow.demo import far_range_line
-    from furrow.farmap import map_output_dir
+    from furrow.jobs.demo import far_range_line
+    from furrow.jobs.map import map_output_dir
 
     cfg = load_config(config) if config else None
     fig = map_output_dir(out_dir, model, cfg)
@@ -444,9 +444,9 @@ def batch_cmd(
     """`furrow run` on many inputs on dask.distributed; resumable; exit 1 if any run failed."""
     from rich.progress import Progress
 
-    from furrow.batch import run_batch
     from furrow.config import load_config
     from furrow.errors import FurrowError
+    from furrow.jobs.batch import run_batch
 
     _quiet_dask()
     with Progress(transient=True) as bar:

@@ -12,7 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from furrow.demo import DemoResult, DemoSettings, run_demo
+from furrow.jobs.demo import DemoResult, DemoSettings, run_demo
 
 CONTRACT = (
     "config.yaml",

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 import simruns
 
-from furrow.pipeline import run_pipeline
+from furrow.jobs.run import run_pipeline
 
 pytestmark = pytest.mark.slow
 

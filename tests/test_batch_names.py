@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 from test_batch_unit import _task
 
-from furrow.batch import run_batch, run_names_for
 from furrow.errors import FurrowError
+from furrow.jobs.batch import run_batch, run_names_for
 
 
 def test_unique_names_stay():

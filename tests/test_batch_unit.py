@@ -2,10 +2,10 @@
 
 import json
 
-from furrow.batch import run_batch
 from furrow.config import FurrowConfig, config_hash
 from furrow.errors import ReaderError
 from furrow.io import input_checksum
+from furrow.jobs.batch import run_batch
 
 
 def _task(inp, out_dir, config, model_dir):

@@ -9,8 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from furrow.calibration import CalibrationError, calibrate, write_calibration
 from furrow.config import FurrowConfig, load_config
+from furrow.jobs.calibrate import CalibrationError, calibrate, write_calibration
 from furrow.run import GnssData, ImuData, Run, WheelData
 
 R = 0.165

@@ -10,9 +10,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from furrow.chain import feature_table_from_paths
 from furrow.cli import main
 from furrow.eval.classifier import evaluate_classifier, write_report
+from furrow.jobs.chain import feature_table_from_paths
 
 # measured (bench, seed 0): paper set 80.3 / 82.2, proprio_ext 93.4 / 95.7,
 # photographs colour 77.7, colour_ext 95.3

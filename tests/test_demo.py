@@ -9,8 +9,8 @@ import simruns
 from test_cli_errors import run_cli
 
 from furrow.config import FurrowConfig, config_hash
-from furrow.demo import SIM_STAMP, DemoSettings, _sim_cached, demo_route
 from furrow.io import input_checksum
+from furrow.jobs.demo import SIM_STAMP, DemoSettings, _sim_cached, demo_route
 
 
 @pytest.fixture(scope="session")
@@ -85,7 +85,7 @@ def test_demo_cli_prints_the_summary(demo, tmp_path, capsys, monkeypatch):
         calls.append((out, config))
         return demo
 
-    monkeypatch.setattr("furrow.demo.run_demo", fake_run_demo)
+    monkeypatch.setattr("furrow.jobs.demo.run_demo", fake_run_demo)
     code, out, err = run_cli(["demo", "--out", str(tmp_path)], capsys, monkeypatch)
     assert code == 0, err
     assert calls and calls[0][0] == tmp_path and isinstance(calls[0][1], FurrowConfig)

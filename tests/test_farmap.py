@@ -1,4 +1,4 @@
-"""furrow.farmap, the far-range map as a job: training samples carried from run folders to the
+"""furrow.jobs.map, the far-range map as a job: training samples carried from run folders to the
 model, the near-range labels put on the felt cells, and ``furrow map`` refusing what it cannot
 map with one line each."""
 
@@ -11,14 +11,14 @@ import pandas as pd
 import pytest
 
 from furrow.errors import FurrowError, ReaderError
-from furrow.farmap import (
+from furrow.farrange import FarRangeMap
+from furrow.jobs.map import (
     SAMPLES_FILE,
     TrainingSamples,
     gather_samples,
     map_output_dir,
     overlay_patches,
 )
-from furrow.farrange import FarRangeMap
 
 
 def _samples(n: int, label: str, names=("a", "b")) -> TrainingSamples:

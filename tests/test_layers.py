@@ -14,9 +14,9 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "furrow"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("cli", "demo"),
-    ("batch", "eval"),
-    ("pipeline", "chain", "train", "calibration", "farmap"),
+    ("cli",),
+    ("eval",),
+    ("jobs",),
     ("mapping", "classify"),
     ("features", "farrange"),
     ("graph",),
@@ -26,7 +26,10 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("run", "config", "errors", "furrow"),
 )
 """DESIGN.md's layers, top first, by top-level module or subpackage of furrow (``furrow`` is the
-package's own ``__init__``). An import may go sideways within a layer if it makes no cycle."""
+package's own ``__init__``). An import may go sideways within a layer if it makes no cycle.
+The studies (eval) sit above the jobs: ``furrow eval classifier`` featurises its runs through
+the jobs' chain (:func:`furrow.jobs.chain.usable_feature_table`), and no job imports eval (what
+both use, the Markdown tables and the run usage, is in io)."""
 
 Edge = tuple[str, str, str]  # importer, imported, "file:line"
 

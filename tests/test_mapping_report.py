@@ -350,7 +350,7 @@ def test_report_page_overview_named_rows_and_no_nan():
 
 
 def test_run_report_tables_in_percent_with_named_rows():
-    from furrow.pipeline import _report_tables
+    from furrow.jobs.run import _report_tables
 
     patches = pd.DataFrame(
         {

@@ -320,7 +320,7 @@ def test_run_without_imu_keeps_the_path_patches(tmp_path):
 
     from furrow.io.bagwriter import write_run
     from furrow.io.ground_truth import write_ground_truth
-    from furrow.pipeline import run_pipeline
+    from furrow.jobs.run import run_pipeline
     from furrow.sim import build_run
 
     sim = build_run("train-gravel", 3, duration_s=15.0, images=False)

@@ -12,7 +12,7 @@ import pytest
 
 from furrow.config import FurrowConfig
 from furrow.features.dem import dem_agreement, ground_dem
-from furrow.pipeline import run_pipeline
+from furrow.jobs.run import run_pipeline
 
 pytestmark = pytest.mark.slow
 

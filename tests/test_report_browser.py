@@ -40,7 +40,7 @@ def chromium() -> str:
 def husky_report(data_root, tmp_path_factory) -> Path:
     """``furrow run`` on the real Husky bag with the README's configuration."""
     from furrow.config import FurrowConfig
-    from furrow.pipeline import run_pipeline
+    from furrow.jobs.run import run_pipeline
 
     cfg = FurrowConfig.model_validate(
         {"sensors": {"imu_rpy_deg": [90, 0, -90]}, "graph": {"gnss_vertical_sigma_min_m": 50}}

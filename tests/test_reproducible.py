@@ -12,7 +12,7 @@ import sys
 
 import pytest
 
-from furrow.pipeline import run_pipeline
+from furrow.jobs.run import run_pipeline
 
 pytestmark = pytest.mark.slow
 

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import simruns
 
-from furrow.batch import run_batch
 from furrow.eval.studies import write_localisation_study, write_slip_study
+from furrow.jobs.batch import run_batch
 from furrow.sim import default_catalogue
 
 pytestmark = pytest.mark.slow

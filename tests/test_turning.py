@@ -10,8 +10,8 @@ import pytest
 from furrow.config import FurrowConfig
 from furrow.eval.slip_study import slip_study
 from furrow.features.proprio import proprio_feature_table
+from furrow.jobs.train import exclude_turning_from_proprio
 from furrow.sim import build_run
-from furrow.train import exclude_turning_from_proprio
 
 
 def test_turning_patches_are_flagged_within_one_patch_of_the_true_turns():

@@ -218,7 +218,7 @@ def test_spin_windows_are_not_turning_patches(spin_and_stand):
     side's net current in the direction its wheels turn, as fr does."""
     from dataclasses import replace
 
-    from furrow.train import exclude_turning_from_proprio
+    from furrow.jobs.train import exclude_turning_from_proprio
 
     spin = spin_and_stand["PLOUGHED/7"]
     gyro = spin.imu.gyro_rad_s.copy()

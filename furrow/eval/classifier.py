@@ -214,14 +214,14 @@ def evaluate_paths(
     writes the report to ``out_dir`` when given.
 
     Runs that cannot serve are skipped with a warning
-    (:func:`furrow.chain.usable_feature_table`); the report's ``usage`` (its text,
+    (:func:`furrow.jobs.chain.usable_feature_table`); the report's ``usage`` (its text,
     Markdown and ``_runs.csv``) names them. ``strict``: fail on the first instead.
 
     Raises:
         FurrowError: no usable run, or with ``strict`` the first unusable one's error.
         ClassifierError: a class has fewer patches or runs than the protocol needs.
     """
-    from furrow.chain import usable_feature_table
+    from furrow.jobs.chain import usable_feature_table
 
     cfg = config or FurrowConfig()
     spec = features or cfg.classifier.features

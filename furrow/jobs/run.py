@@ -86,7 +86,7 @@ def run_pipeline(
             patches = _with_true_slip(_classify(feats.table, model), run)
             states = _states_table(smoothed, patches)
         with clock("far range"):
-            from furrow.farmap import run_far_range
+            from furrow.jobs.map import run_far_range
 
             far = run_far_range(
                 run, smoothed, patches, cfg, model_dir, lambda d, n: say("far range", d, n)
@@ -98,7 +98,7 @@ def run_pipeline(
             )
             files.update({p.name: p for p in map_files.paths})
             if far is not None:
-                from furrow.farmap import SAMPLES_FILE
+                from furrow.jobs.map import SAMPLES_FILE
 
                 files["far_range_samples"] = far.samples.save(tmp / SAMPLES_FILE)
         metrics = _metrics(run, smoothed, vo, patches, model, cfg, timing)
@@ -434,14 +434,14 @@ def _write_map(tmp, cfg, run, smoothed, states, patches, feats, model, far=None)
 
 
 def _far_range_metrics(far, run, smoothed, vo, timing, cfg) -> dict[str, Any]:
-    """``far_range`` for metrics.json (see :func:`furrow.farmap.far_range_metrics`), or a note
+    """``far_range`` for metrics.json (see :func:`furrow.jobs.map.far_range_metrics`), or a note
     on why the run has no far-range map."""
     if far is None:
         if not cfg.map.far_range:
             return {}
         why = "no stereo images" if run.stereo is None else "no labelled tile and no model"
         return {"far_range": {"written": False, "reason": why}}
-    from furrow.farmap import far_range_metrics
+    from furrow.jobs.map import far_range_metrics
 
     n_vo = len(vo) if vo is not None else None
     out = far_range_metrics(far, run, smoothed, timing.get("vo"), n_vo)

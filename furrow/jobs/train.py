@@ -1,5 +1,5 @@
-"""The jobs behind ``furrow train`` and ``furrow classify`` (pipeline layer: they extract the
-features of raw runs through :mod:`furrow.chain`): each returns a result object."""
+"""The jobs behind ``furrow train`` and ``furrow classify`` (jobs layer: they extract the
+features of raw runs through :mod:`furrow.jobs.chain`): each returns a result object."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from furrow.chain import feature_table_from_paths, usable_feature_table
 from furrow.classify.model import TerrainClassifier
 from furrow.classify.persist import load_model, save_model
 from furrow.config import FurrowConfig, config_hash, dump_config
 from furrow.errors import WriterError
 from furrow.io.usable import RunUsage
+from furrow.jobs.chain import feature_table_from_paths, usable_feature_table
 
 __all__ = [
     "ClassifyResult",
@@ -82,7 +82,7 @@ def train_model(
     ``features`` (default ``config.classifier.features``) and save it to ``out_dir``.
 
     A run that cannot serve (unreadable, no patch, no label, none of the sets) is skipped
-    with a warning (:func:`furrow.chain.usable_feature_table`); ``model.json`` and
+    with a warning (:func:`furrow.jobs.chain.usable_feature_table`); ``model.json`` and
     the result's ``usage`` say which. ``strict``: fail on the first such run instead.
 
     Raises:
@@ -110,8 +110,8 @@ def train_model(
     except OSError as err:
         raise WriterError(f"{out}: cannot write config.yaml ({err})") from None
     # the run folders' labelled far-range tiles go with the model: each later `furrow run`
-    # fits its far-range appearance model on them and on its own (furrow.farmap)
-    from furrow.farmap import SAMPLES_FILE, gather_samples
+    # fits its far-range appearance model on them and on its own (furrow.jobs.map)
+    from furrow.jobs.map import SAMPLES_FILE, gather_samples
 
     samples = gather_samples(paths)
     if samples is not None:

@@ -43,7 +43,7 @@ import pandas as pd
 from furrow import __version__
 from furrow.config import FurrowConfig
 from furrow.errors import FurrowError
-from furrow.pipeline import PipelineResult
+from furrow.jobs.run import PipelineResult
 
 __all__ = ["DemoResult", "DemoSettings", "TerrainSlip", "demo_route", "run_demo", "terrain_slip"]
 
@@ -270,10 +270,10 @@ def run_demo(
     Raises:
         FurrowError: a simulation, a training run, the training or the test run failed.
     """
-    from furrow.batch import run_batch
-    from furrow.pipeline import run_pipeline
+    from furrow.jobs.batch import run_batch
+    from furrow.jobs.run import run_pipeline
+    from furrow.jobs.train import train_model
     from furrow.sim import load_route
-    from furrow.train import train_model
 
     cfg = config or FurrowConfig()
     s = settings or DemoSettings()
@@ -308,7 +308,7 @@ def run_demo(
         if todo:
             from dask.distributed import Client
 
-            from furrow.batch import local_cluster
+            from furrow.jobs.batch import local_cluster
 
             t0 = time.perf_counter()
             cluster = local_cluster(s.workers)
@@ -403,7 +403,7 @@ def run_demo(
 def _calibrate(root: Path, cfg: FurrowConfig, s: DemoSettings):
     """Simulate the reference preset (no images) and calibrate on it; writes
     ``calibration.yaml`` and ``calibration.html`` in ``root``."""
-    from furrow.calibration import calibrate, write_calibration
+    from furrow.jobs.calibrate import calibrate, write_calibration
     from furrow.sim import load_route
     from furrow.sim.simulate import build_run
 

@@ -1,6 +1,6 @@
 """Many runs at once on dask.distributed: one task per run, failures isolated, resumable.
 
-Each run is processed by a *task* (by default :func:`furrow.pipeline.run_pipeline` through
+Each run is processed by a *task* (by default :func:`furrow.jobs.run.run_pipeline` through
 :func:`process_run`) into ``OUT/<run name>/``. A run whose ``metrics.json`` records the same
 config hash and input checksum is skipped. The batch writes ``summary.csv`` and ``summary.md``.
 """
@@ -189,7 +189,7 @@ def process_run(
     inp: Path, out_dir: Path, config: FurrowConfig, model_dir: Path | None
 ) -> dict[str, Any]:
     """The default task: the main job (``furrow run``) on one input."""
-    from furrow.pipeline import run_pipeline
+    from furrow.jobs.run import run_pipeline
 
     result = run_pipeline(inp, out_dir, config=config, model_dir=model_dir)
     return result.key_figures()

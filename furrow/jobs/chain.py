@@ -1,9 +1,9 @@
-"""The chain from raw input to FeatureTables, in one place of the pipeline layer: a folder of
+"""The chain from raw input to FeatureTables, in one place of the jobs layer: a folder of
 terrain photographs (class sub-folders), an output folder of ``furrow run`` / ``furrow features``
 (its ``patches.csv``), or anything a furrow reader reads (a proprio CSV tree, a bag, ...), one
 table per run; a run with stereo goes through VO and the factor graph first.
 
-``furrow train``/``classify`` (:mod:`furrow.train`), ``furrow eval classifier``
+``furrow train``/``classify`` (:mod:`furrow.jobs.train`), ``furrow eval classifier``
 (:mod:`furrow.eval.classifier`) and ``furrow features`` call it here."""
 
 from __future__ import annotations
@@ -132,7 +132,7 @@ def features_to_folder(run_path, out_dir, config: FurrowConfig | None = None) ->
     FeatureTable as ``out_dir/patches.csv`` (one row per patch) with ``config.yaml``.
 
     Raises:
-        ReaderError, DataError, EstimationError: see :func:`furrow.pipeline.run_pipeline`.
+        ReaderError, DataError, EstimationError: see :func:`furrow.jobs.run.run_pipeline`.
     """
     from furrow.config import dump_config
     from furrow.features.extract import run_features
