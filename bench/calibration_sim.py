@@ -43,7 +43,7 @@ from graph_sim import sim_graph_config  # noqa: E402  (bench/ is on sys.path whe
 
 from furrow.config import CalibrationConfig, FurrowConfig
 from furrow.graph import RelativeMotions, build_problem, smooth
-from furrow.run import Run
+from furrow.streams import Run
 
 TRAIN = ("train-dirt-road", "train-unploughed", "train-gravel", "train-ploughed")
 """The paper's terrains in its order of slip (0.21 / 0.29 / 0.41 / 0.57 %)."""

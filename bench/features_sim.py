@@ -50,7 +50,7 @@ from furrow.features.extract import RunFeatures
 from furrow.features.geometry import GEOMETRIC_FEATURES
 from furrow.features.proprio import grouped_stats, patch_index
 from furrow.graph.result import SmoothedRun
-from furrow.run import Run
+from furrow.streams import Run
 
 CACHE = Path("/tmp/furrow_sim_cache")
 

@@ -46,7 +46,7 @@ from furrow.graph import smooth_run  # noqa: E402
 from furrow.graph.lie import interpolate_poses  # noqa: E402
 from furrow.graph.metrics import holdout_position_ate  # noqa: E402
 from furrow.io import read_run  # noqa: E402
-from furrow.run import GnssData  # noqa: E402
+from furrow.streams import GnssData  # noqa: E402
 
 BAND = (-0.05, 0.15)
 """A Husky driving straight on grass or pavement: travel reduction within -5 % .. +15 %."""

@@ -35,7 +35,7 @@ from furrow.graph import smooth_run
 from furrow.graph.lie import interpolate_poses
 from furrow.graph.metrics import holdout_position_ate
 from furrow.io import read_run
-from furrow.run import GnssData
+from furrow.streams import GnssData
 
 BAG = "rosbags/husky_outdoor_ros1.bag"
 

@@ -56,7 +56,7 @@ from furrow.graph.simeval import (
     slip_figures,
     vo_from_truth,
 )
-from furrow.run import Run
+from furrow.streams import Run
 
 VO_COV_SCALE = float(os.environ.get("FURROW_VO_COV_SCALE", "1.0"))
 """Multiplier of furrow's VO covariances (FURROW_VO_COV_SCALE; see the report for its NEES)."""

@@ -41,7 +41,7 @@ def _stereo(repeat: int) -> None:
 
     from furrow.io import read_run
     from furrow.io.bagwriter import write_run
-    from furrow.run import Run, StereoCalibration, StereoSequence
+    from furrow.streams import Run, StereoCalibration, StereoSequence
 
     n, h, w = 100, 480, 640
     base = np.random.default_rng(0).integers(0, 256, (h, w + n), dtype=np.uint8)

@@ -4,7 +4,7 @@ from scipy.spatial.transform import Rotation
 from furrow.config import rpy_to_matrix
 from furrow.estimation.attitude import rpy_from_quat_wxyz, tilt_from_accel
 from furrow.io.ground_truth import read_ground_truth, write_ground_truth
-from furrow.run import GroundTruth
+from furrow.streams import GroundTruth
 
 
 def test_rpy_from_quat_and_accel_agree_with_eq14():

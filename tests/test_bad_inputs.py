@@ -29,7 +29,7 @@ from test_cli_errors import run_cli
 from test_rosbag_errors import BAD_INPUTS, IMU, JOINTS, T0_NS, Msgs, imu_series, write_bag
 
 from furrow.config import dump_config
-from furrow.run import GnssData, ImuData, Run, StereoCalibration, StereoSequence, WheelData
+from furrow.streams import GnssData, ImuData, Run, StereoCalibration, StereoSequence, WheelData
 
 EARLIER = {"metrics.json": '{"earlier": true}\n', "patches.csv": "patch_id\n0\n"}
 """An earlier output folder's files: every case checks they are untouched."""

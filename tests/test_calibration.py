@@ -11,7 +11,7 @@ import pytest
 
 from furrow.config import FurrowConfig, load_config
 from furrow.jobs.calibrate import CalibrationError, calibrate, write_calibration
-from furrow.run import GnssData, ImuData, Run, WheelData
+from furrow.streams import GnssData, ImuData, Run, WheelData
 
 R = 0.165
 TRACK_TRUE = 0.60  # a skid-steer's effective track is wider than the geometric 0.54 m

@@ -20,7 +20,7 @@ from furrow.farrange import (
 from furrow.farrange.fusion import A_REF_RAD, R_HALF_M, accuracy_by_range
 from furrow.farrange.tiles import TILE_FEATURES, tile_features, tile_keyframe, tile_layout
 from furrow.features.colour import lbp_histogram
-from furrow.run import Run
+from furrow.streams import Run
 
 
 def _tiles(xyz: np.ndarray, t_ns: np.ndarray, range_m: np.ndarray | None = None) -> TileSet:
@@ -223,7 +223,7 @@ def test_tile_set_save_load_and_concatenate(tmp_path):
 
 def test_far_range_map_needs_stereo():
     from furrow.config import FurrowConfig
-    from furrow.run import GroundTruth
+    from furrow.streams import GroundTruth
 
     run = Run(name="r", ground_truth=GroundTruth(t_ns=np.arange(3, dtype=np.int64)))
     with pytest.raises(FarRangeError, match="no stereo"):

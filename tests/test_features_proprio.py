@@ -18,7 +18,7 @@ from furrow.features.proprio import (
     vertical_acceleration,
 )
 from furrow.features.table import set_columns
-from furrow.run import GroundTruth, ImuData, Run, WheelData
+from furrow.streams import GroundTruth, ImuData, Run, WheelData
 
 G = 9.80665
 CFG = FurrowConfig()

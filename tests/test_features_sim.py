@@ -102,7 +102,7 @@ def test_patch_truth_means_over_the_patch_span(fs):
     """The truth helper: time means of f_r and slip over each patch's span."""
     import pandas as pd
 
-    from furrow.run import GroundTruth, Run
+    from furrow.streams import GroundTruth, Run
 
     t = np.arange(0, 10_000_000_000, 10_000_000, dtype=np.int64)
     fr = np.where(t < 5_000_000_000, 0.05, 0.15)
@@ -176,7 +176,7 @@ def test_downscaled_block_matching_recovers_a_fronto_parallel_plane():
     import cv2
 
     from furrow.features.patches import disparity_points
-    from furrow.run import StereoCalibration
+    from furrow.streams import StereoCalibration
 
     rng = np.random.default_rng(0)
     h, w, d = 240, 640, 32  # 640 px wide: matched at 320 px (k = 2)

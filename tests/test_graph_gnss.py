@@ -12,7 +12,7 @@ from furrow.graph import smooth_run
 from furrow.graph.builder import gnss_covariances
 from furrow.graph.lie import interpolate_poses
 from furrow.graph.synthetic import synthetic_run
-from furrow.run import GnssData
+from furrow.streams import GnssData
 
 
 def test_gnss_covariances_inflation_and_floors():

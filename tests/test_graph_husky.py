@@ -11,7 +11,7 @@ from furrow.graph import smooth_run
 from furrow.graph.lie import interpolate_poses
 from furrow.graph.metrics import holdout_position_ate
 from furrow.io import read_run
-from furrow.run import GnssData
+from furrow.streams import GnssData
 
 
 @pytest.mark.slow

@@ -10,7 +10,7 @@ from furrow.graph import build_problem, smooth_run
 from furrow.graph.imu import attitude_at_keyframes, integrate_gyro
 from furrow.graph.lie import exp_so3, log_so3, rpy_from_matrix
 from furrow.graph.synthetic import synthetic_run
-from furrow.run import ImuData
+from furrow.streams import ImuData
 
 
 def test_integrate_gyro_constant_rate_and_piecewise():
@@ -57,7 +57,7 @@ def test_graph_without_imu_orientation_and_without_gyro():
     truth = rpy_from_matrix(syn.T_world_body[:, :3, :3])
     assert np.sqrt(np.mean((res.rpy_rad[:, :2] - truth[:, :2]) ** 2)) < 0.01
     # no IMU at all: yaw from the wheels, the graph still solves with VO
-    from furrow.run import Run
+    from furrow.streams import Run
 
     run = Run("no-imu", wheels=syn.run.wheels, ground_truth=syn.run.ground_truth)
     p = build_problem(run, cfg, syn.vo)

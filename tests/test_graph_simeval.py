@@ -55,7 +55,7 @@ def test_lost_spans_merge_consecutive_steps():
 def test_path_length_errors_read_a_scaled_vo_as_its_scale():
     from types import SimpleNamespace
 
-    from furrow.run import GroundTruth
+    from furrow.streams import GroundTruth
 
     t = np.arange(0, 101, dtype=np.int64) * 100_000_000  # 10 s at 10 Hz, 0.5 m/s straight
     x = 0.05 * np.arange(101)

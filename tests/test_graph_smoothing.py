@@ -22,7 +22,7 @@ from furrow.graph.metrics import patch_ids, patch_slip
 from furrow.graph.synthetic import synthetic_run
 from furrow.io.trajectory import Trajectory, read_tum
 from furrow.metrics.trajectory import ape
-from furrow.run import Run
+from furrow.streams import Run
 
 
 def _ate(t_ns, T, T_ref) -> float:

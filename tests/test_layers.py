@@ -23,7 +23,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("estimation", "sim"),
     ("metrics",),
     ("io",),
-    ("run", "config", "errors", "furrow"),
+    ("streams", "config", "errors", "furrow"),
 )
 """DESIGN.md's layers, top first, by top-level module or subpackage of furrow (``furrow`` is the
 package's own ``__init__``). An import may go sideways within a layer if it makes no cycle.

@@ -14,7 +14,7 @@ from furrow.features.patches import (
     patch_footprints,
     select_frames,
 )
-from furrow.run import StereoCalibration
+from furrow.streams import StereoCalibration
 
 CFG = FurrowConfig()
 

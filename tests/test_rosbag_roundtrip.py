@@ -14,7 +14,7 @@ from furrow.errors import ReaderError, WriterError
 from furrow.io import read_run
 from furrow.io.bagwriter import write_run
 from furrow.io.ground_truth import GROUND_TRUTH_FILE
-from furrow.run import (
+from furrow.streams import (
     GnssData,
     GroundTruth,
     ImuData,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from furrow.errors import DataError
-from furrow.run import ImuData, Run, WheelData
+from furrow.streams import ImuData, Run, WheelData
 
 
 def _imu(n=10, **kw):

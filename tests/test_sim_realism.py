@@ -319,7 +319,7 @@ def test_ground_truth_files_of_before_still_read(tmp_path):
     """A ground_truth.csv with ``slip`` alone (written before issue 14, when r0 = r): both
     travel_reduction and slip_eq22 come back as its slip; new files keep their own."""
     from furrow.io.ground_truth import read_ground_truth, write_ground_truth
-    from furrow.run import GroundTruth
+    from furrow.streams import GroundTruth
 
     t = np.arange(5, dtype=np.int64) * 10_000_000
     slip = np.linspace(0.001, 0.005, 5)

@@ -30,7 +30,7 @@ from furrow.estimation.vo_refine import (
 )
 from furrow.estimation.vo_synthetic import synthetic_sequence
 from furrow.metrics.trajectory import relative_pose_nees
-from furrow.run import StereoSequence
+from furrow.streams import StereoSequence
 
 K = StereoIntrinsics(500.0, 500.0, 320.0, 240.0, 0.3)
 

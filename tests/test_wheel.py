@@ -13,7 +13,7 @@ from furrow.estimation.wheel import (
     theoretical_speed_m_s,
     yaw_rate_from_wheels_rad_s,
 )
-from furrow.run import ImuData, Run, WheelData, WheelOdometry
+from furrow.streams import ImuData, Run, WheelData, WheelOdometry
 
 
 def _ns(t_s):

@@ -15,7 +15,7 @@ import numpy as np
 
 from furrow.errors import DataError
 from furrow.estimation.vo_refine import StereoIntrinsics
-from furrow.run import StereoCalibration
+from furrow.streams import StereoCalibration
 
 __all__ = [
     "Rectifier",

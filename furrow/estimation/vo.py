@@ -66,7 +66,7 @@ from furrow.estimation.vo_refine import (
     stereo_project,
     triangulate,
 )
-from furrow.run import StereoCalibration, StereoSequence
+from furrow.streams import StereoCalibration, StereoSequence
 
 __all__ = [
     "FrameQuality",
@@ -668,7 +668,7 @@ def run_vo(
 
 
 def vo_of_run(run, config) -> VOResult | None:
-    """Stereo VO on ``run`` (a :class:`furrow.run.Run`) with ``config`` (a FurrowConfig)
+    """Stereo VO on ``run`` (a :class:`furrow.streams.Run`) with ``config`` (a FurrowConfig)
     when the run has stereo and ``graph.use_vo`` is on, else None: the one rule every stage
     that runs the chain follows."""
     if run.stereo is None or not config.graph.use_vo:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from furrow.run import StereoCalibration, StereoSequence
+from furrow.streams import StereoCalibration, StereoSequence
 
 __all__ = ["SyntheticScene", "synthetic_sequence"]
 

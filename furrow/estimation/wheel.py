@@ -16,7 +16,7 @@ from typing import Literal
 import numpy as np
 
 from furrow.errors import DataError
-from furrow.run import Run, WheelData, WheelOdometry
+from furrow.streams import Run, WheelData, WheelOdometry
 
 __all__ = [
     "TheoreticalSpeed",

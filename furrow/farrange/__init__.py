@@ -30,7 +30,7 @@ from furrow.farrange.fusion import (
 from furrow.farrange.labels import UNLABELLED, label_column, label_tiles
 from furrow.farrange.model import FarRangeModel
 from furrow.farrange.tiles import TILE_FEATURES, TileLayout, TileSet, tile_layout, tile_run
-from furrow.run import Run
+from furrow.streams import Run
 
 __all__ = [
     "TILE_FEATURES",

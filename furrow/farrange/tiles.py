@@ -53,7 +53,7 @@ from furrow.errors import DataError, ReaderError
 from furrow.features.colour import c1c2c3
 from furrow.features.patches import disparity_points, ground_view, select_frames
 from furrow.features.sets import LBP_BINS
-from furrow.run import StereoCalibration, StereoSequence
+from furrow.streams import StereoCalibration, StereoSequence
 
 __all__ = [
     "SOURCE_PLANE",

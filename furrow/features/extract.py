@@ -21,7 +21,7 @@ from furrow.features.patches import (
 from furrow.features.proprio import VehicleStates, proprio_feature_table
 from furrow.features.table import finalize_table
 from furrow.graph.result import SmoothedRun
-from furrow.run import Run
+from furrow.streams import Run
 
 __all__ = ["RunFeatures", "run_features", "with_stereo_features"]
 

@@ -25,7 +25,7 @@ import pandas as pd
 from furrow.config import FurrowConfig
 from furrow.features.colour import COLOUR_FEATURES, c1c2c3, grouped_colour_moments
 from furrow.features.geometry import GEOMETRIC_FEATURES, grouped_geometric_features
-from furrow.run import StereoCalibration, StereoSequence
+from furrow.streams import StereoCalibration, StereoSequence
 
 __all__ = [
     "MATCH_WIDTH_PX",

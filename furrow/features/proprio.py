@@ -91,7 +91,7 @@ from furrow.features.sets import (
     VIBRATION_CHANNELS,
 )
 from furrow.features.table import finalize_table
-from furrow.run import Run
+from furrow.streams import Run
 
 __all__ = [
     "PROPRIO_EXT_FEATURES",

@@ -15,7 +15,7 @@ from furrow.graph.builder import build_problem
 from furrow.graph.inputs import RelativeMotions
 from furrow.graph.result import SmoothedRun
 from furrow.graph.smoothers import smooth
-from furrow.run import GnssData, Run
+from furrow.streams import GnssData, Run
 
 __all__ = [
     "SmoothReport",

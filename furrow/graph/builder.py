@@ -1,6 +1,6 @@
 """Build the run's factor graph: keyframes, measurements integrated between them, factors.
 
-:func:`build_problem` turns a :class:`~furrow.run.Run` (wheels or wheel odometry, IMU, GNSS)
+:func:`build_problem` turns a :class:`~furrow.streams.Run` (wheels or wheel odometry, IMU, GNSS)
 plus optional VO :class:`~furrow.graph.inputs.RelativeMotions` into a :class:`GraphProblem`:
 the native GTSAM factors (with the keyframe span each touches, so that a fixed-lag window can
 take its share), the numpy wheel-slip measurements, an initial guess, and the wheel-only and
@@ -39,7 +39,7 @@ from furrow.graph.inputs import RelativeMotions
 from furrow.graph.keys import Z_COUNT, Z_DIM, Z_TRAVEL, pose_key, slip_key
 from furrow.graph.lie import compose_chain, jl_so3, log_so3
 from furrow.graph.voscale import VOScaleSteps
-from furrow.run import GnssData, Run
+from furrow.streams import GnssData, Run
 
 __all__ = [
     "GraphProblem",

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from furrow.graph.lie import exp_so3
-from furrow.run import ImuData
+from furrow.streams import ImuData
 
 __all__ = ["AttitudeMeasurements", "attitude_at_keyframes", "integrate_gyro"]
 

@@ -19,7 +19,7 @@ from furrow.graph.inputs import RelativeMotions
 from furrow.graph.lie import exp_so3, interpolate_poses
 from furrow.graph.metrics import patch_windows, smoothed_patch_slip
 from furrow.graph.result import SmoothedRun
-from furrow.run import Run
+from furrow.streams import Run
 
 __all__ = [
     "drop_frames_in_blocks",

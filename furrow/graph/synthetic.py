@@ -20,7 +20,7 @@ import numpy as np
 from furrow.config import FurrowConfig
 from furrow.graph.inputs import RelativeMotions
 from furrow.graph.lie import exp_so3, interpolate_poses
-from furrow.run import GnssData, GroundTruth, ImuData, Run, WheelData
+from furrow.streams import GnssData, GroundTruth, ImuData, Run, WheelData
 
 __all__ = ["SyntheticRun", "synthetic_run", "terrain_slip_profile"]
 

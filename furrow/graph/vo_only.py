@@ -46,7 +46,7 @@ from furrow.graph.inputs import RelativeMotions
 from furrow.graph.keys import pose_key
 from furrow.graph.lie import log_so3
 from furrow.graph.result import SmoothedRun, forward_speed_m_s
-from furrow.run import Run
+from furrow.streams import Run
 
 __all__ = ["MotionPriorBlock", "NO_WHEELS_REASON", "smooth_vo_only"]
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from furrow.config import FurrowConfig
 from furrow.errors import ReaderError
 from furrow.io.base import Reader
-from furrow.run import Run
+from furrow.streams import Run
 
 __all__ = [
     "READERS",

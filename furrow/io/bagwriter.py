@@ -52,7 +52,7 @@ from furrow.io.rosbag import (
     SIDE_JOINT_NAMES,
     typestore_for,
 )
-from furrow.run import Run, StereoCalibration
+from furrow.streams import Run, StereoCalibration
 
 __all__ = ["FRAME_IDS", "write_run"]
 

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Protocol
 
 from furrow.config import FurrowConfig
-from furrow.run import Run
+from furrow.streams import Run
 
 __all__ = ["Reader"]
 

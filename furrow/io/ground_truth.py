@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from furrow.errors import ReaderError
-from furrow.run import GroundTruth
+from furrow.streams import GroundTruth
 
 __all__ = ["GROUND_TRUTH_FILE", "read_ground_truth", "write_ground_truth"]
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from furrow.config import FurrowConfig
 from furrow.errors import FurrowError, ReaderError
-from furrow.run import Run
+from furrow.streams import Run
 
 __all__ = ["InspectReport", "InspectRow", "inspect_input", "render_table", "stream_stats"]
 

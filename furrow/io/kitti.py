@@ -11,7 +11,7 @@ import numpy as np
 
 from furrow.config import FurrowConfig
 from furrow.errors import ReaderError
-from furrow.run import GroundTruth, Run, StereoCalibration, StereoSequence
+from furrow.streams import GroundTruth, Run, StereoCalibration, StereoSequence
 
 __all__ = ["KittiReader", "read_kitti_calib", "read_kitti_poses"]
 

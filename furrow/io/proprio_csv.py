@@ -12,7 +12,7 @@ import pandas as pd
 
 from furrow.config import FurrowConfig
 from furrow.errors import ReaderError
-from furrow.run import ImuData, Run, WheelData
+from furrow.streams import ImuData, Run, WheelData
 
 __all__ = ["ProprioCsvReader", "read_proprio_pair", "run_sources"]
 

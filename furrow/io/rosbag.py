@@ -47,7 +47,7 @@ import numpy as np
 from furrow.config import FurrowConfig, StereoCalibrationConfig, TopicConfig
 from furrow.errors import DataError, ReaderError
 from furrow.io.geodesy import lla_to_enu
-from furrow.run import (
+from furrow.streams import (
     GnssData,
     ImuData,
     Run,

@@ -159,7 +159,7 @@ class Trajectory:
 
     @classmethod
     def from_ground_truth(cls, truth: Any) -> Trajectory:
-        """The poses of a :class:`furrow.run.GroundTruth` (which must have positions and
+        """The poses of a :class:`furrow.streams.GroundTruth` (which must have positions and
         orientations)."""
         if truth.position_xyz_m is None or truth.quat_wxyz is None:
             raise DataError("ground truth has no poses (position_xyz_m and quat_wxyz are needed)")

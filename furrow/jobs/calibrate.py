@@ -145,7 +145,7 @@ def calibrate(
         raise CalibrationError("calibrate: no reference run given; name one or more runs")
     data = []
     from furrow.io import read_runs
-    from furrow.run import Run
+    from furrow.streams import Run
 
     vos = list(vo_results) if vo_results is not None else [None] * len(paths)
     for p, vo in zip(paths, vos, strict=True):
@@ -243,7 +243,7 @@ def _prepare(
     from furrow.estimation.wheel import theoretical_speed
     from furrow.features.proprio import side_torque_current
     from furrow.io import input_checksum, read_run
-    from furrow.run import Run
+    from furrow.streams import Run
 
     if isinstance(source, Run):
         run = source

@@ -21,7 +21,7 @@ from furrow.features.colour import image_folder_table, is_image_folder
 from furrow.features.proprio import VehicleStates, proprio_feature_table
 from furrow.features.table import concat_tables
 from furrow.io.usable import RunUsage
-from furrow.run import Run
+from furrow.streams import Run
 
 __all__ = [
     "FeaturesReport",

@@ -233,7 +233,7 @@ def _stereo_only_notes(run) -> list[str]:
 def _wheels_from_odometry(odom, cfg: FurrowConfig):
     """Side wheel rates (rad/s, left and right) from the controller's forward speed and yaw
     rate: omega = (v -+ yaw_rate B / 2) / r with the configured track B and radius r."""
-    from furrow.run import WheelData
+    from furrow.streams import WheelData
 
     veh = cfg.vehicle
     half = odom.yaw_rate_rad_s * veh.track_m / 2

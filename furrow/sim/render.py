@@ -34,7 +34,6 @@ from typing import Any
 import cv2
 import numpy as np
 
-from furrow.run import StereoCalibration
 from furrow.sim.seeding import stream
 from furrow.sim.settings import SimSettings
 from furrow.sim.terrain import BLEND_CONTACT_M, Terrain, spectral_tile
@@ -48,6 +47,7 @@ from furrow.sim.texture import (
     stack_tiles,
     texel_for,
 )
+from furrow.streams import StereoCalibration
 
 __all__ = ["Lighting", "StereoRenderer"]
 

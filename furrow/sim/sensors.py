@@ -11,9 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from furrow.config import VehicleConfig
-from furrow.run import GnssData, ImuData, StereoCalibration, WheelData
 from furrow.sim.settings import SimSettings
 from furrow.sim.vehicle import VehicleMotion, ou_along, rotation_rpy
+from furrow.streams import GnssData, ImuData, StereoCalibration, WheelData
 
 __all__ = [
     "drivetrain_loss_current",

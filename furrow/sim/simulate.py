@@ -1,6 +1,6 @@
 """``furrow simulate``: a synthetic field run written as a ROS2 bag plus its ground truth.
 
-:func:`build_run` makes the run in memory (a :class:`~furrow.run.Run` whose stereo pairs are
+:func:`build_run` makes the run in memory (a :class:`~furrow.streams.Run` whose stereo pairs are
 rendered on demand, so memory stays flat); :func:`simulate` writes it:
 
     DIR/run.mcap          IMU, wheel joint states (omega, current), GNSS fix, stereo images
@@ -43,7 +43,6 @@ import yaml
 
 from furrow.config import FurrowConfig, StereoCalibrationConfig
 from furrow.errors import ConfigError
-from furrow.run import GroundTruth, Run, StereoSequence
 from furrow.sim.catalogue import Catalogue, load_catalogue
 from furrow.sim.route import Route, centreline, load_route, speed_profile
 from furrow.sim.seeding import stream
@@ -51,6 +50,7 @@ from furrow.sim.sensors import gnss_fixes, imu_samples, stereo_calibration, whee
 from furrow.sim.settings import SimSettings
 from furrow.sim.terrain import Terrain
 from furrow.sim.vehicle import RollingRadius, VehicleMotion, drive, rotation_rpy
+from furrow.streams import GroundTruth, Run, StereoSequence
 
 __all__ = [
     "SIM_TRUTH_FILE",
