@@ -1,4 +1,4 @@
-"""GeoTIFF layers and GeoJSON class regions of the far-range map (furrow.mapping.rasters)."""
+"""GeoTIFF layers and GeoJSON class regions of the far-range map (furrow.mapping.farrange)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from rasterio.features import rasterize
 
 from furrow.farrange import FarRangeMap
 from furrow.io.geodesy import enu_to_lla
-from furrow.mapping.rasters import (
+from furrow.mapping.farrange import (
     CLASS_NODATA,
     far_range_features,
     utm_epsg,

@@ -5,11 +5,11 @@ In a run with stereo (``map.far_range``), :func:`run_far_range` tiles the keyfra
 tiles of patches seen before they were felt (:mod:`furrow.farrange`), fits the range-aware
 appearance model on them together with the training runs' samples when the terrain model
 brought some (``far_range_samples.npz`` in the model folder), and fuses the tiles' class
-probabilities into the world grid. :func:`write_far_range` writes the ``map_*.tif`` layers,
-:func:`far_range_metrics` the figures of ``metrics.json["far_range"]`` (against the
-simulator's truth raster ``label_map.npz`` when one lies beside the input). Every run writes
-its labelled tiles as ``far_range_samples.npz``; ``furrow train`` gathers them from the run
-folders it trains on (:func:`gather_samples`).
+probabilities into the world grid. :func:`write_far_range` writes the ``map_*.tif`` layers
+(:mod:`furrow.mapping.farrange`), :func:`far_range_metrics` the figures of
+``metrics.json["far_range"]`` (against the simulator's truth raster ``label_map.npz`` when one
+lies beside the input). Every run writes its labelled tiles as ``far_range_samples.npz``;
+``furrow train`` gathers them from the run folders it trains on (:func:`gather_samples`).
 """
 
 from __future__ import annotations
@@ -220,8 +220,8 @@ def overlay_patches(fmap, patches: pd.DataFrame, column: str | None) -> int:
 
 def write_far_range(folder: Path, far: FarRange, origin_lla, yaw_deg: float, patches) -> Any:
     """The ``map_*.tif`` layers and ``far_range_samples.npz`` of ``far`` in ``folder``; returns
-    the :class:`furrow.mapping.rasters.RasterFiles`."""
-    from furrow.mapping.rasters import write_far_range_rasters
+    the :class:`furrow.mapping.farrange.RasterFiles`."""
+    from furrow.mapping.farrange import write_far_range_rasters
 
     files = write_far_range_rasters(
         folder,
@@ -396,7 +396,7 @@ def map_output_dir(
 def _append_regions(out: Path, far: FarRange, origin, yaw, grid) -> None:
     """Replace the far-range class regions in the folder's GeoJSON by ``far``'s."""
     from furrow.io.atomic import atomic_write_text
-    from furrow.mapping.rasters import far_range_features
+    from furrow.mapping.farrange import far_range_features
 
     regions = far_range_features(far.map, origin, yaw, grid)
     for name in ("terrain_map.geojson", "terrain_map_local_enu.geojson"):

@@ -54,7 +54,7 @@ class TerrainMapFiles:
     geojson: GeoJsonMap
     origin_lla: tuple[float, float, float] | None
     notes: list[str] = field(default_factory=list)
-    rasters: Any = None  # furrow.mapping.rasters.RasterFiles of the far-range map, or None
+    rasters: Any = None  # furrow.mapping.farrange.RasterFiles of the far-range map, or None
 
     @property
     def paths(self) -> list[Path]:
@@ -93,7 +93,7 @@ def write_terrain_map(
         patch_size_m: footprint (length, width) for patch tables without length_m / width_m
             (``(config.patches.length_m, config.patches.width_m)``).
         far_range: a :class:`furrow.farrange.FarRangeMap` or None: its ``map_*.tif`` layers
-            (:func:`furrow.mapping.rasters.write_far_range_rasters`, with ``patches`` for the
+            (:func:`furrow.mapping.farrange.write_far_range_rasters`, with ``patches`` for the
             trafficability layers) and its class regions in the GeoJSON.
 
     Raises:
@@ -111,7 +111,7 @@ def write_terrain_map(
         )
     rasters, regions = None, []
     if far_range is not None:
-        from furrow.mapping.rasters import far_range_features, write_far_range_rasters
+        from furrow.mapping.farrange import far_range_features, write_far_range_rasters
 
         rasters = write_far_range_rasters(
             folder, far_range, origin_lla=origin, local_yaw_deg=yaw, patches=patches

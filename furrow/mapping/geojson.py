@@ -264,7 +264,7 @@ def terrain_geojson(
             the world frame is ENU (it is whenever the run has GNSS).
         patch_size_m: (length, width) of footprints whose table has no length_m / width_m.
         extra_features: GeoJSON features in the same coordinates, appended (the far-range
-            class regions, :func:`furrow.mapping.rasters.far_range_features`).
+            class regions, :func:`furrow.mapping.farrange.far_range_features`).
 
     Raises:
         DataError: a bad origin or patch table.
