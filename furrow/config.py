@@ -9,12 +9,13 @@ from __future__ import annotations
 import hashlib
 import math
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -51,6 +52,21 @@ WHEEL_ORDER = ("front_left", "rear_left", "front_right", "rear_right")
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+def _yaml_bool_word(false: str | None = None, true: str | None = None) -> BeforeValidator:
+    """For a Literal setting with the word ``false`` (``off``/``no``) or ``true``
+    (``on``/``yes``) among its values: YAML 1.1 reads those words unquoted as booleans, so
+    ``gnss_bias: off`` arrives as False; this gives the setting its word back."""
+
+    def word(value: Any) -> Any:
+        if value is False and false is not None:
+            return false
+        if value is True and true is not None:
+            return true
+        return value
+
+    return BeforeValidator(word)
 
 
 class VehicleConfig(_Model):
@@ -430,7 +446,10 @@ class GraphConfig(_Model):
         1.0, gt=0, description="multiplies the VO covariances (a VO that under-reports its noise)"
     )
     use_gnss: bool = Field(True, description="put GNSS fixes in the graph when the log has any")
-    vo_scale: Literal["off", "with_gnss", "always"] = Field(
+    vo_scale: Annotated[
+        Literal["off", "with_gnss", "always"],
+        _yaml_bool_word(false="off"),
+    ] = Field(
         "with_gnss",
         description=(
             "the VO's scale, one latent constant for the run, in the batch smoother: with_gnss "
@@ -449,7 +468,10 @@ class GraphConfig(_Model):
     gnss_snap_ms: float = Field(
         5.0, ge=0, description="a fix this close to a keyframe is put on it, else it adds one"
     )
-    gnss_bias: Literal["off", "rtk", "sbas", "consumer"] = Field(
+    gnss_bias: Annotated[
+        Literal["off", "rtk", "sbas", "consumer"],
+        _yaml_bool_word(false="off"),
+    ] = Field(
         "off",
         description=(
             "a Gauss-Markov GNSS bias per fix keyframe (batch smoother): off = white fixes; "
