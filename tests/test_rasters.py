@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -169,3 +171,23 @@ def test_plot_of_the_far_range_map():
 
     fig = plot_far_range_map(_map(), np.array([[-4.0, -2.0], [10.0, 6.0]]))
     assert fig.axes[0].get_title() == "Far-range terrain map"
+
+
+@pytest.mark.parametrize("origin", [None, ORIGIN])
+def test_layers_are_written_without_a_gdal_complaint(origin, tmp_path, caplog):
+    """GDAL's errors and warnings reach rasterio's loggers ("GDAL signalled an error: ..."):
+    none while writing; the class raster's colour table reads back as its palette."""
+    from PIL import Image
+
+    fm = _map()
+    with caplog.at_level(logging.DEBUG, logger="rasterio"):
+        out = write_far_range_rasters(tmp_path, fm, origin_lla=origin, patches=_patches())
+    said = [r.getMessage() for r in caplog.records if r.name.startswith("rasterio")]
+    assert not [m for m in said if "GDAL signalled" in m or "error" in m.lower()], said
+    with rasterio.open(out.paths["class"]) as src:
+        assert src.colorinterp[0] == rasterio.enums.ColorInterp.palette
+        cmap = src.colormap(1)
+        assert cmap[0] == (31, 119, 180, 255) and cmap[1] == (255, 127, 14, 255)
+        assert cmap[CLASS_NODATA] == (0, 0, 0, 0)
+    with Image.open(out.paths["class"]) as im:
+        assert im.tag_v2[262] == 3  # TIFF PhotometricInterpretation: palette colour

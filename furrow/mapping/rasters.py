@@ -246,12 +246,15 @@ def _write(
     try:
         with atomic_path(path) as tmp:
             with rasterio.open(tmp, "w", **profile) as dst:
+                if colormap is not None:
+                    # before the pixels: write_colormap also sets the band's palette
+                    # interpretation, a TIFF tag that libtiff refuses to change once data is
+                    # written ("Cannot modify tag PhotometricInterpretation while writing")
+                    dst.write_colormap(1, colormap)
                 dst.write(bands.astype(dtype))
                 dst.update_tags(**tags)
                 for i, d in enumerate(descriptions, start=1):
                     dst.set_band_description(i, d)
-                if colormap is not None:
-                    dst.write_colormap(1, colormap)
     except rasterio.errors.RasterioError as err:
         raise WriterError(f"{path}: cannot write the GeoTIFF ({err})") from err
     return path
