@@ -81,7 +81,7 @@ class CalibrationError(FurrowError):
 @dataclass
 class _RunData:
     name: str
-    path: Path
+    path: Path | str  # the file read, or where a run given in memory came from
     checksum: str | None
     t_s: np.ndarray  # wheel sample times, s from the run start
     count_side_m: np.ndarray  # (N, 2) cumulative omega r per side
@@ -247,8 +247,11 @@ def _prepare(
 
     if isinstance(source, Run):
         run = source
-        path = Path(str(source.source or source.name))
-        checksum = input_checksum(path) if path.exists() else None
+        if source.source is None:  # not read from a file: say where it came from instead
+            path, checksum = _in_memory_origin(run), None
+        else:
+            path = Path(str(source.source))
+            checksum = input_checksum(path) if path.exists() else None
     else:
         path = Path(source)
         run = read_run(path, cfg)
@@ -344,6 +347,16 @@ def _prepare(
         d.vo_t_s = (vo.t_ns - t0) * 1e-9
         d.vo_xyz_m = T[:, :3, 3]
     return d
+
+
+def _in_memory_origin(run) -> str:
+    """Where a run given as an object came from, for the calibration's record and report
+    (it has no file to name or checksum): the simulator's route and seed when it has them."""
+    meta = run.metadata or {}
+    if meta.get("simulated"):
+        seed = f", seed {meta['seed']}" if "seed" in meta else ""
+        return f"simulated in memory: route {meta.get('route', run.name)}{seed}"
+    return "given in memory, not read from a file"
 
 
 def _run_surface(run) -> str | None:
@@ -724,7 +737,7 @@ def _write_html(result: CalibrationResult, path: Path) -> Path:
     return write_report(
         path,
         title="furrow calibration",
-        subtitle=", ".join(f"{r.name} ({r.sha256})" for r in c.runs),
+        subtitle=", ".join(f"{r.name} ({r.sha256 or r.path})" for r in c.runs),
         summary=summary,
         figures=figures,
         tables={"Straight legs (m)": legs.drop(columns=["run", "leg"]).round(4)},
