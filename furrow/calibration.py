@@ -748,10 +748,23 @@ def _write_html(result: CalibrationResult, path: Path) -> Path:
 def _leg_plot(result: CalibrationResult) -> bytes:
     import io
 
+    import matplotlib.pyplot as plt
+
+    fig = _leg_figure(result)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _leg_figure(result: CalibrationResult):
+    """Each straight leg's wheel travel per side against the reference (%), with the
+    undeformed radius and with the calibrated r0; the legs (table rows) on an integer axis."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     legs = result.legs
     c = result.calibration
@@ -775,9 +788,7 @@ def _leg_plot(result: CalibrationResult) -> bytes:
         a.axhline(0, color="k", lw=0.6)
         a.set_xlabel("straight leg")
         a.set_ylabel("%")
+        a.xaxis.set_major_locator(MaxNLocator(integer=True))  # legs are whole numbers
         a.legend(fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    return buf.getvalue()
+    return fig

@@ -159,6 +159,20 @@ def test_overlay_round_trips_and_feeds_the_graph_prior(calibrated, tmp_path):
     assert cfg.calibration.sha256 and cfg.calibration.runs[0].name == "ref-0"
 
 
+def test_leg_plot_puts_the_legs_on_whole_numbers(calibrated):
+    import matplotlib.pyplot as plt
+
+    from furrow.calibration import _leg_figure
+
+    _, res = calibrated
+    fig = _leg_figure(res)
+    for ax in fig.axes:
+        lo, hi = ax.get_xlim()
+        ticks = [t for t in ax.get_xticks() if lo <= t <= hi]
+        assert ticks == list(range(len(res.legs))), ticks  # 0, 1, 2, 3: no 0.5 steps
+    plt.close(fig)
+
+
 def test_with_a_surveyed_distance_instead_of_gnss():
     run = reference_run(with_gnss=False, legs=2)
     # marker to marker: the two legs (each from or to rest) have the same length; take it
