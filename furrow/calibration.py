@@ -732,17 +732,45 @@ def _write_html(result: CalibrationResult, path: Path) -> Path:
         "checksum": c.sha256,
     }
     figures = {"Straight legs: each side's wheel travel against the reference": _leg_plot(result)}
-    legs = result.legs.copy()
-    legs.index = [f"{r} leg {j}" for r, j in zip(legs["run"], legs["leg"], strict=True)]
     return write_report(
         path,
         title="furrow calibration",
         subtitle=", ".join(f"{r.name} ({r.sha256 or r.path})" for r in c.runs),
         summary=summary,
         figures=figures,
-        tables={"Straight legs (m)": legs.drop(columns=["run", "leg"]).round(4)},
+        tables={"Straight legs": _legs_shown(result.legs)},
         notes=result.notes,
     )
+
+
+LEG_HEADINGS = {
+    "run": "run",
+    "leg": "leg",
+    "t_start_s": "start (s)",
+    "t_end_s": "end (s)",
+    "wheel_left_m": "wheel left (m)",
+    "wheel_right_m": "wheel right (m)",
+    "wheel_m": "wheel mean (m)",
+    "wheel_flat_m": "wheel horizontal (m)",
+    "heading_change_deg": "heading change (deg)",
+    "reference_m": "reference (m)",
+    "residual_m": "residual (m)",
+    "rho_leg": "reference / wheel - 1 (%)",
+    "vo_m": "VO path (m)",
+}
+"""The legs table's columns as calibration.html heads them: short words with units, which
+the browser can wrap, so that the table fits the page."""
+
+
+def _legs_shown(legs: pd.DataFrame) -> pd.DataFrame:
+    """The legs table for calibration.html: headed by :data:`LEG_HEADINGS`, rho in %, the run
+    column only when there are several runs (the page's header names a single one)."""
+    shown = legs.copy()
+    if "rho_leg" in shown:
+        shown["rho_leg"] = 100.0 * shown["rho_leg"]
+    if shown["run"].nunique() <= 1:
+        shown = shown.drop(columns=["run"])
+    return shown.round(4).rename(columns=LEG_HEADINGS)
 
 
 def _leg_plot(result: CalibrationResult) -> bytes:

@@ -4,6 +4,7 @@ recovered from synthetic reference runs with known errors, and each refusal."""
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -157,6 +158,23 @@ def test_overlay_round_trips_and_feeds_the_graph_prior(calibrated, tmp_path):
     un = FurrowConfig().calibration.constants_prior(FurrowConfig().vehicle, 0.01)[1]
     assert np.sqrt(un[0, 0]) == pytest.approx(math.hypot(0.02, 0.005))
     assert cfg.calibration.sha256 and cfg.calibration.runs[0].name == "ref-0"
+
+
+def test_report_names_a_run_given_in_memory_and_its_legs(calibrated, tmp_path):
+    """calibration.html: a run given as an object (no file, no checksum) is named with where
+    it came from, not "(None)"; the legs table is headed in short words with units that
+    wrap, inside the report's scrolling box."""
+    run, res = calibrated
+    assert run.source is None
+    assert res.calibration.runs[0].path == "given in memory, not read from a file"
+    page = write_calibration(res, tmp_path / "calibration.yaml")["html"].read_text()
+    header = page[page.index("<header>") : page.index("</header>")]
+    assert "(None)" not in header and "ref-0 (given in memory, not read from a file)" in header
+    tables = page[page.index("<h2>Tables</h2>") :]
+    assert tables.index("<h3>Straight legs</h3>") < tables.index('<div class="scroll"><table')
+    heads = re.findall(r"<th>([^<]*)</th>", tables)
+    assert heads[:3] == ["leg", "start (s)", "end (s)"] and "reference (m)" in heads
+    assert not [h for h in heads if "_" in h]  # no snake_case names that cannot wrap
 
 
 def test_leg_plot_puts_the_legs_on_whole_numbers(calibrated):
