@@ -176,12 +176,7 @@ def run_far_range(
         np.asarray(res.labels[keep], dtype=str),
         list(res.tiles.feature_names),
     )
-    notes = list(res.notes)
-    if training is not None:
-        notes.append(
-            f"Far-range model: {len(training)} tiles of the training runs with the run's own "
-            f"{int(keep.sum())} labelled tiles."
-        )
+    notes = list(res.notes)  # far_range_map's note says what the model was fitted on
     return FarRange(
         res, own, len(training) if training is not None else 0, time.perf_counter() - t0, notes
     )

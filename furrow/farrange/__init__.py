@@ -147,10 +147,10 @@ def far_range_map(
                 r = np.concatenate([r, np.asarray(training.range_m, float)])
                 y = np.concatenate([y, np.asarray(training.labels, dtype=object)])
             model.fit(x, r, y)
-            notes.append(
-                f"Far-range model fitted on the run's own {n_lab} labelled tiles ({column}): "
-                f"{', '.join(model.class_names)}."
-            )
+            learnt = [f"the run's own {n_lab} labelled tiles ({column})"] if n_lab else []
+            learnt += [f"{n_extra} tiles of the training runs"] if n_extra else []
+            classes = ", ".join(model.class_names)
+            notes.append(f"Far-range model fitted on {' and '.join(learnt)}: {classes}.")
             if len(model.class_names) == 1:
                 notes.append(
                     f"Only {model.class_names[0]} was felt on this run, so the whole far-range "
