@@ -587,7 +587,7 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
         stats["gnss_bias_rms_h_m"] = float(np.sqrt(np.mean(np.sum(b[:, :2] ** 2, axis=1))))
         stats["gnss_bias_rms_v_m"] = float(np.sqrt(np.mean(b[:, 2] ** 2)))
     log.info(
-        "batch: %d iterations, error %.4g -> %.4g in %.2f s",
+        "batch: %d iterations, cost %.4g -> %.4g in %.2f s",
         st.iterations,
         st.initial_error,
         st.final_error,

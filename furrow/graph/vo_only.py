@@ -219,7 +219,7 @@ def smooth_vo_only(
         "duration_s": float((t_kf[-1] - t_kf[0]) * 1e-9),
     }
     log.info(
-        "VO-only graph: %d keyframes, %d VO steps, error %.4g -> %.4g in %d iterations",
+        "VO-only graph: %d keyframes, %d VO steps, cost %.4g -> %.4g in %d iterations",
         n,
         n_vo,
         st.initial_error,
