@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import html
 import json
+import re
 
 import pytest
 import simruns
@@ -57,6 +59,25 @@ def test_demo_writes_the_contract_and_sensible_figures(demo):
     assert far["training_tiles"] > 0 and far["area_ratio"] >= 20
     assert "far-range map:" in text and "accuracy off the path" in text
     assert far["accuracy_by_range"]["0-5"]["accuracy"] >= 0.7
+
+
+@pytest.mark.slow
+def test_demo_pages_read_as_a_user_would_want(demo):
+    """calibration.html names the reference run simulated in memory (it has no file, so no
+    checksum) and puts the legs table in the report's scrolling box with headings that wrap;
+    report.html says once what the far-range model was fitted on."""
+    cal = (demo.out_dir / "calibration.html").read_text()
+    header = cal[cal.index("<header>") : cal.index("</header>")]
+    assert "(None)" not in header
+    assert "reference (simulated in memory: route reference, seed 0)" in header
+    assert '<h3>Straight legs</h3><div class="scroll"><table' in cal
+    heads = re.findall(r"<th>([^<]*)</th>", cal[cal.index("<h3>Straight legs</h3>") :])
+    assert "start (s)" in heads and not [h for h in heads if "_" in h]
+    page = demo.report.read_text()
+    notes = page[page.index("<h2>Notes</h2>") :]
+    notes = html.unescape(notes[: notes.index("</section>")])
+    assert notes.count("Far-range model") == 1 and notes.count("tiles of the training runs") == 1
+    assert re.search(r"fitted on the run's own \d+ labelled tiles \(\w+\) and \d+ tiles", notes)
 
 
 @pytest.mark.slow

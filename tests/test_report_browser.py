@@ -95,3 +95,29 @@ def test_report_in_chromium(which, request, chromium, tmp_path):
     else:  # no motor currents, no stereo, no truth: said, not drawn empty
         assert "No motion-resistance (f_r) strip" in text
         assert "motor currents" in glance
+
+
+def test_calibration_page_fits_a_1024_px_window(request, chromium, tmp_path):
+    """The demo's calibration.html in a 1024 CSS px window: nothing runs off the right edge,
+    the legs table included (its scrolling box does not need to scroll)."""
+    demo = simruns.demo(request.getfixturevalue("tmp_path_factory"))
+    with Browser(chromium, tmp_path / "profile") as page:
+        page.send(
+            "Emulation.setDeviceMetricsOverride",
+            width=1024,
+            height=800,
+            deviceScaleFactor=1,
+            mobile=False,
+        )
+        page.load((demo.out_dir / "calibration.html").resolve().as_uri())
+        doc = page.evaluate(
+            "[document.documentElement.scrollWidth, document.documentElement.clientWidth]"
+        )
+        boxes = page.evaluate(
+            "Array.from(document.querySelectorAll('div.scroll'))"
+            ".map(d => [d.scrollWidth, d.clientWidth])"
+        )
+        errors = page.console_errors()
+    assert not errors, f"console errors: {errors}"
+    assert doc[0] <= doc[1], doc  # the client width is 1024 less a vertical scroll bar
+    assert boxes and all(inner <= box for inner, box in boxes), boxes
