@@ -81,7 +81,7 @@ class CalibrationError(FurrowError):
 @dataclass
 class _RunData:
     name: str
-    path: Path
+    path: Path | str  # the file read, or where a run given in memory came from
     checksum: str | None
     t_s: np.ndarray  # wheel sample times, s from the run start
     count_side_m: np.ndarray  # (N, 2) cumulative omega r per side
@@ -247,8 +247,11 @@ def _prepare(
 
     if isinstance(source, Run):
         run = source
-        path = Path(str(source.source or source.name))
-        checksum = input_checksum(path) if path.exists() else None
+        if source.source is None:  # not read from a file: say where it came from instead
+            path, checksum = _in_memory_origin(run), None
+        else:
+            path = Path(str(source.source))
+            checksum = input_checksum(path) if path.exists() else None
     else:
         path = Path(source)
         run = read_run(path, cfg)
@@ -344,6 +347,16 @@ def _prepare(
         d.vo_t_s = (vo.t_ns - t0) * 1e-9
         d.vo_xyz_m = T[:, :3, 3]
     return d
+
+
+def _in_memory_origin(run) -> str:
+    """Where a run given as an object came from, for the calibration's record and report
+    (it has no file to name or checksum): the simulator's route and seed when it has them."""
+    meta = run.metadata or {}
+    if meta.get("simulated"):
+        seed = f", seed {meta['seed']}" if "seed" in meta else ""
+        return f"simulated in memory: route {meta.get('route', run.name)}{seed}"
+    return "given in memory, not read from a file"
 
 
 def _run_surface(run) -> str | None:
@@ -719,26 +732,67 @@ def _write_html(result: CalibrationResult, path: Path) -> Path:
         "checksum": c.sha256,
     }
     figures = {"Straight legs: each side's wheel travel against the reference": _leg_plot(result)}
-    legs = result.legs.copy()
-    legs.index = [f"{r} leg {j}" for r, j in zip(legs["run"], legs["leg"], strict=True)]
     return write_report(
         path,
         title="furrow calibration",
-        subtitle=", ".join(f"{r.name} ({r.sha256})" for r in c.runs),
+        subtitle=", ".join(f"{r.name} ({r.sha256 or r.path})" for r in c.runs),
         summary=summary,
         figures=figures,
-        tables={"Straight legs (m)": legs.drop(columns=["run", "leg"]).round(4)},
+        tables={"Straight legs": _legs_shown(result.legs)},
         notes=result.notes,
     )
+
+
+LEG_HEADINGS = {
+    "run": "run",
+    "leg": "leg",
+    "t_start_s": "start (s)",
+    "t_end_s": "end (s)",
+    "wheel_left_m": "wheel left (m)",
+    "wheel_right_m": "wheel right (m)",
+    "wheel_m": "wheel mean (m)",
+    "wheel_flat_m": "wheel horizontal (m)",
+    "heading_change_deg": "heading change (deg)",
+    "reference_m": "reference (m)",
+    "residual_m": "residual (m)",
+    "rho_leg": "reference / wheel - 1 (%)",
+    "vo_m": "VO path (m)",
+}
+"""The legs table's columns as calibration.html heads them: short words with units, which
+the browser can wrap, so that the table fits the page."""
+
+
+def _legs_shown(legs: pd.DataFrame) -> pd.DataFrame:
+    """The legs table for calibration.html: headed by :data:`LEG_HEADINGS`, rho in %, the run
+    column only when there are several runs (the page's header names a single one)."""
+    shown = legs.copy()
+    if "rho_leg" in shown:
+        shown["rho_leg"] = 100.0 * shown["rho_leg"]
+    if shown["run"].nunique() <= 1:
+        shown = shown.drop(columns=["run"])
+    return shown.round(4).rename(columns=LEG_HEADINGS)
 
 
 def _leg_plot(result: CalibrationResult) -> bytes:
     import io
 
+    import matplotlib.pyplot as plt
+
+    fig = _leg_figure(result)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _leg_figure(result: CalibrationResult):
+    """Each straight leg's wheel travel per side against the reference (%), with the
+    undeformed radius and with the calibrated r0; the legs (table rows) on an integer axis."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     legs = result.legs
     c = result.calibration
@@ -762,9 +816,7 @@ def _leg_plot(result: CalibrationResult) -> bytes:
         a.axhline(0, color="k", lw=0.6)
         a.set_xlabel("straight leg")
         a.set_ylabel("%")
+        a.xaxis.set_major_locator(MaxNLocator(integer=True))  # legs are whole numbers
         a.legend(fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    return buf.getvalue()
+    return fig
