@@ -180,7 +180,7 @@ def test_report_names_a_run_given_in_memory_and_its_legs(calibrated, tmp_path):
 def test_leg_plot_puts_the_legs_on_whole_numbers(calibrated):
     import matplotlib.pyplot as plt
 
-    from furrow.calibration import _leg_figure
+    from furrow.jobs.calibrate import _leg_figure
 
     _, res = calibrated
     fig = _leg_figure(res)
