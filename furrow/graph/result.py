@@ -36,11 +36,18 @@ STATES_COLUMNS = (
     "travel_reduction_std_stat",
     "travel_reduction_std_sys",
     "slip_eq22",
+    "pos_cov_xx_m2",
+    "pos_cov_xy_m2",
+    "pos_cov_xz_m2",
+    "pos_cov_yy_m2",
+    "pos_cov_yz_m2",
+    "pos_cov_zz_m2",
 )
 """Columns of ``states.csv`` (DESIGN.md: t, pose, speed, roll, pitch, travel reduction with its
 total, statistical and systematic sigmas, the paper's Eq. 22 slip; ``slip`` / ``slip_std`` are
-the travel reduction and its total sigma under their older names; the terrain features f_r and
-a_z statistics are added per patch by furrow.features)."""
+the travel reduction and its total sigma under their older names; ``pos_cov_*_m2`` the
+position's marginal covariance in the world frame (NaN without pose covariances); the terrain
+features f_r and a_z statistics are added per patch by furrow.features)."""
 
 
 def forward_speed_m_s(t_ns: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -205,7 +212,15 @@ class SmoothedRun:
             "travel_reduction_std_stat": _or_nan(self.slip_std_stat, len(self)),
             "travel_reduction_std_sys": _or_nan(self.slip_std_sys, len(self)),
             "slip_eq22": _or_nan(self.slip_eq22, len(self)),
+            **self._position_cov_columns(),
         }
+
+    def _position_cov_columns(self) -> dict[str, np.ndarray]:
+        S = self.position_cov_world()
+        if S is None:
+            S = np.full((len(self), 3, 3), np.nan)
+        axes = "xyz"
+        return {f"pos_cov_{axes[i]}{axes[j]}_m2": S[:, i, j] for i in range(3) for j in range(i, 3)}
 
     def write_states_csv(self, path: str | Path) -> Path:
         """Write ``states.csv`` (:data:`STATES_COLUMNS`, one row per keyframe).
