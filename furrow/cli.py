@@ -25,8 +25,10 @@ app = typer.Typer(
 )
 config_app = typer.Typer(help="Show or check furrow's configuration.", no_args_is_help=True)
 eval_app = typer.Typer(help="Evaluate trajectories and classifiers.", no_args_is_help=True)
+export_app = typer.Typer(help="Export an existing `furrow run` output.", no_args_is_help=True)
 app.add_typer(config_app, name="config")
 app.add_typer(eval_app, name="eval")
+app.add_typer(export_app, name="export")
 
 _state = {"debug": False}
 CONFIG_OPTION = typer.Option(
@@ -411,6 +413,21 @@ def run_cmd(
     k = res.key_figures()
     typer.echo(_key_line(k))
     typer.echo(f"report: {res.files['report']}")
+
+
+@export_app.command("mcap")
+def export_mcap_cmd(
+    out_dir: Path = typer.Argument(..., help="A `furrow run` output folder."),
+    with_source: bool = typer.Option(
+        False, "--with-source", help="Copy the source log's left camera images in."
+    ),
+) -> None:
+    """results.mcap (Foxglove schemas, the log's clock) and foxglove_layout.json in OUT_DIR."""
+    from furrow.jobs.export import export_mcap
+
+    files = export_mcap(out_dir, with_source=with_source)
+    typer.echo(f"{files.mcap}: " + ", ".join(f"{t} {n}" for t, n in files.counts.items()))
+    typer.echo(f"layout: {files.layout} (Foxglove: Layouts > Import from file)")
 
 
 @app.command("map")

@@ -731,6 +731,13 @@ class MapConfig(_Model):
             "(true near-range labels, bench/far_range.py)"
         ),
     )
+    mcap: bool = Field(
+        True,
+        description=(
+            "write results.mcap (Foxglove schemas, the log's clock) and foxglove_layout.json "
+            "beside the other outputs (furrow.mapping.mcap)"
+        ),
+    )
 
 
 class CalibrationRunRecord(_Model):

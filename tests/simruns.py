@@ -25,6 +25,8 @@ CONTRACT = (
     "terrain_map.geojson",
     "metrics.json",
     "report.html",
+    "results.mcap",
+    "foxglove_layout.json",
 )
 """The files DESIGN.md's output contract promises in every ``furrow run`` folder (with VO)."""
 

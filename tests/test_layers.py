@@ -31,6 +31,11 @@ The studies (eval) sit above the jobs: ``furrow eval classifier`` featurises its
 the jobs' chain (:func:`furrow.jobs.chain.usable_feature_table`), and no job imports eval (what
 both use, the Markdown tables and the run usage, is in io)."""
 
+FACADE = {("furrow", "furrow.jobs"), ("furrow", "furrow.jobs.results")}
+"""The one import allowed to go up: the package's ``__init__`` resolves the notebook API
+(``furrow.run``, ``furrow.load``: DESIGN.md, jobs) on first use, inside ``__getattr__``. Nothing
+below the jobs reaches it: they import ``furrow.<module>``, never these names."""
+
 Edge = tuple[str, str, str]  # importer, imported, "file:line"
 
 
@@ -75,7 +80,7 @@ def import_edges() -> tuple[dict[str, Path], list[Edge]]:
                     continue
                 mine = set(_ancestors(name)) | {name}
                 for target in [*_ancestors(t), t]:
-                    if target in mods and target not in mine:
+                    if target in mods and target not in mine and (name, target) not in FACADE:
                         edges.append((name, target, where))
     return mods, edges
 
@@ -115,6 +120,21 @@ def _describe(cycle: list[str], edges: list[Edge], key) -> str:
         where = next(w for x, y, w in edges if key(x) == a and key(y) == b)
         steps.append(f"{a} -> {b} ({where})")
     return "; ".join(steps)
+
+
+def test_the_facade_is_the_only_import_going_up_and_is_lazy():
+    """``furrow/__init__`` imports the jobs only inside its module ``__getattr__``."""
+    tree = ast.parse((PACKAGE / "__init__.py").read_text())
+    top = [n for n in tree.body if isinstance(n, ast.Import | ast.ImportFrom)]
+    assert all((n.module or "").split(".")[:2] != ["furrow", "jobs"] for n in top)
+    lazy = [
+        n
+        for f in tree.body
+        if isinstance(f, ast.FunctionDef) and f.name == "__getattr__"
+        for n in ast.walk(f)
+        if isinstance(n, ast.ImportFrom) and n.module == "furrow.jobs"
+    ]
+    assert len(lazy) == 1
 
 
 def test_find_cycle_names_the_cycle():

@@ -311,6 +311,17 @@ def test_husky_bag_without_camera(data_root, tmp_path):
     )
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64") >= 3
+    # results.mcap: the fused path as LocationFixes for Foxglove's Map panel, on the bag's clock
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    with open(out / "results.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        fixes = [(m.log_time, d) for _, _, m, d in reader.iter_decoded_messages(["/furrow/fix"])]
+    assert [t for t, _ in fixes] == states["t_ns"].tolist()
+    ll = np.array([[d.latitude, d.longitude] for _, d in fixes])
+    assert np.all(np.abs(ll - [42.376, -71.147]) < 0.01)
+    assert all(d.position_covariance[0] > 0 for _, d in fixes)
 
 
 def test_run_without_imu_keeps_the_path_patches(tmp_path):

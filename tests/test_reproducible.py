@@ -16,7 +16,7 @@ from furrow.jobs.run import run_pipeline
 
 pytestmark = pytest.mark.slow
 
-COMPARED = (".csv", ".txt", ".ply", ".geojson", ".json", ".tif")
+COMPARED = (".csv", ".txt", ".ply", ".geojson", ".json", ".tif", ".mcap")
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,9 @@
 - :mod:`furrow.jobs.batch`: ``furrow batch``, many runs on dask.distributed;
 - :mod:`furrow.jobs.demo`: ``furrow demo``, the whole job on simulated data;
 - :mod:`furrow.jobs.chain`: the chain from raw input to FeatureTables that the jobs share
-  (and ``furrow features``).
+  (and ``furrow features``);
+- :mod:`furrow.jobs.export`: ``furrow export mcap``, results.mcap for an existing output;
+- :mod:`furrow.jobs.results`: the notebook API, ``furrow.run(...)`` and ``furrow.load(out)``.
 
 Nothing is imported here, so that ``furrow --help`` stays instant; import the module you need.
 """

@@ -110,6 +110,12 @@ def run_pipeline(
         with clock("report"):
             files["report"] = tmp / "report.html"
             _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg, far)
+        if cfg.map.mcap:
+            with clock("mcap"):
+                from furrow.mapping.mcap import write_results_mcap
+
+                mc = write_results_mcap(tmp)
+                files.update({"mcap": mc.mcap, "foxglove_layout": mc.layout})
         metrics["timing_s"] = timing
         from furrow.io.trajectory import write_json
 
