@@ -20,6 +20,7 @@ from furrow.streams import GnssData, Run
 __all__ = [
     "SmoothReport",
     "evaluate_against_truth",
+    "nees_blocks",
     "position_nees",
     "reference_at_keyframes",
     "smooth_run",
@@ -132,6 +133,76 @@ def position_nees(result: SmoothedRun, run: Run) -> dict[str, float]:
     e = result.position_xyz_m - p_true
     nees = np.einsum("ni,ni->n", e, np.linalg.solve(S, e[..., None])[..., 0])
     return {"nees_position_mean": float(nees.mean()), "nees_position_dof": 3}
+
+
+def _truth_at_keyframes(result: SmoothedRun, run: Run) -> np.ndarray | None:
+    """(N, 4, 4) true poses at the keyframe times, or None without a truth with poses."""
+    from scipy.spatial.transform import Rotation
+
+    from furrow.graph.lie import interpolate_poses
+
+    gt = run.ground_truth
+    if gt is None or gt.position_xyz_m is None or gt.quat_wxyz is None:
+        return None
+    T = np.tile(np.eye(4), (len(gt.t_ns), 1, 1))
+    T[:, :3, :3] = Rotation.from_quat(gt.quat_wxyz[:, [1, 2, 3, 0]]).as_matrix()
+    T[:, :3, 3] = gt.position_xyz_m
+    return interpolate_poses(gt.t_ns, T, result.t_ns)
+
+
+def roll_pitch_jacobian(rpy_rad: np.ndarray) -> np.ndarray:
+    """(N, 2, 3) d(roll, pitch) / d(theta) for a rotation perturbed in the body frame,
+    R' = R Exp(theta), with R = Rz(yaw) Ry(pitch) Rx(roll) (Eq. 14): the first two rows of the
+    Euler-rate map, [1, sin(roll) tan(pitch), cos(roll) tan(pitch)] and
+    [0, cos(roll), -sin(roll)]."""
+    r, p = rpy_rad[:, 0], rpy_rad[:, 1]
+    J = np.zeros((len(rpy_rad), 2, 3))
+    J[:, 0, 0] = 1.0
+    J[:, 0, 1] = np.sin(r) * np.tan(p)
+    J[:, 0, 2] = np.cos(r) * np.tan(p)
+    J[:, 1, 1] = np.cos(r)
+    J[:, 1, 2] = -np.sin(r)
+    return J
+
+
+def _mean_nees(e: np.ndarray, S: np.ndarray) -> float:
+    return float(np.einsum("ni,ni->n", e, np.linalg.solve(S, e[..., None])[..., 0]).mean())
+
+
+def nees_blocks(result: SmoothedRun, run: Run) -> dict[str, float]:
+    """Mean NEES of the fused keyframes against the truth, block by block, each with its
+    degrees of freedom (the mean a consistent estimate gives):
+
+    - ``nees_position`` (3) and ``nees_position_h`` (2, east and north): only when GNSS
+      anchored the graph in the truth's world frame (see :func:`position_nees`);
+    - ``nees_roll_pitch`` (2): gravity observes roll and pitch whatever anchors the path; the
+      error (truth - estimate, wrapped) against the pose covariance's rotation block taken
+      through :func:`roll_pitch_jacobian`;
+
+    with ``roll_error_mean_deg`` and ``pitch_error_mean_deg`` (estimate - truth, the bias a
+    tilted load model or DEM would carry). Keys ``nees_<block>_mean`` and ``nees_<block>_dof``;
+    empty without a truth with poses or pose covariances."""
+    from furrow.graph.lie import rpy_from_matrix
+
+    T_true = _truth_at_keyframes(result, run)
+    if T_true is None or result.pose_cov_6x6 is None:
+        return {}
+    out: dict[str, float] = {}
+    S = result.position_cov_world()
+    if run.gnss is not None and S is not None:
+        e = result.position_xyz_m - T_true[:, :3, 3]
+        out |= {"nees_position_mean": _mean_nees(e, S), "nees_position_dof": 3}
+        out |= {"nees_position_h_mean": _mean_nees(e[:, :2], S[:, :2, :2])}
+        out["nees_position_h_dof"] = 2
+    rpy = result.rpy_rad
+    rpy_true = rpy_from_matrix(T_true[:, :3, :3])
+    e_rp = np.angle(np.exp(1j * (rpy_true[:, :2] - rpy[:, :2])))
+    J = roll_pitch_jacobian(rpy)
+    S_rp = J @ result.pose_cov_6x6[:, :3, :3] @ np.swapaxes(J, 1, 2)
+    out |= {"nees_roll_pitch_mean": _mean_nees(e_rp, S_rp), "nees_roll_pitch_dof": 2}
+    out["roll_error_mean_deg"] = float(np.degrees(-e_rp[:, 0].mean()))
+    out["pitch_error_mean_deg"] = float(np.degrees(-e_rp[:, 1].mean()))
+    return out
 
 
 def smooth_to_folder(

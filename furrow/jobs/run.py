@@ -492,7 +492,7 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
     if vo is not None:
         m["vo"] = {"keyframes": len(vo), "failed_pairs": vo.n_failed, "pairs": len(vo.quality)}
     truth = evaluate_against_truth(smoothed, run)
-    truth.update(_position_nees(smoothed, run))
+    truth.update(_nees_blocks(smoothed, run))
     m["truth"] = truth
     key.update({k: v for k, v in truth.items() if k.startswith("ate_") or k == "slip_rmse"})
     by = "label"
@@ -525,7 +525,8 @@ UNITS = {
     "travel_reduction": "fraction (0.05 = 5 %), with its 1-sigma _std, _std_stat, _std_sys",
     "slip": "fraction, every slip figure (slip_rmse, slip_by_terrain, ...)",
     "slip_within_2sigma": "fraction of keyframes (0.95 expected)",
-    "nees_position_mean": "dimensionless (nees_position_dof expected)",
+    "nees_<block>_mean": "dimensionless (nees_<block>_dof expected): position, position_h "
+    "(horizontal), roll_pitch",
     "accuracy": "fraction of patches",
     "fr": "dimensionless (motion resistance coefficient)",
     "_m / _s / _deg / _rad / _m_s2": "metres, seconds, degrees, radians, m/s^2",
@@ -552,10 +553,10 @@ def _sensors(run) -> dict[str, list[str]]:
     }
 
 
-def _position_nees(smoothed, run) -> dict[str, float]:
-    from furrow.graph.api import position_nees
+def _nees_blocks(smoothed, run) -> dict[str, float]:
+    from furrow.graph.api import nees_blocks
 
-    return position_nees(smoothed, run)
+    return nees_blocks(smoothed, run)
 
 
 def _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg, far=None) -> Path:

@@ -53,6 +53,22 @@ NEES_SENTENCE = (
     "gives the number of degrees of freedom (3 for a position), larger means the sigmas are "
     "too small (overconfident), smaller that they are too large."
 )
+NEES_BLOCKS = (
+    ("position", "Position NEES", NEES_SENTENCE),
+    (
+        "position_h",
+        "Horizontal position NEES",
+        "the same for east and north alone (2 degrees of freedom): the map's plane, where the "
+        "GNSS error and the VO's drift show first",
+    ),
+    (
+        "roll_pitch",
+        "Roll-pitch NEES",
+        "the same for roll and pitch (2 degrees of freedom), which gravity observes whatever "
+        "anchors the path: too large means the IMU attitude's sigma is too small",
+    ),
+)
+"""metrics.json truth blocks shown in the overview: key, row name, what it means."""
 COVERAGE_SENTENCE = (
     "2-sigma coverage is the share of keyframes whose true slip lies within ±2σ of the "
     "estimate; consistent Gaussian sigmas give 95 %, less means overconfident sigmas."
@@ -187,10 +203,21 @@ def overview_rows(metrics: Mapping[str, Any]) -> list[tuple[str, str, str]]:
     v = _num(truth.get("slip_within_2sigma"))
     if v is not None:
         rows.append(("Slip within ±2σ", f"{_pct(v, 1)} (95 % expected)", COVERAGE_SENTENCE))
-    v = _num(truth.get("nees_position_mean"))
-    if v is not None:
-        dof = int(truth.get("nees_position_dof", 3))
-        rows.append(("Position NEES", f"{v:.3g} ({dof} expected)", NEES_SENTENCE))
+    for block, name, means in NEES_BLOCKS:
+        v = _num(truth.get(f"nees_{block}_mean"))
+        if v is not None:
+            dof = int(truth.get(f"nees_{block}_dof", 0))
+            rows.append((name, f"{v:.3g} ({dof} expected)", means))
+    r, p = _num(truth.get("roll_error_mean_deg")), _num(truth.get("pitch_error_mean_deg"))
+    if r is not None and p is not None:
+        rows.append(
+            (
+                "Mean roll / pitch error",
+                f"{r:+.2f}° / {p:+.2f}°",
+                "estimate minus truth, averaged over the keyframes: a bias here tilts the load "
+                "model, the slope features and the DEM",
+            )
+        )
     v = _num(key.get("accuracy"))
     if v is not None:
         n = (metrics.get("classification") or {}).get("patches")
