@@ -198,6 +198,11 @@ def process_run(
 def local_cluster(workers: int = 2, processes: bool = True):
     """A dask LocalCluster of ``workers`` single-threaded workers, without the dashboard.
 
+    The scheduler's HTTP server (health and metrics routes) starts whatever the dashboard
+    setting: with ``dashboard_address=None`` distributed still binds it to port 8787 and warns
+    "Port 8787 is already in use" when another process holds that port. It is bound here to a
+    free port on the loopback interface, with the dashboard off (``dashboard=False``).
+
     Dask's nanny starts worker processes with ``MALLOC_TRIM_THRESHOLD_=65536``, which also pins
     glibc's mmap threshold at 128 kB: every larger numpy temporary is then mmapped and faulted
     in afresh. A simulated run took 14.2 s in such a worker against 8.8 s in a plain process
@@ -211,7 +216,8 @@ def local_cluster(workers: int = 2, processes: bool = True):
             n_workers=workers,
             threads_per_worker=1,
             processes=processes,
-            dashboard_address=None,
+            dashboard_address="127.0.0.1:0",
+            scheduler_kwargs={"dashboard": False},
         )
 
 
@@ -298,7 +304,13 @@ def run_batch(
                 item = fut.result()
                 item.run = names[i]
                 items[i] = item
-                log.info("%s: %s (%.1f s) %s", item.run, item.status, item.duration_s, item.error)
+                log.info(
+                    "%s: %s (%.1f s)%s",
+                    item.run,
+                    item.status,
+                    item.duration_s,
+                    f" {item.error}" if item.error else "",
+                )
                 if on_progress:
                     on_progress(item, len(items), len(paths))
         finally:
