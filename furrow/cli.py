@@ -182,7 +182,7 @@ def smooth_cmd(
     """Factor-graph smoothing with latent wheel slip, from VO, GNSS or both as the log allows:
     writes trajectory_tum.txt, states.csv, wheel_tum.txt, vo_tum.txt, smooth_metrics.json."""
     from furrow.config import load_config
-    from furrow.graph import smooth_to_folder
+    from furrow.jobs.smooth import smooth_to_folder
 
     rep = smooth_to_folder(run, out, load_config(config))
     m = rep.metrics

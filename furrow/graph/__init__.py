@@ -14,7 +14,7 @@ Typical use::
 
 from __future__ import annotations
 
-from furrow.graph.api import SmoothReport, smooth_run, smooth_to_folder
+from furrow.graph.api import smooth_run
 from furrow.graph.builder import GraphProblem, build_problem, select_keyframes
 from furrow.graph.inputs import RelativeMotions
 from furrow.graph.result import STATES_COLUMNS, SmoothedRun, read_states_csv
@@ -24,7 +24,6 @@ __all__ = [
     "STATES_COLUMNS",
     "GraphProblem",
     "RelativeMotions",
-    "SmoothReport",
     "SmoothedRun",
     "SolveStats",
     "batch_smooth",
@@ -34,5 +33,4 @@ __all__ = [
     "select_keyframes",
     "smooth",
     "smooth_run",
-    "smooth_to_folder",
 ]
