@@ -163,7 +163,7 @@ def vo_cmd(
 ) -> None:
     """Stereo visual odometry: writes vo_tum.txt, vo_quality.csv and vo_motions.csv."""
     from furrow.config import load_config
-    from furrow.estimation.vo_outputs import vo_from_run
+    from furrow.jobs.vo import vo_from_run
 
     res = vo_from_run(run, out, load_config(config), frame=frame)
     r = res.result

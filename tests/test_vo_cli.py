@@ -14,10 +14,10 @@ import pytest
 
 from furrow.cli import main
 from furrow.config import FurrowConfig
-from furrow.estimation.vo_outputs import MOTION_COLUMNS, QUALITY_COLUMNS, vo_from_run
 from furrow.estimation.vo_refine import se3_exp, se3_inverse, se3_log
 from furrow.estimation.vo_synthetic import synthetic_sequence
 from furrow.io.trajectory import read_tum
+from furrow.jobs.vo import MOTION_COLUMNS, QUALITY_COLUMNS, vo_from_run
 
 
 @pytest.fixture(scope="module")

@@ -3,6 +3,7 @@
 - :mod:`furrow.jobs.run`: ``furrow run``, the main job (one log in, the output folder out);
 - :mod:`furrow.jobs.calibrate`: ``furrow calibrate``, the vehicle's zero condition;
 - :mod:`furrow.jobs.smooth`: ``furrow smooth``, the factor graph of one log into a folder;
+- :mod:`furrow.jobs.vo`: ``furrow vo``, stereo visual odometry of one log into a folder;
 - :mod:`furrow.jobs.train`: ``furrow train`` and ``furrow classify``;
 - :mod:`furrow.jobs.map`: ``furrow map``, the far-range map as a job (also inside ``furrow run``
   and ``furrow train``);

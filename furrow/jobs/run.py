@@ -371,7 +371,7 @@ def _write_tables(tmp: Path, cfg, smoothed, vo, patches, states, run) -> dict[st
     patches.to_csv(tmp / "patches.csv", index=False)
     files["patches"] = tmp / "patches.csv"
     if vo is not None:
-        from furrow.estimation.vo_outputs import quality_csv
+        from furrow.jobs.vo import quality_csv
 
         files["vo_quality"] = atomic_write_text(tmp / "vo_quality.csv", quality_csv(vo))
     from furrow.graph.api import reference_at_keyframes

@@ -1,6 +1,6 @@
-"""Files of ``furrow vo RUN --out DIR``: the VO trajectory, per-pair quality and the motions.
-
-Kept apart from :mod:`furrow.estimation.vo`, which does no file I/O.
+"""``furrow vo RUN --out DIR``: stereo VO of one log (:mod:`furrow.estimation.vo`, which does
+no file I/O) and its files, the VO trajectory, per-pair quality and the motions
+(``furrow run`` writes the same ``vo_quality.csv``):
 
 - ``vo_tum.txt``: keyframe poses (TUM: t x y z qx qy qz qw), of the left camera (world = first
   keyframe's camera frame) or of the body (world = body frame at the first keyframe).
