@@ -119,9 +119,6 @@ def motions_csv(result: VOResult, T_body_cam: np.ndarray | None = None) -> str: 
     return buf.getvalue()
 
 
-_quality_csv = quality_csv  # the name furrow.jobs.run imported first
-
-
 def write_vo_outputs(
     result: VOResult,
     out_dir: str | Path,
