@@ -77,7 +77,7 @@ def main() -> None:
 
     t0 = time.perf_counter()
     from furrow.io import read_run
-    from furrow.io.inspect import inspect_input
+    from furrow.jobs.inspect import inspect_input
 
     run = read_run(bag)
     cold = time.perf_counter() - t0

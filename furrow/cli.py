@@ -89,7 +89,7 @@ def inspect_cmd(
     from rich.console import Console
 
     from furrow.config import load_config
-    from furrow.io.inspect import inspect_input, render_table
+    from furrow.jobs.inspect import inspect_input, render_table
 
     report = inspect_input(run, load_config(config))
     Console().print(render_table(report))

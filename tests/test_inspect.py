@@ -9,7 +9,7 @@ from test_rosbag_roundtrip import full_run
 
 from furrow.errors import DataError
 from furrow.io.bagwriter import write_run
-from furrow.io.inspect import inspect_input, render_table, stream_stats
+from furrow.jobs.inspect import inspect_input, render_table, stream_stats
 
 
 def test_stream_stats_counts_gaps():

@@ -6,8 +6,8 @@ import pytest
 from furrow.errors import ReaderError
 from furrow.io import read_run
 from furrow.io.geodesy import lla_to_enu
-from furrow.io.inspect import inspect_input
 from furrow.io.rosbag import locate_bag, open_bag
+from furrow.jobs.inspect import inspect_input
 
 
 @pytest.fixture(scope="module")
