@@ -166,7 +166,7 @@ def main() -> None:
     ap.add_argument("--only", choices=("before", "after"), default=None)
     ap.add_argument("--real-stats", action="store_true")
     args = ap.parse_args()
-    from furrow.sim.simulate import parse_resolution
+    from furrow.jobs.simulate import parse_resolution
 
     res = parse_resolution(args.resolution)
     summary = []

@@ -37,7 +37,7 @@ def load() -> str:
 
 
 def _simulate(args: tuple[str, int, Path, float, bool]) -> Path:
-    from furrow.sim import simulate
+    from furrow.jobs.simulate import simulate
 
     route, seed, folder, duration, images = args
     if (folder / "run.mcap").is_file():  # kept by an earlier --keep run

@@ -155,7 +155,7 @@ def main() -> None:
     ap.add_argument("--cache", default="/tmp/furrow_calibration_sim")
     args = ap.parse_args()
     from furrow.jobs.calibrate import calibrate
-    from furrow.sim.simulate import parse_resolution
+    from furrow.jobs.simulate import parse_resolution
 
     res_px = parse_resolution(args.resolution)
     cache = Path(args.cache)

@@ -4,7 +4,7 @@ Training: one straight single-terrain run per class (the ``train-*`` presets str
 46 m, 1 deg RMS undulation), 59 patches per class drawn from its patches that have every
 modality (the paper's count). Test: independent runs (other seeds: other textures, lighting,
 roughness and soil variation) sub-sampled to the paper's mix, 108 ploughed, 48 dirt road,
-125 unploughed, 21 gravel. Features come from the real chain: ``furrow.sim.simulate`` writes
+125 unploughed, 21 gravel. Features come from the real chain: ``furrow.jobs.simulate`` writes
 a bag, which is read back, run through stereo VO, the factor graph and
 ``furrow.features.extract.run_features`` (``bench/features_sim.py``, ``run_chain``);
 patch labels are the simulator's ground truth.
@@ -154,7 +154,7 @@ def ablation(
 
 
 def main() -> None:
-    from furrow.sim.simulate import parse_resolution
+    from furrow.jobs.simulate import parse_resolution
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--resolution", default="320x240")

@@ -1,6 +1,6 @@
 """Per-patch features on simulated runs against the simulator's ground truth (issue 6).
 
-The real chain: ``furrow.sim.simulate`` writes a ROS2 bag (PNG stereo, IMU, encoders,
+The real chain: ``furrow.jobs.simulate`` writes a ROS2 bag (PNG stereo, IMU, encoders,
 currents, GNSS) with its ground truth; ``furrow.io.read_run`` reads it back; stereo VO
 (``furrow.estimation.vo.run_vo``), the factor graph (``furrow.graph.smooth_run``) and
 ``furrow.features.extract.run_features`` make the FeatureTable. Per patch, against the truth:
@@ -119,7 +119,7 @@ def cached_bag(
     renders with that aerial-haze distance instead of ``furrow.sim.render.HAZE_M`` (a control
     experiment; the module constant is restored afterwards)."""
     import furrow.sim.render as render
-    from furrow.sim import simulate
+    from furrow.jobs.simulate import simulate
 
     name = route if isinstance(route, str) else route["name"]
     dur = "" if duration_s is None else f"_{duration_s:g}s"
@@ -444,7 +444,7 @@ def _pct(x: np.ndarray, q: float) -> float:
 
 
 def main() -> None:
-    from furrow.sim.simulate import parse_resolution
+    from furrow.jobs.simulate import parse_resolution
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(

@@ -103,8 +103,8 @@ print(json.dumps({"wall_s": wall, "cpu_s": cpu, "timing_s": res.timing_s, "stage
 
 
 def simulate(minutes: float, out: Path, resolution: str, seed: int) -> tuple[Path, float]:
-    from furrow.sim import simulate as sim
-    from furrow.sim.simulate import parse_resolution
+    from furrow.jobs.simulate import parse_resolution
+    from furrow.jobs.simulate import simulate as sim
 
     t0 = time.perf_counter()
     res = sim(

@@ -35,7 +35,7 @@ def main() -> None:
     args = ap.parse_args()
     w, h = (int(v) for v in args.resolution.lower().split("x"))
 
-    from furrow.sim import simulate
+    from furrow.jobs.simulate import simulate
 
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="furrow-bench-sim-"))
     try:

@@ -72,7 +72,8 @@ def main() -> None:
     )
     args = ap.parse_args()
     cfg = VOConfig(**{k: json.loads(v) for k, v in (a.split("=", 1) for a in args.vo)})
-    from furrow.sim.simulate import build_run, parse_resolution
+    from furrow.jobs.simulate import parse_resolution
+    from furrow.sim.simulate import build_run
 
     sim = build_run(args.route, args.seed, args.duration, parse_resolution(args.resolution))
     st = sim.run.stereo

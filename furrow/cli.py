@@ -136,7 +136,7 @@ def simulate_cmd(
     """Simulate a field run: DIR/run.mcap, ground_truth.csv, sim_truth.json, label_map.npz,
     route.yaml."""
     from furrow.config import load_config
-    from furrow.sim.simulate import parse_resolution, simulate
+    from furrow.jobs.simulate import parse_resolution, simulate
 
     result = simulate(
         route,

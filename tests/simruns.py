@@ -76,7 +76,7 @@ def demo(tmp_path_factory) -> DemoResult:
 
 
 def _simulate_no_images(args: tuple[str, int, Path]) -> Path:
-    from furrow.sim import simulate
+    from furrow.jobs.simulate import simulate
 
     route, seed, folder = args
     # realism off: the estimator's latent rolling radius lands with the rest of issue 14
@@ -108,7 +108,7 @@ def high_slip_sim(tmp_path_factory) -> Path:
     """The ``high-slip`` preset without images: dirt road, soft ploughed soil (8 % slip) with a
     5 deg climb in its middle, dirt road (36 m)."""
     if "high_slip" not in _cache:
-        from furrow.sim import simulate
+        from furrow.jobs.simulate import simulate
 
         root = tmp_path_factory.mktemp("high_slip")
         # realism off: the estimator's latent rolling radius lands with the rest of issue 14

@@ -32,7 +32,7 @@ def _free_port() -> int:
 
 
 def _simulate(args: tuple[str, int, Path]) -> Path:
-    from furrow.sim import simulate
+    from furrow.jobs.simulate import simulate
 
     route, seed, folder = args
     return simulate(route, seed, folder, duration_s=8.0, images=False).out_dir

@@ -21,7 +21,7 @@ COMPARED = (".csv", ".txt", ".ply", ".geojson", ".json", ".tif", ".mcap")
 
 @pytest.fixture(scope="module")
 def stereo_sim(tmp_path_factory):
-    from furrow.sim import simulate
+    from furrow.jobs.simulate import simulate
 
     root = tmp_path_factory.mktemp("repro")
     return simulate("mixed", 5, root / "mixed", duration_s=8.0, resolution=(320, 240)).out_dir

@@ -11,7 +11,8 @@ import pytest
 
 from furrow.config import VehicleConfig
 from furrow.io import read_run
-from furrow.sim import SimSettings, build_run, load_route, simulate
+from furrow.jobs.simulate import simulate
+from furrow.sim import SimSettings, build_run, load_route
 from furrow.sim.sensors import drivetrain_loss_current
 from furrow.sim.simulate import rolling_radius_model
 

@@ -8,7 +8,8 @@ import pytest
 
 from furrow.features.colour import c1c2c3
 from furrow.io import read_run
-from furrow.sim import build_run, simulate
+from furrow.jobs.simulate import simulate
+from furrow.sim import build_run
 
 RES = (320, 240)
 

@@ -13,7 +13,8 @@ from furrow.config import VehicleConfig
 from furrow.estimation.attitude import rpy_from_quat_wxyz
 from furrow.io import read_run
 from furrow.io.trajectory import read_tum
-from furrow.sim import default_catalogue, load_route, simulate
+from furrow.jobs.simulate import simulate
+from furrow.sim import default_catalogue, load_route
 from furrow.sim.sensors import drivetrain_loss_current
 from furrow.sim.vehicle import GRAVITY_M_S2, rotation_rpy
 

@@ -4,6 +4,7 @@
 - :mod:`furrow.jobs.calibrate`: ``furrow calibrate``, the vehicle's zero condition;
 - :mod:`furrow.jobs.smooth`: ``furrow smooth``, the factor graph of one log into a folder;
 - :mod:`furrow.jobs.vo`: ``furrow vo``, stereo visual odometry of one log into a folder;
+- :mod:`furrow.jobs.simulate`: ``furrow simulate``, a synthetic field run into a folder;
 - :mod:`furrow.jobs.inspect`: ``furrow inspect``, what is in an input and what furrow uses;
 - :mod:`furrow.jobs.train`: ``furrow train`` and ``furrow classify``;
 - :mod:`furrow.jobs.map`: ``furrow map``, the far-range map as a job (also inside ``furrow run``

@@ -239,7 +239,7 @@ def _sim_cached(folder: Path, key: dict) -> bool:
 
 def _simulate_task(route, key: dict, folder: Path, config: FurrowConfig) -> float:
     """One simulation (a dask task): write ``folder`` and its stamp; return the wall time."""
-    from furrow.sim import simulate
+    from furrow.jobs.simulate import simulate
 
     t0 = time.perf_counter()
     res = key["resolution"]

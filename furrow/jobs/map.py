@@ -45,7 +45,7 @@ log = logging.getLogger(__name__)
 SAMPLES_FILE = "far_range_samples.npz"
 """A run's labelled far-range tiles (features, range, label), and the model folder's union."""
 TRUTH_FILE = "label_map.npz"
-"""The simulator's truth raster beside a simulated run (furrow.sim.simulate)."""
+"""The simulator's truth raster beside a simulated run (furrow.jobs.simulate)."""
 RANGE_BINS_M = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0))
 """The accuracy bins of ``far_range.accuracy_by_range`` (nearest range a cell was seen at)."""
 DEM_CHECK_M = 10.0

@@ -2,9 +2,10 @@
 
 Public API:
 
-- :func:`simulate` (route, seed, out_dir, ...) writes ``run.mcap``, ``ground_truth.csv``,
-  ``sim_truth.json``, ``label_map.npz`` and ``route.yaml``; :func:`build_run` makes the same
-  run in memory (its hidden parameters in :class:`SimTruth`, ``SimulatedRun.truth``).
+- :func:`build_run` makes a run in memory (its hidden parameters in :class:`SimTruth`,
+  ``SimulatedRun.truth``); the job :func:`furrow.jobs.simulate.simulate` (route, seed,
+  out_dir, ...) writes the same run as ``run.mcap``, ``ground_truth.csv``,
+  ``sim_truth.json``, ``label_map.npz`` and ``route.yaml`` (``furrow simulate``).
 - :func:`load_route` / :data:`ROUTE_PRESETS`; :func:`load_catalogue` / :func:`default_catalogue`.
 - :class:`SimSettings`: sensor rates and noise, and the realism effects (a route's
   ``settings:``; ``realism: false`` turns them all off).
@@ -13,7 +14,7 @@ Public API:
 from furrow.sim.catalogue import Catalogue, TerrainClass, default_catalogue, load_catalogue
 from furrow.sim.route import ROUTE_PRESETS, Parcel, Route, Segment, Stop, Undulation, load_route
 from furrow.sim.settings import SimSettings
-from furrow.sim.simulate import SimResult, SimTruth, SimulatedRun, build_run, simulate
+from furrow.sim.simulate import SimTruth, SimulatedRun, build_run
 
 __all__ = [
     "ROUTE_PRESETS",
@@ -21,7 +22,6 @@ __all__ = [
     "Parcel",
     "Route",
     "Segment",
-    "SimResult",
     "SimSettings",
     "SimTruth",
     "SimulatedRun",
@@ -32,5 +32,4 @@ __all__ = [
     "default_catalogue",
     "load_catalogue",
     "load_route",
-    "simulate",
 ]
