@@ -269,7 +269,7 @@ def eval_trajectory(
     from rich.table import Table
 
     from furrow.errors import ConfigError
-    from furrow.metrics.trajectory import ALIGNMENTS, evaluate_trajectory_files
+    from furrow.eval.trajectory import ALIGNMENTS, evaluate_trajectory_files
 
     if align not in ALIGNMENTS:
         raise ConfigError(f"--align {align}: use one of {', '.join(ALIGNMENTS)}")
@@ -366,10 +366,9 @@ def eval_classifier_cmd(
     strict: bool = STRICT_OPTION,
 ) -> None:
     """Cross-validate (or hold out) a terrain classifier: the paper's per-class tables."""
-    from furrow.classify.cv import PROTOCOLS
     from furrow.config import load_config
     from furrow.errors import ConfigError
-    from furrow.eval.classifier import evaluate_paths
+    from furrow.eval.classifier import PROTOCOLS, evaluate_paths
 
     if protocol not in PROTOCOLS:
         raise ConfigError(f"--protocol {protocol}: use one of {', '.join(PROTOCOLS)}")

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from furrow.classify.cv import Predictions, cross_validate, holdout
+from furrow.classify.cv import PROTOCOLS, Predictions, cross_validate, holdout
 from furrow.config import ClassifierConfig, FurrowConfig
 from furrow.errors import ClassifierError, WriterError
 from furrow.io.usable import RunUsage
@@ -30,6 +30,7 @@ from furrow.metrics.classifier import (
 )
 
 __all__ = [
+    "PROTOCOLS",
     "ClassifierReport",
     "evaluate_classifier",
     "evaluate_paths",

@@ -1,8 +1,7 @@
 """Trajectory metrics: association, alignment, APE, RPE, KITTI drift, end-point error, NEES.
 
-The metrics are pure numpy/scipy with no I/O; only :func:`evaluate_trajectory_files`, the
-command line's entry point, reads and writes files (through :mod:`furrow.io.trajectory`).
-Conventions:
+The metrics are pure numpy/scipy with no I/O (``furrow eval trajectory``, which reads the
+files, is :func:`furrow.eval.trajectory.evaluate_trajectory_files`). Conventions:
 
 - Poses are T_world_body (:class:`furrow.io.trajectory.Trajectory`); ``est`` is the estimate,
   ``ref`` the reference (ground truth or GNSS). Metric functions other than
@@ -27,7 +26,6 @@ import logging
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -55,7 +53,6 @@ __all__ = [
     "compare_trajectories",
     "end_point_error",
     "evaluate_trajectory",
-    "evaluate_trajectory_files",
     "format_table",
     "kitti_drift",
     "match_timestamps",
@@ -893,32 +890,3 @@ def format_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
     sep = "  ".join("-" * w for w in widths)
     return "\n".join([line(cells[0]), sep, *(line(r) for r in cells[1:])])
-
-
-def evaluate_trajectory_files(
-    est_path: str | Path,
-    ref_path: str | Path,
-    *,
-    out_json: str | Path | None = None,
-    kitti_rate_hz: float | None = 10.0,
-    est_times_path: str | Path | None = None,
-    ref_times_path: str | Path | None = None,
-    **kwargs: Any,
-) -> TrajectoryEvaluation:
-    """Read two trajectory files (TUM or KITTI, see :func:`furrow.io.trajectory.read_trajectory`),
-    run :func:`evaluate_trajectory` (``kwargs`` passed on) and, when ``out_json`` is given,
-    write the result's ``as_dict()`` there.
-
-    KITTI files without a times file are timed at ``kitti_rate_hz`` (10 Hz, the rate the KITTI
-    reader assumes, so a VO estimate of a KITTI folder matches its ``poses.txt``).
-    """
-    from furrow.io.trajectory import read_trajectory, write_json
-
-    est = read_trajectory(est_path, times_path=est_times_path, kitti_rate_hz=kitti_rate_hz)
-    ref = read_trajectory(ref_path, times_path=ref_times_path, kitti_rate_hz=kitti_rate_hz)
-    result = evaluate_trajectory(est, ref, **kwargs)
-    if out_json is not None:
-        data = result.as_dict()
-        data["est_path"], data["ref_path"] = str(est_path), str(ref_path)
-        write_json(out_json, data)
-    return result
