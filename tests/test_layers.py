@@ -184,3 +184,18 @@ def test_heavy_layers_do_not_import_the_cli():
         bad = [n for n in names if n.split(".")[0] in ("typer", "matplotlib", "rich", "tqdm")]
         if bad:
             pytest.fail(f"{path.relative_to(PACKAGE.parent)} imports {', '.join(bad)}")
+
+
+CLI_MAY_IMPORT = ("jobs", "eval", "config", "errors", "furrow")
+"""What furrow/cli.py may import: the jobs, the studies (eval), and config and errors for the
+configuration it loads and the errors it maps to exit code 1."""
+
+
+def test_the_cli_calls_only_the_jobs_and_the_studies():
+    """Each command is a thin wrapper over one job or study (STYLE.md habits 2 and 11): the
+    CLI imports nothing of furrow below them, at module level or inside a command."""
+    _, edges = import_edges()
+    below = sorted(
+        {f"{b} ({w})" for a, b, w in edges if a == "furrow.cli" and unit(b) not in CLI_MAY_IMPORT}
+    )
+    assert not below, "furrow/cli.py imports below the jobs and studies: " + "; ".join(below)
