@@ -69,6 +69,7 @@ def test_batch_survives_a_killed_worker(six_sims, tmp_path, reaped):
     procs = [
         _dask(
             "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
+            "--dashboard-address", "127.0.0.1:0",  # its HTTP server binds 8787 even without one
             log=tmp_path / "scheduler.log",
         )
     ]  # fmt: skip
