@@ -46,6 +46,7 @@ import pandas as pd
 from furrow.errors import DataError, ReaderError
 from furrow.io.atomic import atomic_path, atomic_write_text
 from furrow.io.geodesy import enu_to_lla
+from furrow.mapping.farrange import TAB10  # class colours, as the GeoTIFF colour table
 
 __all__ = [
     "LAYOUT_FILE",
@@ -104,20 +105,6 @@ STATE_SCHEMA = {
         "label": {"type": ["string", "null"], "description": "terrain class of the patch"},
     },
 }
-
-TAB10 = (
-    (31, 119, 180),
-    (255, 127, 14),
-    (44, 160, 44),
-    (214, 39, 40),
-    (148, 103, 189),
-    (140, 86, 75),
-    (227, 119, 194),
-    (127, 127, 127),
-    (188, 189, 34),
-    (23, 190, 207),
-)
-"""Class colours by class index, as the plots and the GeoTIFF colour table."""
 
 
 @dataclass
