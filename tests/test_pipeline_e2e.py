@@ -239,7 +239,7 @@ def test_killed_run_leaves_the_previous_output_intact(demo, mixed_out, tmp_path)
     try:
         deadline = time.monotonic() + 300
         while proc.poll() is None and time.monotonic() < deadline:
-            tmps = list(tmp_path.glob(f".out.tmp-{proc.pid}-*"))
+            tmps = list(tmp_path.glob(f".out.tmp-{proc.pid}.*"))
             if tmps and (tmps[0] / "trajectory_tum.txt").is_file():
                 break
             time.sleep(0.01)
@@ -251,7 +251,7 @@ def test_killed_run_leaves_the_previous_output_intact(demo, mixed_out, tmp_path)
             proc.kill()
     assert proc.returncode == -signal.SIGKILL
     assert _digest(prev) == before
-    assert list(tmp_path.glob(f".out.tmp-{proc.pid}-*")), "the killed run left no temp folder"
+    assert list(tmp_path.glob(f".out.tmp-{proc.pid}.*")), "the killed run left no temp folder"
     with pytest.raises(RuntimeError), atomic_output_dir(prev):
         raise RuntimeError("a failing run")
     assert _digest(prev) == before
