@@ -21,6 +21,7 @@ import numpy as np
 from furrow.errors import DataError
 
 __all__ = [
+    "NAVSAT_STATUS",
     "GnssData",
     "GroundTruth",
     "ImuData",
@@ -77,6 +78,18 @@ def _values(name: str, field_name: str, a: Any, n: int, shape: tuple[int, ...]) 
             "drop or repair that sample"
         )
     return arr
+
+
+def _ints(name: str, field_name: str, a: Any, n: int) -> np.ndarray:
+    """Check ``a`` is (n,) whole numbers; as int64."""
+    arr = np.asarray(a)
+    if arr.shape != (n,):
+        raise DataError(f"{name}: {field_name} has shape {arr.shape}, expected ({n},)")
+    if arr.dtype.kind not in "iub":
+        f = np.asarray(arr, np.float64)
+        if not (np.isfinite(f) & (f == np.round(f))).all():
+            raise DataError(f"{name}: {field_name} must hold whole numbers")
+    return arr.astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -155,14 +168,28 @@ class ImuData:
         return int(self.t_ns.size)
 
 
+NAVSAT_STATUS: dict[str, int] = {"no_fix": -1, "fix": 0, "sbas_fix": 1, "gbas_fix": 2}
+"""sensor_msgs/NavSatStatus.status by name (GnssData.status)."""
+
+
 @dataclass(frozen=True)
 class GnssData:
-    """GNSS fixes as local ENU positions (m) about ``origin_lla`` (deg, deg, m)."""
+    """GNSS fixes as local ENU positions (m) about ``origin_lla`` (deg, deg, m).
+
+    What the receiver said of each fix, where the source has it (None otherwise, e.g. a CSV):
+    ``status`` (N,) int, sensor_msgs/NavSatStatus: -1 no fix, 0 FIX (unaugmented), 1 SBAS_FIX,
+    2 GBAS_FIX (RTK and other ground-based augmentation); ``service`` (N,) int, its bit mask
+    of constellations (1 GPS, 2 GLONASS, 4 COMPASS, 8 GALILEO); ``cov_type`` (N,) int,
+    NavSatFix.position_covariance_type: 0 UNKNOWN, 1 APPROXIMATED, 2 DIAGONAL_KNOWN, 3 KNOWN.
+    """
 
     t_ns: np.ndarray
     position_enu_m: np.ndarray
     cov_3x3: np.ndarray
     origin_lla: tuple[float, float, float]
+    status: np.ndarray | None = None
+    service: np.ndarray | None = None
+    cov_type: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = _times("gnss", self.t_ns)
@@ -175,9 +202,19 @@ class GnssData:
         object.__setattr__(
             self, "cov_3x3", _values("gnss", "cov_3x3", self.cov_3x3, t.size, (3, 3))
         )
+        for name in ("status", "service", "cov_type"):
+            a = getattr(self, name)
+            if a is not None:
+                object.__setattr__(self, name, _ints("gnss", name, a, t.size))
 
     def __len__(self) -> int:
         return int(self.t_ns.size)
+
+    def subset(self, keep: np.ndarray) -> GnssData:
+        """The fixes selected by ``keep`` (a boolean mask or indices), every field kept."""
+        per_fix = ("t_ns", "position_enu_m", "cov_3x3", "status", "service", "cov_type")
+        cut = {k: None if getattr(self, k) is None else getattr(self, k)[keep] for k in per_fix}
+        return GnssData(origin_lla=self.origin_lla, **cut)
 
 
 @dataclass(frozen=True)

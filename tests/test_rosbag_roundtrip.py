@@ -429,3 +429,40 @@ def test_lazy_access_reads_on_and_seeks(ros1, tmp_path, monkeypatch):
         left, right = run.stereo.pair(i)
         assert left[0, 0] == i and right[0, 0] == i + 100
     assert 1 < len(seeks) <= 1 + len(order)
+
+
+@pytest.mark.parametrize("fmt", sorted(FMTS))
+@pytest.mark.parametrize(("status", "cov_type"), [(0, 1), (1, 2), (2, 3)])
+def test_gnss_status_round_trips(fmt, status, cov_type, tmp_path):
+    """Each fix's NavSatStatus status and service and its covariance type come back as
+    written; fixes with status -1 (no fix) are dropped by the reader."""
+    rng = np.random.default_rng(status)
+    n = 8
+    s = np.full(n, status)
+    s[3] = -1
+    run = Run(
+        name="fixes",
+        imu=ImuData(_times(rng, 20, 50), rng.normal(size=(20, 3)), rng.normal(size=(20, 3))),
+        gnss=GnssData(
+            _times(rng, n, 5),
+            rng.normal(size=(n, 3)) * 50,
+            np.tile(np.diag([0.25, 0.25, 1.0]), (n, 1, 1)),
+            (42.375812, -71.147394666, 7.3),
+            status=s,
+            service=np.full(n, 1 | 8),  # GPS + Galileo
+            cov_type=np.full(n, cov_type),
+        ),
+    )
+    back = read_run(write_run(run, tmp_path / FMTS[fmt], fmt=fmt)).gnss
+    keep = s >= 0
+    assert len(back) == n - 1
+    np.testing.assert_array_equal(back.t_ns, run.gnss.t_ns[keep])
+    np.testing.assert_array_equal(back.status, np.full(n - 1, status))
+    np.testing.assert_array_equal(back.service, np.full(n - 1, 9))
+    np.testing.assert_array_equal(back.cov_type, np.full(n - 1, cov_type))
+
+
+def test_gnss_without_status_is_written_as_fix(tmp_path):
+    """A GnssData without status (e.g. from a CSV) goes out as FIX, GPS, covariance KNOWN."""
+    back = read_run(write_run(full_run(n_frames=1), tmp_path / "r.mcap")).gnss
+    assert (back.status == 0).all() and (back.service == 1).all() and (back.cov_type == 3).all()

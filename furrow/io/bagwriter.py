@@ -18,8 +18,9 @@ Every message's header stamp and bag time are the sample's ``t_ns``. Conventions
 undoes: an IMU without orientation has ``orientation_covariance[0] = -1`` and a zero
 quaternion; odometry without a pose has a zero quaternion; per-side wheel data (2 columns)
 goes on the joints :data:`~furrow.io.rosbag.SIDE_JOINT_NAMES`; GNSS ENU positions become
-latitude/longitude/altitude about ``gnss.origin_lla`` (covariance type KNOWN, in ENU as
-NavSatFix defines it), and the origin itself goes on ``<gnss topic>/enu_origin`` (one
+latitude/longitude/altitude about ``gnss.origin_lla`` (in ENU as NavSatFix defines it)
+with each fix's NavSatStatus status and service and its covariance type, where the GnssData
+has them (else FIX, GPS and KNOWN), and the origin itself goes on ``<gnss topic>/enu_origin`` (one
 NavSatFix) so that the reader rebuilds the same local frame. Stereo pairs are encoded and
 written one at a time, so memory does not grow with the run. A ground truth, if the Run has
 one, goes to ``ground_truth.csv`` beside the bag (where the reader looks for it).
@@ -226,6 +227,10 @@ def _gnss(run: Run, m: _Messages, topic: str, order: int) -> Iterator[_Item]:
     T = m.types
     lla = enu_to_lla(g.position_enu_m, g.origin_lla)
     cov = g.cov_3x3.reshape(-1, 9)
+    n = len(g)
+    status = np.full(n, _STATUS_FIX) if g.status is None else g.status
+    service = np.full(n, _SERVICE_GPS) if g.service is None else g.service
+    cov_type = np.full(n, _COV_TYPE_KNOWN) if g.cov_type is None else g.cov_type
     lat0, lon0, alt0 = (float(x) for x in g.origin_lla)
     origin = T[NAV_SAT_FIX](
         header=m.header(int(g.t_ns[0]), "enu"),
@@ -240,12 +245,14 @@ def _gnss(run: Run, m: _Messages, topic: str, order: int) -> Iterator[_Item]:
     for i, t in enumerate(g.t_ns.tolist()):
         msg = T[NAV_SAT_FIX](
             header=m.header(t, FRAME_IDS["gnss"]),
-            status=T["sensor_msgs/msg/NavSatStatus"](status=_STATUS_FIX, service=_SERVICE_GPS),
+            status=T["sensor_msgs/msg/NavSatStatus"](
+                status=int(status[i]), service=int(service[i])
+            ),
             latitude=float(lla[i, 0]),
             longitude=float(lla[i, 1]),
             altitude=float(lla[i, 2]),
             position_covariance=cov[i].copy(),
-            position_covariance_type=_COV_TYPE_KNOWN,
+            position_covariance_type=int(cov_type[i]),
         )
         yield t, order, topic, msg
 

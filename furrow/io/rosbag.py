@@ -762,6 +762,7 @@ class _FixCollector(_Collector):
         self.t: list[int] = []
         self.rows: list[tuple[float, ...]] = []
         self.cov: list[Any] = []
+        self.status: list[tuple[int, int, int]] = []  # status, service, covariance type
         self.cov_types: set[int] = set()
         self.invalid = 0
 
@@ -772,7 +773,9 @@ class _FixCollector(_Collector):
         self.t.append(t_ns)
         self.rows.append((msg.latitude, msg.longitude, msg.altitude))
         self.cov.append(msg.position_covariance)
-        self.cov_types.add(int(msg.position_covariance_type))
+        cov_type = int(msg.position_covariance_type)
+        self.status.append((int(msg.status.status), int(msg.status.service), cov_type))
+        self.cov_types.add(cov_type)
 
     def build(self, origin_lla: tuple[float, float, float] | None = None) -> GnssData | None:
         if self.invalid:
@@ -788,11 +791,15 @@ class _FixCollector(_Collector):
             origin = (float(lla[0, 0]), float(lla[0, 1]), float(lla[0, 2]))
         else:
             origin = tuple(float(x) for x in origin_lla)  # type: ignore[assignment]
+        status = np.array(self.status, dtype=np.int64).reshape(-1, 3)
         return GnssData(
             t_ns=np.array(self.t, dtype=np.int64),
             position_enu_m=lla_to_enu(lla, origin),
             cov_3x3=np.array(self.cov, dtype=np.float64).reshape(-1, 3, 3),
             origin_lla=origin,
+            status=status[:, 0],
+            service=status[:, 1],
+            cov_type=status[:, 2],
         )
 
 

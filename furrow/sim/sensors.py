@@ -13,7 +13,7 @@ import numpy as np
 from furrow.config import VehicleConfig
 from furrow.sim.settings import SimSettings
 from furrow.sim.vehicle import VehicleMotion, ou_along, rotation_rpy
-from furrow.streams import GnssData, ImuData, StereoCalibration, WheelData
+from furrow.streams import NAVSAT_STATUS, GnssData, ImuData, StereoCalibration, WheelData
 
 __all__ = [
     "drivetrain_loss_current",
@@ -229,7 +229,8 @@ def gnss_fixes(
 ) -> GnssData:
     """Fixes of the antenna (body origin + R lever arm) at ``gnss_rate_hz`` under the
     profile in ``s`` (:func:`gnss_error`), with the diagonal covariance the receiver
-    reports (ENU, m^2)."""
+    reports (ENU, m^2; covariance type DIAGONAL_KNOWN) and its NavSatStatus
+    (``gnss_status``; service GPS)."""
     t = motion.t_s
     dt_g = 1.0 / s.gnss_rate_hz
     tg = np.arange(0.007, t[-1], dt_g)
@@ -247,4 +248,7 @@ def gnss_fixes(
     cov = np.zeros((tg.size, 3, 3))
     cov[:, [0, 1, 2], [0, 1, 2]] = err.reported_std_m**2
     t_ns = t0_ns + np.rint(tg * 1e9).astype(np.int64)
-    return GnssData(t_ns, meas, cov, tuple(s.gnss_origin_lla))
+    status = np.full(tg.size, NAVSAT_STATUS[s.gnss_status])
+    service = np.full(tg.size, 1)  # GPS
+    cov_type = np.full(tg.size, 2)  # DIAGONAL_KNOWN
+    return GnssData(t_ns, meas, cov, tuple(s.gnss_origin_lla), status, service, cov_type)

@@ -18,6 +18,7 @@ GNSS_PROFILES: dict[str, dict[str, Any]] = {
     # Today's simulator: an RTK fixed solution (cm level), white + slow drift, no jumps, the
     # covariance reported as it is.
     "rtk": {
+        "gnss_status": "gbas_fix",
         "gnss_rate_hz": 5.0,
         "gnss_noise_h_m": 0.01,
         "gnss_noise_v_m": 0.02,
@@ -38,6 +39,7 @@ GNSS_PROFILES: dict[str, dict[str, Any]] = {
     # 10 Hz). Reported: 0.7x (receivers' hAcc/vAcc cover the white part better than the
     # correlated part).
     "sbas": {
+        "gnss_status": "sbas_fix",
         "gnss_rate_hz": 5.0,
         "gnss_noise_h_m": 0.1,
         "gnss_noise_v_m": 0.2,
@@ -61,6 +63,7 @@ GNSS_PROFILES: dict[str, dict[str, Any]] = {
     # buildings: 20 per hour, 3-20 m (the issue's span), 4 s. Reported 0.5x: consumer
     # receivers' hAcc is often optimistic by 2x in multipath.
     "consumer": {
+        "gnss_status": "fix",
         "gnss_rate_hz": 2.5,
         "gnss_noise_h_m": 0.3,
         "gnss_noise_v_m": 0.6,
@@ -116,6 +119,13 @@ class SimSettings(BaseModel):
     # horizontal and vertical, + multipath jumps (a constant offset for a few seconds).
     gnss_profile: Literal["rtk", "sbas", "consumer"] = Field(
         "rtk", description="receiver: rtk (cm, fixed), sbas (WAAS/EGNOS), consumer (single point)"
+    )
+    gnss_status: Literal["fix", "sbas_fix", "gbas_fix"] = Field(
+        "gbas_fix",
+        description=(
+            "the NavSatStatus the receiver writes on every fix: gbas_fix (RTK), sbas_fix, "
+            "fix (unaugmented)"
+        ),
     )
     gnss_rate_hz: float = Field(5.0, gt=0, description="RTK receivers commonly log at 5 Hz")
     # RTK fixed solution: 1 cm + slow multipath drift horizontally, 2 cm vertically
