@@ -469,13 +469,16 @@ class GraphConfig(_Model):
         5.0, ge=0, description="a fix this close to a keyframe is put on it, else it adds one"
     )
     gnss_bias: Annotated[
-        Literal["off", "rtk", "sbas", "consumer"],
+        Literal["auto", "off", "rtk", "sbas", "consumer"],
         _yaml_bool_word(false="off"),
     ] = Field(
-        "off",
+        "auto",
         description=(
-            "a Gauss-Markov GNSS bias per fix keyframe (batch smoother): off = white fixes; "
-            "a receiver class gives the defaults of the gnss_bias_* settings below"
+            "a Gauss-Markov GNSS bias per fix keyframe (batch smoother): a receiver class "
+            "gives the defaults of the gnss_bias_* settings below; auto = the class of the "
+            "log's receiver (its NavSatStatus and reported covariance: "
+            "furrow.graph.gnssbias.receiver_class), white fixes under the fixed-lag smoother "
+            "(its windows carry no bias); off = white fixes"
         ),
     )
     gnss_bias_sigma_h_m: float | None = Field(
@@ -584,13 +587,29 @@ class GraphConfig(_Model):
         description="VO-only graph: the same for the angular velocity, rad/s^2/sqrt(Hz)",
     )
 
-    def gnss_bias_process(self) -> tuple[float, float, float] | None:
+    def resolved_gnss_bias(self, receiver_class: str | None = None) -> str:
+        """``off`` or the receiver class whose bias model the graph uses: ``gnss_bias``
+        itself, or under ``auto`` ``receiver_class`` (the run's, from its fixes), ``off``
+        without one (no fixes) and under the fixed-lag smoother (its windows carry no bias)."""
+        if self.gnss_bias != "auto":
+            return self.gnss_bias
+        if self.smoother != "batch" or receiver_class is None:
+            return "off"
+        if receiver_class not in GNSS_BIAS_PROFILES:
+            raise ValueError(f"unknown GNSS receiver class {receiver_class!r}")
+        return receiver_class
+
+    def gnss_bias_process(
+        self, receiver_class: str | None = None
+    ) -> tuple[float, float, float] | None:
         """(sigma horizontal m, sigma vertical m, time constant s) of the GNSS bias, or None
-        when ``gnss_bias`` is off: the receiver class's defaults (GNSS_BIAS_PROFILES) with
-        the gnss_bias_* settings that are given."""
-        if self.gnss_bias == "off":
+        when it resolves to off (:meth:`resolved_gnss_bias`, ``receiver_class`` the run's
+        under ``auto``): the receiver class's defaults (GNSS_BIAS_PROFILES) with the
+        gnss_bias_* settings that are given."""
+        name = self.resolved_gnss_bias(receiver_class)
+        if name == "off":
             return None
-        h, v, tau = GNSS_BIAS_PROFILES[self.gnss_bias]
+        h, v, tau = GNSS_BIAS_PROFILES[name]
         return (
             self.gnss_bias_sigma_h_m or h,
             self.gnss_bias_sigma_v_m or v,

@@ -139,5 +139,5 @@ def test_yaml_boolean_word_is_the_setting(tmp_path, dotted, word):
 def test_yaml_true_is_refused_where_there_is_no_on(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text("graph: {gnss_bias: on}\n")
-    with pytest.raises(ConfigError, match=r"graph\.gnss_bias: Input should be 'off'"):
+    with pytest.raises(ConfigError, match=r"graph\.gnss_bias: Input should be 'auto', 'off'"):
         load_config(p)

@@ -34,6 +34,7 @@ from furrow.graph.factors import (
     vo_measurement_in_body,
     wheel_count_factors,
 )
+from furrow.graph.gnssbias import ReceiverClass, gnss_receiver_summary, receiver_class
 from furrow.graph.imu import AttitudeMeasurements, attitude_at_keyframes, integrate_gyro
 from furrow.graph.inputs import RelativeMotions
 from furrow.graph.keys import Z_COUNT, Z_DIM, Z_TRAVEL, pose_key, slip_key
@@ -109,6 +110,10 @@ class GraphProblem:
     :meth:`with_fixed_radius` and shared by the copies made after it."""
     gnss_cov_3x3: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
     gnss_lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gnss_receiver: ReceiverClass | None = None
+    """The class of the receiver of the fixes in the graph (:func:`receiver_class`, from
+    their status and reported covariance), which ``graph.gnss_bias: auto`` takes; None
+    without fixes."""
 
     def __len__(self) -> int:
         return int(self.t_ns.size)
@@ -391,9 +396,12 @@ def build_problem(
         gnss = run.gnss if gc.use_gnss else None
     vo_used = vo if (vo is not None and gc.use_vo and len(vo) > 0) else None
     vo_times = vo_used.times_ns() if vo_used is not None else np.zeros(0, np.int64)
+    receiver = None
     if gnss is not None:
         gin = (gnss.t_ns >= t_lo) & (gnss.t_ns <= t_hi)
         g_t, g_p, g_c = gnss.t_ns[gin], gnss.position_enu_m[gin], gnss.cov_3x3[gin]
+        if gin.any():  # the class from the fixes as reported, before inflation and floors
+            receiver = receiver_class(gnss.subset(gin))
     else:
         g_t, g_p, g_c = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3, 3))
     t_kf, g_idx = select_keyframes(
@@ -620,6 +628,13 @@ def build_problem(
         "wheel_travel_m": float(np.sum(travel)),
         "duration_s": float((t_kf[-1] - t_kf[0]) * 1e-9),
     }
+    if receiver is not None:
+        info["gnss_receiver"] = gnss_receiver_summary(
+            receiver,
+            gc.gnss_bias,
+            gc.resolved_gnss_bias(receiver.name),
+            gc.gnss_bias_process(receiver.name),
+        )
     log.info(
         "graph: %d keyframes, %d VO, %d GNSS, wheels from %s, rotation from %s",
         n,
@@ -643,6 +658,7 @@ def build_problem(
         gnss_position_enu_m=g_p,
         gnss_cov_3x3=g_c,
         gnss_lever_arm_m=lever,
+        gnss_receiver=receiver,
         vo_index=vo_idx,
         slip_walk_travel_m=d_mid[: n - 1].copy(),
         bias_walk_sigma=bias_walk,

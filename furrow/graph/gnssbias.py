@@ -15,17 +15,160 @@ keyframe with a fix has a bias b_k (ENU, m; key ``g`` k) and
 
 Everything is evaluated at once in numpy and appended as JacobianFactors to the natively
 linearised graph, like the wheel-slip block (cost linear in N: ../shared/PITFALLS.md).
+
+Which process (``graph.gnss_bias: auto``, the default) comes from the log itself:
+:func:`receiver_class` reads the receiver's class off its NavSatStatus and reported
+covariance (issue 24).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import gtsam
 import numpy as np
 
 from furrow.graph.factors import extract_poses, robust_threshold
 from furrow.graph.keys import pose_key
+from furrow.streams import GnssData
 
-__all__ = ["GNSS_BIAS_CHAR", "GnssBiasBlock", "gnss_bias_key"]
+__all__ = [
+    "GNSS_BIAS_CHAR",
+    "RECEIVER_CLASSES",
+    "RTK_SIGMA_H_MAX_M",
+    "SBAS_SIGMA_H_MAX_M",
+    "GnssBiasBlock",
+    "ReceiverClass",
+    "gnss_bias_key",
+    "gnss_receiver_summary",
+    "receiver_class",
+]
+
+RECEIVER_CLASSES = ("rtk", "sbas", "consumer")
+"""The receiver classes of graph.gnss_bias, from the narrowest bias to the widest."""
+
+RTK_SIGMA_H_MAX_M = 0.1
+"""Reported horizontal sigma below which a fix is RTK's: a fixed RTK solution reports 1-3 cm,
+everything else (RTK float, SBAS, DGPS, a single point) decimetres or more."""
+
+SBAS_SIGMA_H_MAX_M = 1.0
+"""Reported horizontal sigma below which a fix is SBAS-corrected: WAAS/EGNOS give about 0.5 m
+(per axis, 1 sigma; furrow.sim's sbas profile), a consumer single-point fix 1.5-2 m (datasheet
+CEP 2.5 m); 1 m lies between them."""
+
+_STATUS_NAMES = {-1: "NO_FIX", 0: "FIX", 1: "SBAS_FIX", 2: "GBAS_FIX"}
+_STATUS_CLASS = {0: "consumer", 1: "sbas", 2: "rtk"}
+_COV_TYPE_NAMES = {0: "UNKNOWN", 1: "approximated", 2: "diagonal known", 3: "known"}
+
+
+class ReceiverClass(NamedTuple):
+    """A GNSS receiver's class (``rtk``, ``sbas`` or ``consumer``) and the one line that says
+    why, for a user."""
+
+    name: str
+    reason: str
+
+
+def _majority(a: np.ndarray) -> tuple[int, float]:
+    vals, counts = np.unique(a, return_counts=True)
+    i = int(np.argmax(counts))
+    return int(vals[i]), float(counts[i] / a.size)
+
+
+def receiver_class(gnss: GnssData) -> ReceiverClass:
+    """The receiver class of ``gnss``'s fixes, from what the receiver says of them.
+
+    - NavSatStatus (``gnss.status``), the status most fixes carry: GBAS_FIX -> rtk, SBAS_FIX
+      -> sbas, FIX (no augmentation) -> consumer.
+    - The reported horizontal sigma, sqrt(var_east + var_north) of ``cov_3x3``, median over
+      the fixes: below :data:`RTK_SIGMA_H_MAX_M` rtk, below :data:`SBAS_SIGMA_H_MAX_M` sbas,
+      else consumer. A covariance of type UNKNOWN (``cov_type`` 0 on most fixes) or all zero
+      says nothing.
+
+    The two combine so that the bias model is never narrower than the receiver's own words:
+    without a status, the covariance decides (consumer, the widest bias and the safe choice,
+    when it says nothing either); with GBAS or SBAS, the wider of the two classes (an RTK
+    float solution reports decimetres under GBAS_FIX); with a plain FIX, consumer, unless
+    the sigma is an RTK fix's (a driver that does not report the augmentation). The fix
+    rate (median interval) is given in the reason as supporting evidence only: receivers
+    of every class log at 1-10 Hz.
+    """
+    n = len(gnss)
+    parts: list[str] = []
+    by_status = status_name = None
+    if gnss.status is not None and np.any(gnss.status >= 0):
+        top, share = _majority(gnss.status[gnss.status >= 0])
+        status_name = _STATUS_NAMES.get(top, f"status {top}")
+        by_status = _STATUS_CLASS.get(top)
+        parts.append(f"status {status_name} on {100 * share:.0f} % of {n} fixes")
+    else:
+        parts.append(f"no NavSatStatus on its {n} fixes")
+    cov_type = None if gnss.cov_type is None else _majority(gnss.cov_type)[0]
+    c = gnss.cov_3x3
+    sigma_h = float(np.median(np.sqrt(np.maximum(c[:, 0, 0] + c[:, 1, 1], 0.0))))
+    if cov_type == 0 or not np.any(c):
+        by_cov = None
+        parts.append("no reported covariance (type UNKNOWN or zero)")
+    else:
+        by_cov = (
+            "rtk"
+            if sigma_h < RTK_SIGMA_H_MAX_M
+            else "sbas"
+            if sigma_h < SBAS_SIGMA_H_MAX_M
+            else "consumer"
+        )
+        kind = "" if cov_type is None else f" ({_COV_TYPE_NAMES.get(cov_type, cov_type)})"
+        parts.append(f"reported horizontal sigma {_metres(sigma_h)}{kind}")
+    if n > 1:
+        dt_s = float(np.median(np.diff(gnss.t_ns))) * 1e-9
+        if dt_s > 0:
+            parts.append(f"{1.0 / dt_s:.1f} Hz")
+    rank = RECEIVER_CLASSES.index
+    why = ""
+    if by_status is None:
+        name = by_cov or "consumer"
+        if by_cov is None:
+            why = "; nothing tells the class: consumer, the widest bias, is the safe choice"
+    elif by_status == "consumer":
+        name = "rtk" if by_cov == "rtk" else "consumer"
+        if name == "rtk":
+            why = "; a cm-level sigma under a plain FIX: an RTK fix whose driver omits GBAS_FIX"
+    else:
+        name = by_status if by_cov is None else max(by_status, by_cov, key=rank)
+        if name != by_status:
+            why = f"; the sigma is a {name} fix's, wider than {status_name} implies"
+    return ReceiverClass(name, f"GNSS receiver class {name}: {', '.join(parts)}{why}")
+
+
+def _metres(x: float) -> str:
+    return f"{x:.3f} m" if x < 0.1 else f"{x:.2f} m" if x < 10 else f"{x:.0f} m"
+
+
+def gnss_receiver_summary(
+    receiver: ReceiverClass, setting: str, bias_model: str, process: tuple | None
+) -> dict[str, str]:
+    """metrics.json's ``gnss_receiver``: the receiver's ``class`` and ``reason``, the bias
+    model the graph used (``bias_model``: a receiver class or ``off``) under
+    ``graph.gnss_bias`` = ``setting``, and ``note``, one line for the report."""
+    if process is None:
+        model = "the fixes fused as white noise"
+        if setting == "auto":
+            model += " (the fixed-lag smoother carries no GNSS bias)"
+    else:
+        h, v, tau = process
+        model = (
+            f"a {bias_model} GNSS bias ({_metres(h)} horizontal, {_metres(v)} vertical, "
+            f"{tau:.0f} s)"
+        )
+    how = "graph.gnss_bias auto" if setting == "auto" else f"graph.gnss_bias {setting} (set)"
+    return {
+        "class": receiver.name,
+        "reason": receiver.reason,
+        "bias_model": bias_model,
+        "setting": setting,
+        "note": f"{receiver.reason}. {how}: {model}.",
+    }
+
 
 GNSS_BIAS_CHAR = "g"
 

@@ -478,9 +478,10 @@ def _result(
 
 
 def gnss_bias_block(problem: GraphProblem, gc) -> GnssBiasBlock | None:
-    """The GNSS bias block of ``problem`` under ``graph.gnss_bias``, or None (off, or no
-    fixes in the graph)."""
-    proc = gc.gnss_bias_process()
+    """The GNSS bias block of ``problem`` under ``graph.gnss_bias`` (``auto``: the class of
+    the problem's receiver), or None (off, or no fixes in the graph)."""
+    receiver = problem.gnss_receiver
+    proc = gc.gnss_bias_process(None if receiver is None else receiver.name)
     if proc is None or problem.gnss_index.size == 0:
         return None
     h, v, tau = proc
@@ -664,7 +665,8 @@ def fixed_lag_smooth(problem: GraphProblem, config: FurrowConfig | None = None) 
     if gnss_bias_block(problem, gc) is not None:
         raise ConfigError(
             "graph.gnss_bias needs graph.smoother: batch (the fixed-lag windows do not carry "
-            "the GNSS bias); set graph.smoother: batch or graph.gnss_bias: off"
+            "the GNSS bias); set graph.smoother: batch, or graph.gnss_bias: auto or off "
+            "(white fixes under the fixed-lag smoother)"
         )
     problem = problem.with_fixed_radius()
     n = len(problem)

@@ -106,7 +106,8 @@ def run_pipeline(
         metrics["config_hash"] = config_hash(cfg)
         metrics["input_checksum"] = input_checksum(src)
         metrics["input"] = str(src)
-        metrics["notes"] = [*preset_note, *feature_notes, *map_files.notes]
+        gnss_note = [metrics["gnss_receiver"]["note"]] if "gnss_receiver" in metrics else []
+        metrics["notes"] = [*preset_note, *gnss_note, *feature_notes, *map_files.notes]
         with clock("report"):
             files["report"] = tmp / "report.html"
             _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg, far)
@@ -491,6 +492,8 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
     }
     if vo is not None:
         m["vo"] = {"keyframes": len(vo), "failed_pairs": vo.n_failed, "pairs": len(vo.quality)}
+    if smoothed.stats.get("gnss_receiver") is not None:  # the receiver class and bias model
+        m["gnss_receiver"] = dict(smoothed.stats["gnss_receiver"])
     truth = evaluate_against_truth(smoothed, run)
     truth.update(_nees_blocks(smoothed, run))
     m["truth"] = truth

@@ -67,6 +67,8 @@ def smooth_to_folder(
         "stats": {k: v for k, v in result.stats.items() if isinstance(v, int | float | str)},
         **evaluate_against_truth(result, run),
     }
+    if result.stats.get("gnss_receiver") is not None:  # the receiver class and bias model
+        metrics["gnss_receiver"] = dict(result.stats["gnss_receiver"])
     if not np.isfinite(result.travel_reduction):  # VO-only graph: no wheel travel, no slip
         for name in [k for k in metrics if k.startswith(("travel_reduction", "slip_mean"))]:
             del metrics[name]
