@@ -110,6 +110,13 @@ def test_bias_state_down_weights_a_jump_and_needs_the_batch_smoother():
     cfg.graph.smoother = "fixed_lag"
     with pytest.raises(ConfigError, match="graph.gnss_bias"):
         smooth_run(syn.run, cfg, vo=syn.vo, gnss=gnss)
+    # the default, auto, keeps the fixed-lag smoother usable: white fixes, and it says so
+    cfg.graph.gnss_bias = "auto"
+    res = smooth_run(syn.run, cfg, vo=syn.vo, gnss=gnss)
+    rec = res.stats["gnss_receiver"]
+    assert rec["class"] == "sbas" and rec["bias_model"] == "off"  # 0.3 m per axis, no status
+    assert "fixed-lag smoother carries no GNSS bias" in rec["note"]
+    assert "gnss_bias_rms_h_m" not in res.stats
 
 
 def test_gnss_bias_block_jacobians_match_numerical_derivatives():
