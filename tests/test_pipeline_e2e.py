@@ -279,14 +279,20 @@ def test_husky_bag_without_camera(data_root, tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     k = m["key_figures"]
     # bench/graph_husky.py: travel reduction 3.86 +- 0.19 % (statistical) with half the fixes
-    # held out; uncalibrated, its total sigma carries the rolling-radius prior (2 %), and the
-    # run says so
+    # held out and white fixes (graph.gnss_bias off); this run, every fix, the default's
+    # consumer GNSS bias: 5.3 +- 0.8 % (white: 4.1 +- 0.14 %); uncalibrated, its total sigma
+    # carries the rolling-radius prior (2 %), and the run says so
     assert 0.02 < k["travel_reduction"] < 0.06 and 0 < k["travel_reduction_std_stat"] < 0.01
     assert k["travel_reduction_std"] >= 0.005 and k["travel_reduction_std_sys"] > 0.015
     assert m["calibrated"] is False and k["calibrated"] is False
     assert m["calibration_sha256"] is None
     assert 330 < k["distance_m"] < 420  # GNSS path about 394 m, wheel odometry 359 m
     assert any("odometry" in n for n in m["notes"])
+    # graph.gnss_bias auto: SBAS_FIX on every fix, but a reported horizontal sigma of 1.13 m,
+    # a consumer receiver's; the graph carries a consumer GNSS bias, and the report says so
+    assert m["gnss_receiver"]["class"] == m["gnss_receiver"]["bias_model"] == "consumer"
+    assert "status SBAS_FIX on 100 % of 989 fixes" in m["gnss_receiver"]["reason"]
+    assert m["gnss_receiver"]["note"] in m["notes"]
     traj = np.loadtxt(out / "trajectory_tum.txt")
     states = pd.read_csv(out / "states.csv")
     assert len(traj) == len(states) == k["keyframes"] > 1000
@@ -311,6 +317,7 @@ def test_husky_bag_without_camera(data_root, tmp_path):
     )
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64") >= 3
+    assert "GNSS receiver class consumer" in html
     # results.mcap: the fused path as LocationFixes for Foxglove's Map panel, on the bag's clock
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
