@@ -48,13 +48,15 @@ RECEIVER_CLASSES = ("rtk", "sbas", "consumer")
 """The receiver classes of graph.gnss_bias, from the narrowest bias to the widest."""
 
 RTK_SIGMA_H_MAX_M = 0.1
-"""Reported horizontal sigma below which a fix is RTK's: a fixed RTK solution reports 1-3 cm,
-everything else (RTK float, SBAS, DGPS, a single point) decimetres or more."""
+"""Reported horizontal sigma, sqrt(var_east + var_north) (m), below which a fix is RTK's: a
+fixed RTK solution reports 1-3 cm per axis, everything else (RTK float, SBAS, DGPS, a single
+point) decimetres or more."""
 
 SBAS_SIGMA_H_MAX_M = 1.0
-"""Reported horizontal sigma below which a fix is SBAS-corrected: WAAS/EGNOS give about 0.5 m
-(per axis, 1 sigma; furrow.sim's sbas profile), a consumer single-point fix 1.5-2 m (datasheet
-CEP 2.5 m); 1 m lies between them."""
+"""Reported horizontal sigma (m) below which a fix is SBAS-corrected: WAAS/EGNOS fixes report
+0.5-0.7 m (0.35-0.5 m per axis; furrow.sim's sbas profile 0.50 m), a consumer single-point
+fix 1-3 m (datasheet CEP 2.5 m is 2.1 m per axis; furrow.sim's consumer profile, optimistic
+by 2x, 1.08 m); 1 m lies between them."""
 
 _STATUS_NAMES = {-1: "NO_FIX", 0: "FIX", 1: "SBAS_FIX", 2: "GBAS_FIX"}
 _STATUS_CLASS = {0: "consumer", 1: "sbas", 2: "rtk"}
@@ -98,6 +100,7 @@ def receiver_class(gnss: GnssData) -> ReceiverClass:
     by_status = status_name = None
     if gnss.status is not None and np.any(gnss.status >= 0):
         top, share = _majority(gnss.status[gnss.status >= 0])
+        share *= float(np.mean(gnss.status >= 0))  # of all the fixes
         status_name = _STATUS_NAMES.get(top, f"status {top}")
         by_status = _STATUS_CLASS.get(top)
         parts.append(f"status {status_name} on {100 * share:.0f} % of {n} fixes")
@@ -133,6 +136,8 @@ def receiver_class(gnss: GnssData) -> ReceiverClass:
         name = "rtk" if by_cov == "rtk" else "consumer"
         if name == "rtk":
             why = "; a cm-level sigma under a plain FIX: an RTK fix whose driver omits GBAS_FIX"
+        elif by_cov == "sbas":
+            why = "; a plain FIX is not augmented, whatever sigma it reports"
     else:
         name = by_status if by_cov is None else max(by_status, by_cov, key=rank)
         if name != by_status:
