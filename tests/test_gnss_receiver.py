@@ -165,6 +165,6 @@ def test_metrics_and_report_carry_the_receiver_note(tmp_path):
     assert rec["class"] == "consumer" and rec["bias_model"] == "consumer"
     assert rec["setting"] == "auto" and "status FIX on 100 %" in rec["reason"]
     note = [n for n in m["notes"] if n.startswith("GNSS receiver class consumer")]
-    assert len(note) == 1 and "a consumer GNSS bias (1.50 m horizontal" in note[0]
+    assert len(note) == 1 and "the consumer class's GNSS bias (1.50 m horizontal" in note[0]
     html = res.files["report"].read_text()
     assert "GNSS receiver class consumer: status FIX" in html

@@ -162,8 +162,8 @@ def gnss_receiver_summary(
     else:
         h, v, tau = process
         model = (
-            f"a {bias_model} GNSS bias ({_metres(h)} horizontal, {_metres(v)} vertical, "
-            f"{tau:.0f} s)"
+            f"the {bias_model} class's GNSS bias ({_metres(h)} horizontal, {_metres(v)} "
+            f"vertical, {tau:.0f} s)"
         )
     how = "graph.gnss_bias auto" if setting == "auto" else f"graph.gnss_bias {setting} (set)"
     return {
