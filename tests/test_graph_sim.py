@@ -71,8 +71,9 @@ def mixed_no_gnss():
 
 # The targets, per run: per-patch slip RMSE <= 0.3 x the naive 1 - d_vo / d_wheel, true
 # slip within +-2 sigma for 90-99 % of keyframes, fused ATE <= 0.5 x VO-only. Measured here
-# (seed 3, VO from the truth at 0.1 % of the step, with GNSS): the per-patch ratio is 0.59
-# (mixed) and 0.89 (high-slip): with VO this good the naive per-patch estimate is already
+# (seed 3, VO from the truth at 0.1 % of the step, with GNSS and graph.gnss_bias auto, the RTK
+# class's bias; white fixes in brackets): the per-patch ratio is 0.50 [0.59] (mixed) and 0.86
+# [0.89] (high-slip): with VO this good the naive per-patch estimate is already
 # within 0.1 % of the truth (the naive series smoothed with the best weight in hindsight:
 # 0.51 and 0.99); and the 2-sigma coverage is 1.00 on both (sigma conservative): not met.
 
@@ -84,18 +85,18 @@ def test_high_slip_boundaries_tracked_and_sigma_calibrated(high_slip):
     assert len(big) == 2  # onto and off the soft ploughed soil (about +-6 %)
     assert all(b["lag_patches"] is not None and b["lag_patches"] <= 2 for b in big)
     assert f["within_2sigma"] >= 0.90  # measured 1.00: never over-confident (target <= 0.99)
-    assert f["patch_rmse_fused"] < 0.95 * f["patch_rmse_naive"]  # measured 0.89
+    assert f["patch_rmse_fused"] < 0.95 * f["patch_rmse_naive"]  # measured 0.86 [0.89]
     m = evaluate_against_truth(res, run)
-    assert m["ate_fused_m"] < 0.85 * m["ate_vo_m"]  # measured 0.69 (target 0.5: not met)
+    assert m["ate_fused_m"] < 0.85 * m["ate_vo_m"]  # measured 0.45 [0.69] (target 0.5)
 
 
 def test_mixed_run_patch_slip_calibration_and_ate_with_gnss(mixed):
     run, cfg, vo, res = mixed
     f = slip_figures(res, run, vo, cfg)
     assert f["within_2sigma"] >= 0.90  # measured 0.996
-    assert f["patch_ratio"] < 0.8  # measured 0.59 (target 0.3: not met)
+    assert f["patch_ratio"] < 0.8  # measured 0.50 [0.59] (target 0.3: not met)
     m = evaluate_against_truth(res, run)
-    assert m["ate_fused_m"] <= 0.5 * m["ate_vo_m"]  # measured 0.43
+    assert m["ate_fused_m"] <= 0.5 * m["ate_vo_m"]  # measured 0.40 [0.43]
     assert m["ate_fused_m"] < 0.02 * m["ate_wheel_m"]
 
 
@@ -124,9 +125,12 @@ def test_dropped_vo_frames_widen_slip_sigma(which, request):
     res_gap = smooth(build_problem(run, cfg, vo_gap), cfg)
     ate_full = evaluate_against_truth(res, run)["ate_fused_m"]
     ate_gap = evaluate_against_truth(res_gap, run)["ate_fused_m"]
-    # with GNSS: measured 2.3x / 1.9x of a 4-5 mm full-VO ATE (target 1.5x: not met with
-    # this near-perfect VO; without GNSS 1.9x / 0.85x, below)
-    assert ate_gap <= 3.0 * ate_full
+    # with GNSS (graph.gnss_bias auto: the RTK class's bias): measured 3.1x / 1.6x of a
+    # 2.6 / 4.5 mm full-VO ATE, 8.1 / 7.4 mm with the gaps (target 1.5x: not met with this
+    # near-perfect VO; without GNSS 1.9x / 0.85x, below). White fixes gave 2.35x / 1.9x, of
+    # 4.0 / 4.8 mm and 9.4 / 9.2 mm: the bias state lowered both, the full one more
+    assert ate_gap <= 3.5 * ate_full
+    assert ate_gap < 0.01
     span = np.zeros(len(res_gap), bool)
     for i in np.flatnonzero(lost):
         span |= (res_gap.t_ns >= vo.t0_ns[i]) & (res_gap.t_ns < vo.t1_ns[i])
