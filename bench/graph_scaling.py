@@ -57,13 +57,16 @@ def bench(n_kf: int, cfg: FurrowConfig) -> dict[str, float]:
 
     kf = np.arange(n)
     gc = cfg.graph
-    graph = problem.graph()
+    # the graph the batch smoother optimises: the latent constants (rolling radii; the VO
+    # scale, not estimated without GNSS) held at their prior mean, as batch_smooth does
+    opt = problem.with_fixed_radius()
+    graph = opt.graph()
     # the baselines' graph: without the wheel-slip factors and the (native) wheel-count ones
-    native = problem.graph(exclude=("wheel_count",))
-    block = WheelSlipBlock(problem.wheel)
+    native = opt.graph(exclude=("wheel_count",))
+    block = WheelSlipBlock(opt.wheel)
 
     # fused: the batch smoother's optimiser on the prebuilt graph (as the baselines below)
-    values0 = problem.values()
+    values0 = opt.values()
     t0 = time.perf_counter()
     values, st_f = gauss_newton(graph, block, values0, kf, gc.max_iterations, gc.relative_tolerance)
     t_fused = time.perf_counter() - t0
@@ -78,7 +81,7 @@ def bench(n_kf: int, cfg: FurrowConfig) -> dict[str, float]:
     z_native[:, Z_TRAVEL] = problem.initial_z[0, Z_TRAVEL]
 
     # baseline (a): the graph without the wheel-slip factors, GTSAM's C++ LM
-    values0 = problem.values(z=z_native)
+    values0 = opt.values(z=z_native)
     t0 = time.perf_counter()
     params = gtsam.LevenbergMarquardtParams()
     params.setRelativeErrorTol(gc.relative_tolerance)
@@ -89,7 +92,7 @@ def bench(n_kf: int, cfg: FurrowConfig) -> dict[str, float]:
     it_lm = lm.iterations()
 
     # baseline (b): the same graph through the same Python Gauss-Newton loop
-    values0 = problem.values(z=z_native)
+    values0 = opt.values(z=z_native)
     t0 = time.perf_counter()
     _, st_n = gauss_newton(
         native, _empty_block(), values0, kf, gc.max_iterations, gc.relative_tolerance
