@@ -1,6 +1,6 @@
 """Time furrow.metrics.trajectory against evo (the reference implementation) on one synthetic run.
 
-    .venv/bin/python bench/eval_trajectory.py [N_POSES]
+    .venv/bin/python bench/eval_trajectory.py [N_POSES] [--quick]
 
 Prints seconds for association + SE(3) alignment + APE + RPE (1 frame) with furrow and with
 evo, the ratio, furrow's KITTI drift time, and the largest difference between the two APE and
@@ -9,11 +9,12 @@ RPE RMSEs (they must agree to rounding). evo is GPL-3: it is imported here and i
 
 from __future__ import annotations
 
+import argparse
 import os
-import sys
 import time
 
 import numpy as np
+from _common import parse_args
 from scipy.spatial.transform import Rotation
 
 from furrow.io.trajectory import Trajectory
@@ -43,7 +44,9 @@ def _run(n: int, seed: int = 0) -> tuple[Trajectory, Trajectory]:
 
 
 def main() -> None:
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 5000
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("n_poses", type=int, nargs="?", default=5000)
+    n = parse_args(ap, {"n_poses": 500}).n_poses
     est, ref = _run(n)
 
     t0 = time.perf_counter()

@@ -25,7 +25,7 @@ graph.gnss_horizontal_sigma_min_m for the graph (the held-out fixes keep their r
 covariance); each pair given runs once.
 
 Run: ``FURROW_DATA=../shared/data .venv/bin/python bench/gnss_husky.py [--inflation 1 4]
-[--gnss-bias off consumer]``
+[--gnss-bias off consumer] [--quick]`` (``--quick``: the defaults, one graph)
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _common import parse_args, real_data  # noqa: E402
 from graph_husky import BAG, husky_config  # noqa: E402
 
 from furrow.graph import smooth_run  # noqa: E402
@@ -146,8 +147,8 @@ def main() -> None:
     ap.add_argument("--inflation", type=float, nargs="+", default=[1.0])
     ap.add_argument("--h-floor", type=float, nargs="+", default=[0.0])
     ap.add_argument("--gnss-bias", nargs="+", default=["off"], help="graph.gnss_bias values")
-    args = ap.parse_args()
-    root = Path(os.environ.get("FURROW_DATA", Path(__file__).resolve().parents[2] / "shared/data"))
+    args = parse_args(ap, {})
+    root = real_data(BAG).parents[1]
     print(f"load average before: {os.getloadavg()}")
     for bias in args.gnss_bias:
         for inflation in args.inflation:

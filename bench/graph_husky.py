@@ -18,16 +18,19 @@ The IMU is mounted y-up: sensors.imu_rpy_deg = (90, 0, -90) (found from the data
 on +y, the y gyro follows the odometry's yaw rate with slope 0.99, the z accelerometer
 anti-correlates with the odometry's dV/dt).
 
-Run: ``FURROW_DATA=../shared/data .venv/bin/python bench/graph_husky.py``
+Run: ``FURROW_DATA=../shared/data .venv/bin/python bench/graph_husky.py [--quick]`` (the bag
+is small: ``--quick`` is the same run)
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import time
 from pathlib import Path
 
 import numpy as np
+from _common import parse_args, real_data
 from scipy.spatial.transform import Rotation
 
 from furrow.config import FurrowConfig
@@ -85,7 +88,8 @@ def run_husky(data_root: Path) -> dict[str, float]:
 
 
 def main() -> None:
-    root = Path(os.environ.get("FURROW_DATA", Path(__file__).resolve().parents[2] / "shared/data"))
+    parse_args(argparse.ArgumentParser(description=__doc__.splitlines()[0]), {})
+    root = real_data(BAG).parents[1]
     print(f"load average before: {os.getloadavg()}")
     r = run_husky(root)
     print(

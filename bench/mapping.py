@@ -1,6 +1,6 @@
 """Time the terrain-map exports on a synthetic run.
 
-    .venv/bin/python bench/mapping.py [N_POINTS] [N_KEYFRAMES]
+    .venv/bin/python bench/mapping.py [N_POINTS] [N_KEYFRAMES] [--quick]
 
 Prints seconds for: furrow's voxel downsampling (means + label majority vote) against
 open3d's tensor ``voxel_down_sample`` on the same points and attributes (the baseline, which
@@ -10,14 +10,15 @@ the report figures, plus the machine load. Defaults: 1,000,000 points, 5,000 key
 
 from __future__ import annotations
 
+import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from _common import parse_args
 
 from furrow.config import VehicleConfig
 from furrow.mapping import (
@@ -122,5 +123,8 @@ def main(n_points: int = 1_000_000, k: int = 5_000) -> None:
 
 
 if __name__ == "__main__":
-    args = [int(a) for a in sys.argv[1:]]
-    main(*args)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("n_points", type=int, nargs="?", default=1_000_000)
+    ap.add_argument("n_keyframes", type=int, nargs="?", default=5_000)
+    args = parse_args(ap, {"n_points": 20_000, "n_keyframes": 500})
+    main(args.n_points, args.n_keyframes)

@@ -1,6 +1,6 @@
 """Time reading the real Husky bag into a Run, and inspecting it.
 
-    FURROW_DATA=../shared/data .venv/bin/python bench/read_bags.py [--repeat 5] [--stereo]
+    FURROW_DATA=../shared/data .venv/bin/python bench/read_bags.py [--repeat 5] [--stereo] [--quick]
 
 Prints: the first read in a fresh process (imports and typestores included), the median of
 warm reads, the median of ``inspect_input``, and as a baseline the bare rosbags loop that
@@ -16,6 +16,8 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+
+from _common import parse_args, real_data
 
 
 def _median_s(fn, repeat: int) -> float:
@@ -71,9 +73,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--stereo", action="store_true", help="also time lazy stereo access")
-    args = ap.parse_args()
-    root = Path(os.environ.get("FURROW_DATA", Path(__file__).resolve().parents[2] / "shared/data"))
-    bag = root / "rosbags" / "husky_outdoor_ros1.bag"
+    args = parse_args(ap, {"repeat": 1})
+    bag = real_data("rosbags", "husky_outdoor_ros1.bag")
 
     t0 = time.perf_counter()
     from furrow.io import read_run

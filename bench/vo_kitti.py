@@ -9,18 +9,22 @@ rotations of the ground truth against furrow's VO and against an independent mon
 five-point estimate (SIFT + RANSAC essential matrix, no stereo), because the ground truth's
 rotation is constant over the first frames of this excerpt.
 
-Run: ``.venv/bin/python bench/vo_kitti.py [--data ../shared/data] [--repeat 3]``
+Run: ``.venv/bin/python bench/vo_kitti.py [--data ../shared/data] [--repeat 3] [--pairs N]``
+(``--pairs``: the first N pairs only; ``--quick``: 18 pairs, one timed run, the band check
+on 6)
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
+from _common import data_default, parse_args, real_data
 
 from furrow.config import VOConfig
 from furrow.estimation.vo import STAGES, run_vo
@@ -30,6 +34,10 @@ from furrow.io.trajectory import Trajectory
 from furrow.metrics.trajectory import end_point_error, kitti_drift, relative_pose_nees
 
 TARGETS = {"t_err_pct": 1.0, "end_point_m": 0.6, "r_err_deg_per_m": 0.01, "pairs_per_s": 20.0}
+FIRST = 12
+"""The ground truth's rotation is constant over frames 0-11: figures are also given from 12 on."""
+SPANS = ((0, 5), (0, 10), (15, 20), (20, 25), (40, 45), (45, 50))
+"""Frame spans of the rotation check (those inside the excerpt used)."""
 
 
 def evaluate(res, gt: Trajectory, first: int = 0) -> dict[str, float]:
@@ -83,8 +91,11 @@ def five_point_rotations(stereo, pairs, camera: int = 0) -> dict[tuple[int, int]
     return out
 
 
-def near_far_scale(stereo, gt: Trajectory, bands=((35, 1e9), (15, 35), (0, 15))) -> list:
-    """Step length / ground-truth step length per disparity band, median over the pairs, from
+def near_far_scale(
+    stereo, gt: Trajectory, bands=((35, 1e9), (15, 35), (0, 15)), n_pairs: int = 0
+) -> list:
+    """Step length / ground-truth step length per disparity band, median over the first
+    ``n_pairs`` pairs (0: all), from
     SIFT left-right matches triangulated with the calibration and pycolmap's LO-RANSAC PnP
     into the next left image (shares only the calibration with furrow's VO). A disparity
     offset shows as a ratio growing from near (large disparity) to far points."""
@@ -96,12 +107,11 @@ def near_far_scale(stereo, gt: Trajectory, bands=((35, 1e9), (15, 35), (0, 15)))
         model="PINHOLE", width=c.width, height=c.height, params=[fx, c.K[1, 1], cx, cy]
     )
     sift, bf = cv2.SIFT_create(5000), cv2.BFMatcher()
-    feats = [
-        tuple(sift.detectAndCompute(im, None) for im in stereo.pair(i)) for i in range(len(stereo))
-    ]
+    n = len(stereo) if n_pairs <= 0 else min(n_pairs, len(stereo))
+    feats = [tuple(sift.detectAndCompute(im, None) for im in stereo.pair(i)) for i in range(n)]
     Tg = gt.T_world_body
     ratios: list[list[float]] = [[] for _ in bands]
-    for i in range(len(stereo) - 1):
+    for i in range(n - 1):
         (kl, dl), (kr, dr) = feats[i]
         z, des = [], []
         for m, n in bf.knnMatch(dl, dr, k=2):
@@ -132,13 +142,21 @@ def near_far_scale(stereo, gt: Trajectory, bands=((35, 1e9), (15, 35), (0, 15)))
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "--data", type=Path, default=Path(os.environ.get("FURROW_DATA", "../shared/data"))
-    )
+    ap.add_argument("--data", type=Path, default=data_default(), help="default: FURROW_DATA")
     ap.add_argument("--repeat", type=int, default=3, help="timed runs (the best is reported)")
-    args = ap.parse_args()
-    run = read_run(args.data / "kitti_stereo_seq1")
+    ap.add_argument("--pairs", type=int, default=0, help="the first N pairs only (0: all 51)")
+    ap.add_argument(
+        "--scale-pairs", type=int, default=0, help="pairs of the disparity-band check (0: all)"
+    )
+    args = parse_args(ap, {"repeat": 1, "pairs": FIRST + 6, "scale_pairs": 6})
+    run = read_run(real_data("kitti_stereo_seq1", root=args.data))
     gt = Trajectory.from_ground_truth(run.ground_truth)
+    if 0 < args.pairs < len(run.stereo):
+        n_pairs = max(args.pairs, FIRST + 6)  # the checks below look at frames 0-11 and 12 on
+        run = dataclasses.replace(
+            run, stereo=dataclasses.replace(run.stereo, t_ns=run.stereo.t_ns[:n_pairs])
+        )
+        gt = gt.select(slice(0, n_pairs))
     cfg = VOConfig()
     w, h = run.stereo.calibration.width, run.stereo.calibration.height
     print(f"KITTI excerpt: {len(run.stereo)} pairs {w}x{h}, {gt.path_length_m():.1f} m")
@@ -171,7 +189,7 @@ def main() -> None:
     offs = np.array([q.disparity_offset_px for q in res.quality])
     if cfg.estimate_disparity_offset:
         print(
-            f"  estimated disparity offset: {offs[-1]:.3f} px at the end (frames 10-50: "
+            f"  estimated disparity offset: {offs[-1]:.3f} px at the end (frames 10-{n - 1}: "
             f"{offs[10:].min():.3f}..{offs[10:].max():.3f} px)"
         )
     off = run_vo(run.stereo, cfg.model_copy(update={"estimate_disparity_offset": False}))
@@ -202,13 +220,13 @@ def main() -> None:
     Tg = gt.T_world_body
     rot_gt = np.degrees([so3_log((se3_inverse(Tg[i]) @ Tg[i + 1])[:3, :3]) for i in range(n - 1)])
     rot_vo = np.degrees([so3_log(mm.T_from_to[:3, :3]) for mm in res.motions])
-    spread = np.ptp(rot_gt[:12], axis=0)
+    spread = np.ptp(rot_gt[:FIRST], axis=0)
     print("\nground-truth check (rotation vectors, deg, camera frame x right, y down, z forward)")
     print(
-        f"  GT per-frame rotation, frames 0-11: spread (max-min) {np.round(spread, 4)} "
-        f"(VO: {np.round(np.ptp(rot_vo[:12], axis=0), 4)})"
+        f"  GT per-frame rotation, frames 0-{FIRST - 1}: spread (max-min) {np.round(spread, 4)} "
+        f"(VO: {np.round(np.ptp(rot_vo[:FIRST], axis=0), 4)})"
     )
-    spans = [(0, 5), (0, 10), (15, 20), (20, 25), (40, 45), (45, 50)]
+    spans = [(a, b) for a, b in SPANS if b < n]
     fp = five_point_rotations(run.stereo, spans)
     fpr = five_point_rotations(run.stereo, spans, camera=1)
     Tv = res.T_world_cam
@@ -231,15 +249,15 @@ def main() -> None:
     hg, hv = heading(Tg), heading(Tv)
     print(
         f"  step direction in the camera (yaw, deg): ground truth frames 0-11 {hg[0]:+.2f} -> "
-        f"{hg[11]:+.2f} (turns with its constant rotation), 12-50 {hg[12:].mean():+.2f} +- "
-        f"{hg[12:].std():.2f}; VO 0-11 {hv[:12].mean():+.2f} +- {hv[:12].std():.2f}, 12-50 "
+        f"{hg[11]:+.2f} (turns with its constant rotation), 12-{n - 1} {hg[12:].mean():+.2f} +- "
+        f"{hg[12:].std():.2f}; VO 0-11 {hv[:12].mean():+.2f} +- {hv[:12].std():.2f}, 12-{n - 1} "
         f"{hv[12:].mean():+.2f} +- {hv[12:].std():.2f}"
     )
     print("  step length / ground truth by disparity band (SIFT stereo + pycolmap PnP, median):")
-    for lo, hi, r, k in near_far_scale(run.stereo, gt):
+    for lo, hi, r, k in near_far_scale(run.stereo, gt, n_pairs=args.scale_pairs):
         band = f"> {lo:g} px" if hi > 1e8 else f"{lo:g}-{hi:g} px"
         print(f"    disparity {band:<10} {r:.4f} ({k} pairs)")
-    m12 = evaluate(res, gt, first=12)
+    m12 = evaluate(res, gt, first=FIRST)
     print(
         f"  from frame 12 on ({m12['path_m']:.1f} m, segments "
         f"{', '.join(f'{x:g}' for x in m12['segments_m'])} m): translation "
