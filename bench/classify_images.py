@@ -7,6 +7,8 @@ coarser scale, contrast-normalised gradient statistics, LBP^riu2 texture histogr
 the per-class tables, then an ablation of the ``colour_ext`` groups and three fold seeds.
 
 Usage: .venv/bin/python bench/classify_images.py [--data DIR] [--out DIR] [--quiet]
+[--per-class N] [--groups lbp,...] [--seeds 1,2] [--folds 5]
+(``--quick``: 15 photographs per class, 2 folds, the LBP ablation, no further fold seed)
 """
 
 from __future__ import annotations
@@ -17,35 +19,56 @@ import time
 from pathlib import Path
 
 import pandas as pd
+from _common import cache_dir, data_default, parse_args, real_data
 
 from furrow.config import ClassifierConfig
 from furrow.eval.classifier import evaluate_classifier, write_report
 from furrow.features import table as ft
 from furrow.features.colour import COLOUR_EXT_FEATURES, COLOUR_FEATURES, image_folder_table
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-
 GROUPS = {
     "coarse-scale moments": [c for c in COLOUR_EXT_FEATURES if c.endswith("_s4")],
     "gradient statistics": ["grad_mean", "grad_std"],
     "LBP texture histogram": [c for c in COLOUR_EXT_FEATURES if c.startswith("lbp_")],
 }
+GROUP_KEYS = dict(zip(("s4", "gradients", "lbp"), GROUPS, strict=True))
+
+
+def first_per_class(folder: Path, n: int) -> Path:
+    """A folder of links to the first ``n`` photographs of each class sub-folder of ``folder``
+    (in the temporary folder; made once)."""
+    out = cache_dir(f"furrow_terrain_images_{n}")
+    for d in sorted(p for p in folder.iterdir() if p.is_dir()):
+        (out / d.name).mkdir(parents=True, exist_ok=True)
+        for f in sorted(d.iterdir())[:n]:
+            link = out / d.name / f.name
+            if not link.exists():
+                link.symlink_to(f.resolve())
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=Path(os.environ.get("FURROW_DATA", DATA)))
+    ap.add_argument("--data", type=Path, default=data_default(), help="default: FURROW_DATA")
     ap.add_argument("--out", type=Path, default=None, help="write CSV/Markdown/PNG reports")
     ap.add_argument("--quiet", action="store_true", help="summary lines only")
-    args = ap.parse_args()
+    ap.add_argument("--per-class", type=int, default=0, help="photographs per class (0: all)")
+    ap.add_argument("--groups", default=",".join(GROUP_KEYS), help="ablation groups")
+    ap.add_argument("--seeds", default="1,2", help="further fold seeds")
+    ap.add_argument("--folds", type=int, default=5, help="folds of the cross-validation")
+    args = parse_args(ap, {"per_class": 15, "groups": "lbp", "seeds": "", "folds": 2})
+    folds = ClassifierConfig(n_splits=args.folds)
+    folder = real_data("terrain_images", root=args.data)
+    if args.per_class > 0:
+        folder = first_per_class(folder, args.per_class)
     t0 = time.perf_counter()
-    table = image_folder_table(args.data / "terrain_images")
+    table = image_folder_table(folder)
     t_feat = time.perf_counter() - t0
     print(f"terrain photographs: {len(table)} images, {table['label'].nunique()} classes")
     print(f"features {t_feat:.2f} s ({1e3 * t_feat / len(table):.1f} ms/image)\n")
     summary = []
     for features in ("colour", "colour_ext"):
-        rep = evaluate_classifier(table, features, "kfold")
+        rep = evaluate_classifier(table, features, "kfold", folds)
         if not args.quiet:
             print(rep.to_text())
         if args.out is not None:
@@ -57,24 +80,25 @@ def main() -> None:
                 100 * rep.macro_f1,
             ]
         )
-    for name, cols in GROUPS.items():
+    for name in (GROUP_KEYS[k] for k in args.groups.split(",") if k):
+        cols = GROUPS[name]
         ft.MODALITIES["ablation"] = "colour"
         ft.FEATURE_SETS["ablation"] = COLOUR_FEATURES + cols
-        plus = evaluate_classifier(table, "ablation", "kfold")
+        plus = evaluate_classifier(table, "ablation", "kfold", folds)
         ft.FEATURE_SETS["ablation"] = COLOUR_FEATURES + [
             c for c in COLOUR_EXT_FEATURES if c not in cols
         ]
-        minus = evaluate_classifier(table, "ablation", "kfold")
+        minus = evaluate_classifier(table, "ablation", "kfold", folds)
         summary.append([f"colour + {name}", 100 * plus.overall_accuracy, 100 * plus.macro_f1])
         summary.append([f"colour_ext - {name}", 100 * minus.overall_accuracy, 100 * minus.macro_f1])
-    for seed in (1, 2):
-        cfg = ClassifierConfig(random_state=seed)
+    for seed in (int(x) for x in args.seeds.split(",") if x):
+        cfg = ClassifierConfig(random_state=seed, n_splits=args.folds)
         for features in ("colour", "colour_ext"):
             rep = evaluate_classifier(table, features, "kfold", cfg)
             summary.append(
                 [f"{features}, fold seed {seed}", 100 * rep.overall_accuracy, 100 * rep.macro_f1]
             )
-    print("=== summary: 5-fold (%) ===")
+    print(f"=== summary: {args.folds}-fold (%) ===")
     s = pd.DataFrame(summary, columns=["features", "accuracy", "macro F1"])
     print(s.round(1).to_string(index=False))
     la = os.getloadavg()

@@ -14,6 +14,8 @@ accelerometer; no slip in these logs). Prints, each with the paper's per-class t
   and is left out: 3 classes), and a held-out test on the last run of each class.
 
 Usage: .venv/bin/python bench/classify_vulpi.py [--data DIR] [--out DIR] [--quiet]
+[--runs-per-class N] [--folds 5] (``--quick``: 2 runs per class, 2 folds, every section with
+the first variant of each ablation)
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from _common import data_default, parse_args, real_data
 
 from furrow.classify import cross_validate, holdout
 from furrow.config import FurrowConfig
@@ -39,8 +42,6 @@ from furrow.features.proprio import (
 )
 from furrow.features.table import concat_tables
 from furrow.io import read_runs
-
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def tables_for(runs, cfg: FurrowConfig) -> pd.DataFrame:
@@ -62,6 +63,17 @@ def add_plain_reference(table: pd.DataFrame, runs) -> pd.DataFrame:
     ft.FEATURE_SETS["plain_reference"] = ["fr_uncomp", "ref_az_rms", "ref_az_std"]
     ft.MODALITIES["plain_reference"] = "proprio"
     return pd.concat(parts, ignore_index=True)
+
+
+def first_runs_per_class(runs, n: int) -> list:
+    """The first ``n`` runs of each class, in the order read."""
+    seen: dict[str, int] = {}
+    out = []
+    for r in runs:
+        seen[r.label] = seen.get(r.label, 0) + 1
+        if seen[r.label] <= n:
+            out.append(r)
+    return out
 
 
 def holdout_split(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -90,15 +102,30 @@ def evaluate_all(table, features, cfg, show, out, label=None):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=Path(os.environ.get("FURROW_DATA", DATA)))
+    ap.add_argument("--data", type=Path, default=data_default(), help="default: FURROW_DATA")
     ap.add_argument("--out", type=Path, default=None, help="write CSV/Markdown/PNG reports")
     ap.add_argument("--quiet", action="store_true", help="summary lines only")
-    args = ap.parse_args()
+    ap.add_argument(
+        "--runs-per-class", type=int, default=0, help="the first N runs of each class (0: all)"
+    )
+    ap.add_argument("--folds", type=int, default=5, help="folds of the cross-validations")
+    args = parse_args(ap, {"runs_per_class": 2, "folds": 2})
     show = not args.quiet
+
+    def base() -> FurrowConfig:  # furrow's defaults with --folds
+        c = FurrowConfig()
+        c.classifier.n_splits = args.folds
+        return c
+
+    def variants_of(items) -> list:  # --quick: the first variant of each ablation
+        return list(items)[:1] if args.quick else list(items)
+
     t0 = time.perf_counter()
-    runs = read_runs(args.data / "vulpi_husky")
+    runs = read_runs(real_data("vulpi_husky", root=args.data))
+    if args.runs_per_class > 0:
+        runs = first_runs_per_class(runs, args.runs_per_class)
     t_read = time.perf_counter() - t0
-    cfg = FurrowConfig()
+    cfg = base()
     t0 = time.perf_counter()
     table = tables_for(runs, cfg)
     t_feat = time.perf_counter() - t0
@@ -134,13 +161,12 @@ def main() -> None:
     record("proprio_ext", evaluate_all(table, "proprio_ext", cfg, show, args.out))
 
     print("\n=== ablations (summary lines) ===")
-    for comp in ("none", "paper", "extended"):
-        for lp in (0.0, 2.0):
-            c = FurrowConfig()
-            c.features.load_compensation, c.features.az_lowpass_hz = comp, lp
-            t = tables_for(runs, c)
-            reps = evaluate_all(t, "proprio", c, False, None)
-            record(f"paper set, compensation {comp}, a_z low-pass {lp:g} Hz", reps)
+    for comp, lp in variants_of((c, f) for c in ("none", "paper", "extended") for f in (0.0, 2.0)):
+        c = base()
+        c.features.load_compensation, c.features.az_lowpass_hz = comp, lp
+        t = tables_for(runs, c)
+        reps = evaluate_all(t, "proprio", c, False, None)
+        record(f"paper set, compensation {comp}, a_z low-pass {lp:g} Hz", reps)
     ext_cols = ft.FEATURE_SETS["proprio_ext"]
     variants = {
         "proprio_ext without band energies": [c for c in ext_cols if "_band" not in c],
@@ -154,24 +180,24 @@ def main() -> None:
             c for c in ext_cols if c in PROPRIO_FEATURES or c.startswith(("gx_b", "gy_b", "gz_b"))
         ],
     }
-    for name, cols in variants.items():
+    for name, cols in variants_of(variants.items()):
         ft.FEATURE_SETS["ablation"], ft.MODALITIES["ablation"] = cols, "proprio"
         record(
             f"{name} ({len([c for c in cols if c in table])} features)",
             evaluate_all(table, "ablation", cfg, False, None),
         )
-    for mode, overlap in (("auto", 0.0), ("time", 0.0), ("time", 0.5)):
-        cm = FurrowConfig()
+    for mode, overlap in variants_of((("auto", 0.0), ("time", 0.0), ("time", 0.5))):
+        cm = base()
         cm.patches.mode, cm.patches.window_overlap = mode, overlap
         tm = tables_for(runs, cm)
         kinds = tm["patch_kind"].value_counts().to_dict()
         reps = evaluate_all(tm, "proprio_ext", cm, False, None)
         record(f"proprio_ext, patches.mode {mode}, overlap {overlap:g} ({kinds})", reps)
-    c01 = FurrowConfig()
+    c01 = base()
     c01.classifier.C = 0.1
     record("proprio_ext, C = 0.1", evaluate_all(table, "proprio_ext", c01, False, None))
-    for seed in (1, 2):
-        cs = FurrowConfig()
+    for seed in variants_of((1, 2)):
+        cs = base()
         cs.classifier.random_state = seed
         record(f"paper set, fold seed {seed}", evaluate_all(table, "proprio", cs, False, None))
         record(
@@ -179,7 +205,9 @@ def main() -> None:
         )
 
     print("\n=== summary: overall accuracy (%) ===")
-    s = pd.DataFrame(summary, columns=["features", "5-fold", "grouped by run", "held-out runs"])
+    s = pd.DataFrame(
+        summary, columns=["features", f"{args.folds}-fold", "grouped by run", "held-out runs"]
+    )
     with pd.option_context("display.width", 200, "display.max_colwidth", 60):
         print(s.round(1).to_string(index=False))
     grouped_check = evaluate_classifier(table, "proprio", "grouped", cfg.classifier)

@@ -8,17 +8,20 @@ Three comparisons, same machine, same run (the machine is shared: the load is pr
    points, KLT tracks), pose against the ground-truth motion, time;
 3. the whole VO on KITTI with each method: KITTI drift, end-point error, PnP stage time.
 
-Run: ``.venv/bin/python bench/pnp_compare.py [--data ../shared/data]``
+Run: ``.venv/bin/python bench/pnp_compare.py [--data ../shared/data] [--trials 200] [--pairs N]``
+(``--quick``: 20 synthetic trials, the first 18 KITTI pairs)
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 from pathlib import Path
 
 import numpy as np
+from _common import data_default, parse_args, real_data
 
 from furrow.config import VOConfig
 from furrow.estimation import vo as vo_mod
@@ -122,14 +125,19 @@ def kitti_vo(run, gt: Trajectory) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "--data", type=Path, default=Path(os.environ.get("FURROW_DATA", "../shared/data"))
-    )
-    args = ap.parse_args()
+    ap.add_argument("--data", type=Path, default=data_default(), help="default: FURROW_DATA")
+    ap.add_argument("--trials", type=int, default=200, help="synthetic problems per outlier rate")
+    ap.add_argument("--pairs", type=int, default=0, help="the first N KITTI pairs only (0: all)")
+    args = parse_args(ap, {"trials": 20, "pairs": 18})
+    folder = real_data("kitti_stereo_seq1", root=args.data)
     print(f"load average (1, 5, 15 min): {os.getloadavg()}")
-    synthetic(np.random.default_rng(0))
-    run = read_run(args.data / "kitti_stereo_seq1")
+    synthetic(np.random.default_rng(0), args.trials)
+    run = read_run(folder)
     gt = Trajectory.from_ground_truth(run.ground_truth)
+    if 0 < args.pairs < len(run.stereo):
+        t_ns = run.stereo.t_ns[: args.pairs]
+        run = dataclasses.replace(run, stereo=dataclasses.replace(run.stereo, t_ns=t_ns))
+        gt = gt.select(slice(0, args.pairs))
     kitti_pnp_only(run, gt.T_world_body)
     kitti_vo(run, gt)
     print(f"\nload average after: {os.getloadavg()}")
