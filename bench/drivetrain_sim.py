@@ -14,7 +14,9 @@ wheel speed. Printed:
   relative difference (target: within 15 %);
 - with ``drivetrain_losses: false``: the simulated current of before (Eq. 13 alone).
 
-Run: ``.venv/bin/python bench/drivetrain_sim.py [--data DIR] [--seed 1]``
+Run: ``.venv/bin/python bench/drivetrain_sim.py [--data DIR] [--seed 1]`` (``--data``: the
+CONCRETE folder, default FURROW_DATA/vulpi_husky/CONCRETE; ``--quick`` is the same run: four
+12 m simulations without images take seconds)
 """
 
 from __future__ import annotations
@@ -24,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from _common import parse_args, real_data
 
 from furrow.config import VehicleConfig
 from furrow.sim import SimSettings, build_run, default_catalogue
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "vulpi_husky" / "CONCRETE"
 BINS_M_S = ((0.2, 0.4), (0.4, 0.7))  # the runs were driven at two speeds: 0.30 and 0.57 m/s
 
 
@@ -69,16 +71,17 @@ def simulated_side_current(speed_m_s: float, seed: int, **settings) -> tuple[flo
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--data", type=Path, default=None, help="the real CONCRETE runs' folder")
     ap.add_argument("--seed", type=int, default=1)
-    args = ap.parse_args()
+    args = parse_args(ap, {})
+    data = args.data or real_data("vulpi_husky", "CONCRETE")
 
     veh = VehicleConfig()
     r = veh.wheel_radius_m
     s = SimSettings()
     f_r = default_catalogue()["concrete"].motion_resistance.mean
     rolling_side = 2 * f_r * r * veh.weight_n / 4 / (veh.gear_ratio * veh.torque_constant_nm_a)
-    real = real_samples(args.data)
+    real = real_samples(data)
 
     print(f"real CONCRETE runs: {real['run'].nunique()}, steady straight samples per side:")
     print(f"  {real.groupby('side').size().to_dict()}")
