@@ -18,6 +18,7 @@ With ``--gnss-hz``, the same sizes with GNSS fixes: the default smoother with th
 estimated (``graph.vo_scale``) against without it.
 
 Run: ``.venv/bin/python bench/graph_scaling.py [--sizes 1000,5000,30600] [--gnss-hz 5]``
+(``--quick``: N = 1,000 only, with GNSS at 5 Hz)
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import time
 
 import gtsam
 import numpy as np
+from _common import parse_args
 
 from furrow.config import FurrowConfig
 from furrow.graph import batch_smooth, build_problem
@@ -162,7 +164,7 @@ def main() -> None:
         default=0.0,
         help="also time the VO-scale estimate on runs with GNSS at this rate (0: skip)",
     )
-    args = ap.parse_args()
+    args = parse_args(ap, {"sizes": "1000", "gnss_hz": 5.0})
     cfg = FurrowConfig()
     print(f"load average before: {os.getloadavg()}")
     rows = [bench(int(s), cfg) for s in args.sizes.split(",")]
