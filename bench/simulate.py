@@ -1,13 +1,13 @@
 """Time ``furrow simulate`` for a 60-s run at 640x480 and print the bag size.
 
 Usage: python bench/simulate.py [--route mixed] [--duration 60] [--resolution 640x480]
-       [--seed 0] [--formats png,jpeg] [--keep DIR]
+       [--seed 0] [--formats png,jpeg] [--keep DIR] [--quick]
 
 For each image format, prints the wall and CPU time of the whole simulation (models,
 rendering, encoding, bag writing) and the bag size; then the same run without images (the
 non-rendering share) and the machine load. PNG is furrow simulate's default (lossless),
 JPEG (quality 95) its --image-format jpeg. Target (issue 3): <= 120 s for 60 s of mixed at
-640x480 on the 2-core machine.
+640x480 on the 2-core machine. ``--quick``: 4 s at 160x120.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
+
+from _common import parse_args
 
 
 def _size_mb(path: Path) -> float:
@@ -32,7 +34,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--formats", default="png,jpeg", help="comma-separated: png, jpeg")
     ap.add_argument("--keep", default=None, help="write the runs here and keep them")
-    args = ap.parse_args()
+    args = parse_args(ap, {"duration": 4.0, "resolution": "160x120"})
     w, h = (int(v) for v in args.resolution.lower().split("x"))
 
     from furrow.sim import simulate
