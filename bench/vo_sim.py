@@ -9,7 +9,8 @@ issue target: within a factor 2 of 6); per-axis error vs predicted standard devi
 per pair (rendering excluded) and the machine load.
 
 Run: ``.venv/bin/python bench/vo_sim.py [--route train-dirt-road] [--seed 0]
-[--duration S] [--resolution 640x480] [--vo FIELD=VALUE ...]``
+[--duration S] [--resolution 640x480] [--vo FIELD=VALUE ...]`` (``--quick``: 8 s at
+320x240, the smallest size the VO is made for)
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import os
 import time
 
 import numpy as np
+from _common import parse_args
 
 from furrow.config import VOConfig
 from furrow.estimation.vo import run_vo
@@ -70,7 +72,7 @@ def main() -> None:
         metavar="FIELD=VALUE",
         help="override a VOConfig field (JSON value), e.g. --vo estimate_disparity_offset=true",
     )
-    args = ap.parse_args()
+    args = parse_args(ap, {"duration": 8.0, "resolution": "320x240"})
     cfg = VOConfig(**{k: json.loads(v) for k, v in (a.split("=", 1) for a in args.vo)})
     from furrow.sim.simulate import build_run, parse_resolution
 
