@@ -22,6 +22,7 @@ is printed against ``fr_uncomp``, with the pitch and roll std of the run, and th
 patches whose f_r is within 5 % of the truth (the features target of the issue).
 
 Run: ``.venv/bin/python bench/load_compensation.py [--route olive-grove] [--seeds 1,2,3]``
+(``--quick``: seed 1)
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from _common import parse_args
 
 from furrow.config import FurrowConfig
 from furrow.estimation.load import motion_resistance, wheel_loads
@@ -113,7 +115,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--route", default="olive-grove")
     ap.add_argument("--seeds", default="1,2,3")
-    args = ap.parse_args()
+    args = parse_args(ap, {"seeds": "1"})
     print(f"load average at start (1, 5, 15 min): {os.getloadavg()}")
     cuts: dict[str, list[float]] = {v: [] for v in VARIANTS[1:]}
     for seed in (int(s) for s in args.seeds.split(",")):
