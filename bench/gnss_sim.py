@@ -18,7 +18,7 @@ sensors). Figures against the simulator's truth:
 (graph.gnss_bias = the profile); ``off`` (default) treats the fixes as white noise.
 
 Run: ``.venv/bin/python bench/gnss_sim.py [--profiles rtk,sbas,consumer] [--seeds 1,2,3]
-[--gnss-bias match]``
+[--gnss-bias match]`` (``--quick``: rtk on mixed, seed 1)
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _common import parse_args  # noqa: E402
 from graph_sim import sim_graph_config  # noqa: E402
 
 from furrow.config import FurrowConfig  # noqa: E402
@@ -85,7 +86,7 @@ def main() -> None:
         default="off",
         help="graph.gnss_bias: off, a receiver class, or match (the simulated profile's)",
     )
-    args = ap.parse_args()
+    args = parse_args(ap, {"profiles": "rtk", "routes": "mixed"})
     print(f"graph.gnss_bias: {args.gnss_bias}")
     print(f"load average before: {os.getloadavg()}")
     cols = (
