@@ -29,7 +29,9 @@ The VO results are cached (``--cache``, default /tmp/furrow_graph_sim) because r
 VO take minutes. The graph's sensor noises are set to the simulator's IMU
 (furrow.sim.settings: gyro 0.03 deg/s/sqrt(Hz), orientation errors 0.2 deg).
 
-Run: ``.venv/bin/python bench/graph_sim.py [--routes mixed,high-slip] [--seeds 1]``
+Run: ``.venv/bin/python bench/graph_sim.py [--routes mixed,high-slip] [--seeds 1]
+[--resolution 640x480] [--duration S]`` (``--quick``: the first 10 s of mixed at 320x240, the
+sweep at one noise)
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _common import cache_dir, parse_args
 
 from furrow.config import FurrowConfig
 from furrow.graph import RelativeMotions, build_problem, smooth
@@ -76,9 +79,17 @@ def sim_graph_config(base: FurrowConfig) -> FurrowConfig:
     return cfg
 
 
-def simulate_with_vo(route: str, seed: int, cache: Path) -> dict[str, Any]:
+def simulate_with_vo(
+    route: str,
+    seed: int,
+    cache: Path,
+    resolution: tuple[int, int] = (640, 480),
+    duration_s: float | None = None,
+) -> dict[str, Any]:
     """Simulated run (images dropped after VO) and its VO steps, cached on disk."""
-    path = cache / f"{route}_{seed}.pkl"
+    size = "" if resolution == (640, 480) else f"_{resolution[0]}x{resolution[1]}"
+    cut = "" if duration_s is None else f"_{duration_s:g}s"
+    path = cache / f"{route}_{seed}{size}{cut}.pkl"
     if path.is_file():
         with open(path, "rb") as f:
             return pickle.load(f)
@@ -86,7 +97,7 @@ def simulate_with_vo(route: str, seed: int, cache: Path) -> dict[str, Any]:
     from furrow.sim.simulate import build_run
 
     t0 = time.perf_counter()
-    sim = build_run(route, seed=seed, images=True)
+    sim = build_run(route, seed=seed, duration_s=duration_s, resolution=resolution, images=True)
     t_sim = time.perf_counter() - t0
     t0 = time.perf_counter()
     vo = run_vo(sim.run.stereo, sim.config.vo)
@@ -158,9 +169,10 @@ def _figures(run: Run, vo: RelativeMotions, cfg: FurrowConfig) -> dict[str, Any]
     return out
 
 
-def evaluate(route: str, seed: int, cache: Path, base: FurrowConfig) -> dict[str, Any]:
-    """The figures with and without the run's GNSS (furrow.sim logs RTK-grade fixes)."""
-    data = simulate_with_vo(route, seed, cache)
+def evaluate(route: str, seed: int, cache: Path, base: FurrowConfig, **sim: Any) -> dict[str, Any]:
+    """The figures with and without the run's GNSS (furrow.sim logs RTK-grade fixes);
+    ``sim``: the resolution and duration of :func:`simulate_with_vo`."""
+    data = simulate_with_vo(route, seed, cache, **sim)
     run, vo = data["run"], data["vo"]
     # the simulator's config (vehicle, extrinsics), revalidated: the cache may predate fields
     sim_cfg = FurrowConfig.model_validate(data["config"].model_dump())
@@ -244,13 +256,15 @@ def _print_figures(name: str, r: dict[str, Any]) -> None:
         )
 
 
-def _vo_noise_sweep(routes: list[str], seeds: list[int], cache: Path, fracs: list[float]) -> None:
+def _vo_noise_sweep(
+    routes: list[str], seeds: list[int], cache: Path, fracs: list[float], **sim: Any
+) -> None:
     """Per-patch ratio with VO steps made from the truth at a given noise (no GNSS): how the
     ratio depends on how noisy the naive estimate is."""
     print("\n== VO steps from the truth with white noise (no GNSS): per-patch ratio")
     for route in routes:
         for seed in seeds:
-            data = simulate_with_vo(route, seed, cache)
+            data = simulate_with_vo(route, seed, cache, **sim)
             run = data["run"]
             cfg = sim_graph_config(FurrowConfig.model_validate(data["config"].model_dump()))
             cfg.graph.use_gnss = False
@@ -270,20 +284,27 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--routes", default="mixed,high-slip")
     ap.add_argument("--seeds", default="1")
-    ap.add_argument("--cache", default="/tmp/furrow_graph_sim")
+    ap.add_argument("--cache", default=str(cache_dir("furrow_graph_sim")))
     ap.add_argument(
         "--vo-noise",
         default="0.001,0.01,0.02",
         help="fractions of the step for the synthetic-VO sweep ('' skips it)",
     )
-    args = ap.parse_args()
+    ap.add_argument("--resolution", default="640x480")
+    ap.add_argument("--duration", type=float, default=None, help="cut the routes (s)")
+    args = parse_args(
+        ap, {"routes": "mixed", "resolution": "320x240", "duration": 10.0, "vo_noise": "0.01"}
+    )
+    from furrow.sim.simulate import parse_resolution
+
+    sim = {"resolution": parse_resolution(args.resolution), "duration_s": args.duration}
     print(f"load average before: {os.getloadavg()}")
     base = FurrowConfig()
     routes = args.routes.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
     for route in routes:
         for seed in seeds:
-            r = evaluate(route, seed, Path(args.cache), base)
+            r = evaluate(route, seed, Path(args.cache), base, **sim)
             print(
                 f"\n== {route} seed {seed}: {r['frames']} frames, {r['vo_steps']} VO steps "
                 f"({r['vo_failed_frames']} failed frames, VO {r['vo_s']:.0f} s), "
@@ -293,7 +314,7 @@ def main() -> None:
             _print_figures("VO + wheels + IMU + GNSS", r["gnss"])
     if args.vo_noise:
         fracs = [float(x) for x in args.vo_noise.split(",")]
-        _vo_noise_sweep(routes, seeds, Path(args.cache), fracs)
+        _vo_noise_sweep(routes, seeds, Path(args.cache), fracs, **sim)
     print(f"\nload average after: {os.getloadavg()}")
 
 
