@@ -24,7 +24,11 @@ truth's travel_reduction):
 
 Rendering and VO are cached (``--cache``, default /tmp/furrow_calibration_sim).
 
-Run: ``.venv/bin/python bench/calibration_sim.py [--seeds 1-10] [--resolution 320x240]``
+Run: ``.venv/bin/python bench/calibration_sim.py [--seeds 1-10] [--resolution 320x240]
+[--leg-m 30] [--train-duration S]`` (``--leg-m``: the reference's straight legs, its U-turns a
+third of that, driven at 1 m/s below 20 m; ``--train-duration``: the training runs cut;
+``--train``: some of the training presets; ``--quick``: seed 1 at 160x120, 10 m legs, 8 s of
+dirt road and of ploughed)
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _common import cache_dir, parse_args
 
 # the graph settings for furrow.sim's sensors, as bench/graph_sim.py uses them
 from graph_sim import sim_graph_config  # noqa: E402  (bench/ is on sys.path when run)
@@ -62,9 +67,38 @@ def _streams(r: Run) -> Run:
     )
 
 
-def simulated(route: str, seed: int, cache: Path, resolution: tuple[int, int]) -> dict[str, Any]:
-    """A rendered run's streams (images dropped), its VO, the simulator's truth; cached."""
-    path = cache / f"{route}_{seed}_{resolution[0]}x{resolution[1]}.pkl"
+def shortened(route: str, leg_m: float | None):
+    """The preset ``route`` with its straight legs ``leg_m`` long and its U-turns a third of
+    that (the reference preset: 30 and 10 m), driven at twice the speed when shorter than 20
+    m (a calibration needs 20 m of straight travel in all: fewer frames to render), or the
+    preset itself when ``leg_m`` is None."""
+    from furrow.sim import load_route
+
+    r = load_route(route)
+    if leg_m is None:
+        return route
+    segs = [
+        s.model_copy(update={"length_m": leg_m / 3 if abs(s.turn_deg) >= 90 else leg_m})
+        for s in r.segments
+    ]
+    speed = r.speed_m_s * (2.0 if leg_m < 20.0 else 1.0)
+    return r.model_copy(update={"segments": segs, "speed_m_s": speed})
+
+
+def simulated(
+    route: str,
+    seed: int,
+    cache: Path,
+    resolution: tuple[int, int],
+    leg_m: float | None = None,
+    duration_s: float | None = None,
+) -> dict[str, Any]:
+    """A rendered run's streams (images dropped), its VO, the simulator's truth; cached.
+    ``leg_m``: see :func:`shortened`; ``duration_s`` cuts the run."""
+    size = "" if leg_m is None else f"_legs{leg_m:g}m"
+    size += "" if duration_s is None else f"_{duration_s:g}s"
+    path = cache / f"{route}_{seed}_{resolution[0]}x{resolution[1]}{size}.pkl"
+    route = shortened(route, leg_m)
     if path.is_file():
         with open(path, "rb") as f:
             out = pickle.load(f)
@@ -73,7 +107,7 @@ def simulated(route: str, seed: int, cache: Path, resolution: tuple[int, int]) -
         # or current models does not need a new rendering
         from furrow.sim.simulate import build_run
 
-        sim = build_run(route, seed=seed, images=False, resolution=resolution)
+        sim = build_run(route, seed, duration_s, resolution, images=False)
         out["run"] = _streams(sim.run)
         out["truth"] = sim.truth
         out["config"] = sim.config  # today's config model (a pickled one may be older)
@@ -82,7 +116,7 @@ def simulated(route: str, seed: int, cache: Path, resolution: tuple[int, int]) -
     from furrow.sim.simulate import build_run
 
     t0 = time.perf_counter()
-    sim = build_run(route, seed=seed, images=True, resolution=resolution)
+    sim = build_run(route, seed, duration_s, resolution, images=True)
     vo = run_vo(sim.run.stereo, sim.config.vo)
     out = {
         "run": _streams(sim.run),
@@ -152,8 +186,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1-10")
     ap.add_argument("--resolution", default="320x240")
-    ap.add_argument("--cache", default="/tmp/furrow_calibration_sim")
-    args = ap.parse_args()
+    ap.add_argument("--cache", default=str(cache_dir("furrow_calibration_sim")))
+    ap.add_argument("--leg-m", type=float, default=None, help="the reference's straight legs")
+    ap.add_argument("--train-duration", type=float, default=None, help="cut the training runs")
+    ap.add_argument("--train", default=",".join(TRAIN), help="training presets, in slip order")
+    quick = {
+        "seeds": "1",
+        "resolution": "160x120",
+        "leg_m": 10.0,
+        "train_duration": 8.0,
+        "train": "train-dirt-road,train-ploughed",
+    }
+    args = parse_args(ap, quick)
+    train = args.train.split(",")
     from furrow.calibration import calibrate
     from furrow.sim.simulate import parse_resolution
 
@@ -165,7 +210,7 @@ def main() -> None:
     kf_cover = []
     for seed in seeds:
         t0 = time.perf_counter()
-        ref = simulated("reference", seed, cache, res_px)
+        ref = simulated("reference", seed, cache, res_px, leg_m=args.leg_m)
         cfg0 = sim_graph_config(ref["config"])
         truth = ref["truth"]
         r = truth.r_undeformed_m
@@ -211,8 +256,8 @@ def main() -> None:
         cfg_cal.calibration = cal
         cfg_unc = cfg0.model_copy(deep=True)
         cfg_unc.calibration = CalibrationConfig()
-        for route in TRAIN:
-            d = simulated(route, seed, cache, res_px)
+        for route in train:
+            d = simulated(route, seed, cache, res_px, duration_s=args.train_duration)
             for name, cfg, gnss in (
                 ("cal_rtk", cfg_cal, True),
                 ("cal_nognss", cfg_cal, False),
@@ -287,7 +332,7 @@ def main() -> None:
         if target is not None:
             line += f" (target MAE <= {target} pp)"
         print(line)
-        for route in TRAIN:
+        for route in train:
             gr = g[g["route"] == route]
             print(
                 f"    {route:<17} est {100 * gr['tr'].mean():.3f} %  "
@@ -295,39 +340,39 @@ def main() -> None:
                 f"  MAE {100 * gr['err'].abs().mean():.3f} pp"
             )
     g = df[df["mode"] == "cal_rtk"]
-    means = [g[g["route"] == r]["tr"].mean() for r in TRAIN]
+    means = [g[g["route"] == r]["tr"].mean() for r in train]
     stats = [
         np.sqrt((g[g["route"] == r]["stat"] ** 2).sum()) / max(len(g[g["route"] == r]), 1)
-        for r in TRAIN
+        for r in train
     ]
-    order = all(means[i] < means[i + 1] for i in range(3))
+    order = all(means[i] < means[i + 1] for i in range(len(train) - 1))
     print(
         f"\npaper's order (pooled over {n} seeds, calibrated with RTK): {'yes' if order else 'NO'}"
     )
-    for i in range(3):
+    for i in range(len(train) - 1):
         diff = means[i + 1] - means[i]
         sig = math.hypot(stats[i], stats[i + 1])
         print(
-            f"  {TRAIN[i]} -> {TRAIN[i + 1]}: {100 * diff:+.3f} pp = {diff / sig:.1f} sigma of the "
+            f"  {train[i]} -> {train[i + 1]}: {100 * diff:+.3f} pp = {diff / sig:.1f} sigma of the "
             "difference (target > 2)"
         )
     per_seed_ok = 0
     for seed in seeds:
-        gs = g[g["seed"] == seed].set_index("route").loc[list(TRAIN)]
+        gs = g[g["seed"] == seed].set_index("route").loc[list(train)]
         ok = all(
             gs["tr"].iloc[i + 1] - gs["tr"].iloc[i]
             > 2 * math.hypot(gs["stat"].iloc[i], gs["stat"].iloc[i + 1])
-            for i in range(3)
+            for i in range(len(train) - 1)
         )
         per_seed_ok += ok
-    print(f"  per seed, all three pairs in order and > 2 sigma: {per_seed_ok} of {n}")
+    print(f"  per seed, all {len(train) - 1} pairs in order and > 2 sigma: {per_seed_ok} of {n}")
     print(
         "\nper keyframe, calibrated with RTK: truth within 2 sigma for "
         f"{100 * np.mean(kf_cover):.1f} % "
         f"(runs {100 * min(kf_cover):.1f}-{100 * max(kf_cover):.1f} %; target 90-99 %)"
     )
     print("\n== fr_net (net of the calibrated drivetrain loss) against the true f_r ==")
-    for route in TRAIN:
+    for route in train:
         gr = g[g["route"] == route]
         rel = (gr["fr_net"] / gr["fr_true"] - 1.0).abs().mean()
         print(
