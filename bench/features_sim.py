@@ -28,7 +28,9 @@ Simulated bags and VO results are cached under ``--cache`` (default /tmp/furrow_
 so reruns cost only the graph and the features.
 
 Run: ``.venv/bin/python bench/features_sim.py [--routes olive-grove,mixed] [--seed 1]
-[--resolution 640x480] [--minutes 10]``
+[--resolution 640x480] [--duration S] [--timing-minutes 10]`` (``--duration`` cuts the routes;
+``--timing-minutes`` shortens the timing route, rendered at ``--resolution`` then; ``--quick``:
+10 s of train-ploughed and a 9-s timing run, at 160x120)
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import argparse
 import json
 import os
 import pickle
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,7 +55,7 @@ from furrow.features.proprio import grouped_stats, patch_index
 from furrow.graph.result import SmoothedRun
 from furrow.run import Run
 
-CACHE = Path("/tmp/furrow_sim_cache")
+CACHE = Path(tempfile.gettempdir()) / "furrow_sim_cache"
 
 LONG_ROUTE: dict[str, Any] = {
     "name": "ten-minutes",
@@ -71,6 +74,16 @@ LONG_ROUTE: dict[str, Any] = {
     "undulation": {"slope_deg": 2.0},
 }
 """The timing run: 300 m at 0.5 m/s, about 605 s with the starts and pauses."""
+
+
+def timing_route(minutes: float = 10.0) -> dict[str, Any]:
+    """:data:`LONG_ROUTE` for a run of about ``minutes``: every segment (the four classes, the
+    turns) shortened in proportion."""
+    if minutes == 10.0:
+        return LONG_ROUTE
+    k = minutes / 10.0
+    segs = [{**seg, "length_m": seg["length_m"] * k} for seg in LONG_ROUTE["segments"]]
+    return {**LONG_ROUTE, "name": f"{LONG_ROUTE['name']}-{minutes:g}min", "segments": segs}
 
 
 # ----------------------------------------------------------------------------- data layer
@@ -462,20 +475,36 @@ def main() -> None:
         action="store_true",
         help="features.joint_patch_slip_sigma: judge slip against the patch mean's own sigma",
     )
-    args = ap.parse_args()
+    ap.add_argument("--duration", type=float, default=None, help="cut the routes (s)")
+    ap.add_argument(
+        "--timing-minutes", type=float, default=10.0, help="the timing run's length (minutes)"
+    )
+    # bench/ is on sys.path when this runs as a script (tests import this file by its path)
+    from _common import parse_args
+
+    quick = {
+        "routes": "train-ploughed",
+        "resolution": "160x120",
+        "duration": 10.0,
+        "timing_minutes": 0.15,
+    }
+    args = parse_args(ap, quick)
     res = parse_resolution(args.resolution)
     cfg = FurrowConfig()
     cfg.features.joint_patch_slip_sigma = args.joint_slip_sigma
     print(f"load average at start (1, 5, 15 min): {os.getloadavg()}")
     for route in [r for r in args.routes.split(",") if r]:
-        folder = cached_bag(route, args.seed, res, cache=args.cache, haze_m=args.haze_m)
+        folder = cached_bag(
+            route, args.seed, res, args.duration, cache=args.cache, haze_m=args.haze_m
+        )
         chain = run_chain(folder, cfg)
         sim = simulated_run_for(folder)
         haze_m = json.loads((folder / "sim.json").read_text())["haze_m"]
         ag = agreement(chain.run, chain.smoothed, chain.features, sim, haze_m, cfg)
         _print_agreement(route, args, ag, chain, cfg, haze_m)
     if not args.no_timing:
-        _timing(args.cache, cfg)
+        timed = (640, 480) if args.timing_minutes == 10.0 else res
+        _timing(args.cache, cfg, args.timing_minutes, timed)
     print(f"\nload average at end: {os.getloadavg()}")
 
 
@@ -539,11 +568,19 @@ def _print_agreement(route, args, ag, chain, cfg, haze_m) -> None:
     )
 
 
-def _timing(cache: Path, cfg: FurrowConfig) -> None:
-    """Feature extraction on the 10-minute run (LONG_ROUTE, 640x480), beside VO and graph."""
+def _timing(
+    cache: Path,
+    cfg: FurrowConfig,
+    minutes: float = 10.0,
+    resolution: tuple[int, int] = (640, 480),
+) -> None:
+    """Feature extraction on the 10-minute run (LONG_ROUTE, 640x480; shortened to ``minutes``
+    at ``resolution`` when given: :func:`timing_route`), beside VO and graph."""
     from furrow.features.proprio import VehicleStates, proprio_feature_table
 
-    folder = cached_bag(LONG_ROUTE, 1, (640, 480), cache=cache, versioned=False)
+    route = timing_route(minutes)
+    cut = None if minutes == 10.0 else 60.0 * minutes
+    folder = cached_bag(route, 1, resolution, cut, cache=cache, versioned=False)
     chain = run_chain(folder, cfg)
     run, sm = chain.run, chain.smoothed
     t0 = time.perf_counter()
@@ -552,8 +589,9 @@ def _timing(cache: Path, cfg: FurrowConfig) -> None:
     dur = (run.imu.t_ns[-1] - run.imu.t_ns[0]) * 1e-9
     tab = chain.features.table
     print(
-        f"\ntiming, {LONG_ROUTE['name']} ({dur:.0f} s of driving, {len(run.stereo)} stereo "
-        f"pairs at 640x480, {len(tab)} patches, {len(chain.features.points)} stitched points):"
+        f"\ntiming, {route['name']} ({dur:.0f} s of driving, {len(run.stereo)} stereo "
+        f"pairs at {resolution[0]}x{resolution[1]}, {len(tab)} patches, "
+        f"{len(chain.features.points)} stitched points):"
     )
     print(
         f"  VO {chain.vo_s:.1f} s (when first run), graph {chain.graph_s:.1f} s; feature "
