@@ -21,7 +21,11 @@ Bags and VO results are cached under ``--cache`` (default /tmp/furrow_sim_cache)
 costs the graph and the features only.
 
 Run: ``.venv/bin/python bench/classify_sim.py [--resolution 320x240] [--draws 20]
-[--out DIR]``
+[--out DIR] [--classes ploughed,...] [--runs-per-role N] [--duration S] [--patches N]``
+(``--classes``, ``--runs-per-role``: part of the data set; ``--duration`` cuts every run;
+``--patches``: N training and N test patches per class instead of the paper's counts;
+``--quick``: ploughed and dirt road, one training and one test run each cut to 10 s at 160x120,
+2 patches per class, 2 draws)
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import parse_args  # noqa: E402
 from features_sim import CACHE, cached_bag, route_variant, run_chain  # noqa: E402
 
 from furrow.classify import holdout  # noqa: E402
@@ -103,16 +108,33 @@ def az_rms_zero_mean(run, smoothed, table: pd.DataFrame, cfg: FurrowConfig) -> n
     return grouped_stats(az, patch_index(imu.t_ns, bounds), len(table))["rms"]
 
 
+def dataset_of(classes=CLASSES, runs_per_role: int = 0) -> tuple[SimRun, ...]:
+    """The runs of :data:`DATASET` of ``classes``, the first ``runs_per_role`` of each class and
+    role (0: all)."""
+    out, seen = [], {}
+    for r in DATASET:
+        key = (r.label, r.role)
+        seen[key] = seen.get(key, 0) + 1
+        if r.label in classes and (runs_per_role <= 0 or seen[key] <= runs_per_role):
+            out.append(r)
+    return tuple(out)
+
+
 def run_tables(
-    resolution: tuple[int, int], cache: Path = CACHE, cfg: FurrowConfig | None = None
+    resolution: tuple[int, int],
+    cache: Path = CACHE,
+    cfg: FurrowConfig | None = None,
+    dataset: tuple[SimRun, ...] = DATASET,
+    duration_s: float | None = None,
 ) -> tuple[pd.DataFrame, dict[str, float]]:
-    """The FeatureTable of every run of :data:`DATASET` (simulated, VO, graph, features;
-    bags and VO cached) with a ``role`` column, and the summed wall times per step."""
+    """The FeatureTable of every run of ``dataset`` (simulated, cut to ``duration_s`` when
+    given, VO, graph, features; bags and VO cached) with a ``role`` column, and the summed
+    wall times per step."""
     cfg = cfg or FurrowConfig()
     parts, times = [], {"vo_s": 0.0, "graph_s": 0.0, "features_s": 0.0}
-    for r in DATASET:
+    for r in dataset:
         route = route_variant(PRESET[r.label], r.length_m)
-        folder = cached_bag(route, r.seed, resolution, cache=cache, versioned=False)
+        folder = cached_bag(route, r.seed, resolution, duration_s, cache=cache, versioned=False)
         ch = run_chain(folder, cfg)
         t = ch.features.table.copy()
         t["role"] = r.role
@@ -123,14 +145,18 @@ def run_tables(
     return concat_tables(parts), times
 
 
-def draw(table: pd.DataFrame, rng: np.random.Generator) -> tuple[pd.DataFrame, pd.DataFrame]:
+def draw(
+    table: pd.DataFrame, rng: np.random.Generator, counts: dict[str, tuple[int, int]] | None = None
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Training (59 per class) and test (the paper's mix) patches drawn without replacement
-    from the complete patches (every modality valid) of the training and test runs."""
-    ok = table[list(COMPLETE)].all(axis=1) & table["label"].isin(CLASSES)
+    from the complete patches (every modality valid) of the training and test runs;
+    ``counts``: class -> (training, test) patches instead."""
+    counts = counts or {c: (TRAIN_PER_CLASS, TEST_COUNTS[c]) for c in CLASSES}
+    ok = table[list(COMPLETE)].all(axis=1) & table["label"].isin(list(counts))
     t = table[ok]
     train, test = [], []
-    for c in CLASSES:
-        for role, n, out in (("train", TRAIN_PER_CLASS, train), ("test", TEST_COUNTS[c], test)):
+    for c, (n_train, n_test) in counts.items():
+        for role, n, out in (("train", n_train, train), ("test", n_test, test)):
             pool = t[(t["role"] == role) & (t["label"] == c)]
             if len(pool) < n:
                 raise RuntimeError(f"{c} ({role}): {len(pool)} complete patches, need {n}")
@@ -139,14 +165,19 @@ def draw(table: pd.DataFrame, rng: np.random.Generator) -> tuple[pd.DataFrame, p
 
 
 def ablation(
-    table: pd.DataFrame, sets: tuple[str, ...], draws: int, cfg: FurrowConfig, seed: int = 0
+    table: pd.DataFrame,
+    sets: tuple[str, ...],
+    draws: int,
+    cfg: FurrowConfig,
+    seed: int = 0,
+    counts: dict[str, tuple[int, int]] | None = None,
 ) -> dict[str, list[float]]:
     """Held-out overall accuracy of each feature set over ``draws`` random draws of the
     training and test patches (draw 0 is the one :func:`main` prints in full)."""
     rng = np.random.default_rng(seed)
     acc: dict[str, list[float]] = {fs: [] for fs in sets}
     for _ in range(draws):
-        tr, te = draw(table, rng)
+        tr, te = draw(table, rng, counts)
         for fs in sets:
             rep = report_from_predictions(holdout(tr, te, fs, cfg.classifier))
             acc[fs].append(rep.overall_accuracy)
@@ -161,14 +192,32 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=20, help="random sub-samples for the spread")
     ap.add_argument("--cache", type=Path, default=CACHE)
     ap.add_argument("--out", type=Path, default=None, help="write CSV/Markdown/PNG reports here")
-    args = ap.parse_args()
+    ap.add_argument("--classes", default=",".join(CLASSES))
+    ap.add_argument("--runs-per-role", type=int, default=0, help="runs per class and role")
+    ap.add_argument("--duration", type=float, default=None, help="cut every run (s)")
+    ap.add_argument("--patches", type=int, default=0, help="training and test patches per class")
+    quick = {
+        "resolution": "160x120",
+        "draws": 2,
+        "classes": "ploughed,dirt_road",
+        "runs_per_role": 1,
+        "duration": 10.0,
+        "patches": 2,
+    }
+    args = parse_args(ap, quick)
     res = parse_resolution(args.resolution)
     cfg = FurrowConfig()
+    classes = args.classes.split(",")
+    dataset = dataset_of(classes, args.runs_per_role)
+    n_patches = {
+        c: (args.patches, args.patches) if args.patches else (TRAIN_PER_CLASS, TEST_COUNTS[c])
+        for c in classes
+    }
     print(f"load average at start (1, 5, 15 min): {os.getloadavg()}")
     t0 = time.perf_counter()
-    table, times = run_tables(res, args.cache, cfg)
+    table, times = run_tables(res, args.cache, cfg, dataset, args.duration)
     print(
-        f"{len(DATASET)} simulated runs at {args.resolution}: {len(table)} patches "
+        f"{len(dataset)} simulated runs at {args.resolution}: {len(table)} patches "
         f"(VO {times['vo_s']:.0f} s when first run, graph {times['graph_s']:.0f} s, "
         f"features {times['features_s']:.0f} s; {time.perf_counter() - t0:.0f} s in all)"
     )
@@ -177,9 +226,9 @@ def main() -> None:
     print(f"complete patches (every modality) per class and role:\n{counts.to_string()}")
 
     rng = np.random.default_rng(0)
-    train, test = draw(table, rng)
+    train, test = draw(table, rng, n_patches)
     print(
-        f"\ndraw 0: {len(train)} training patches ({TRAIN_PER_CLASS} per class), "
+        f"\ndraw 0: {len(train)} training patches ({n_patches[classes[0]][0]} per class), "
         f"{len(test)} test patches {dict(test['label'].value_counts())}"
     )
     for fs in FEATURE_SETS:
@@ -191,7 +240,7 @@ def main() -> None:
     ft.FEATURE_SETS["proprio_zm"] = ["fr", "slip_mean", "az_rms_zero_mean", "az_std_m_s2"]
     ft.MODALITIES["proprio_zm"] = "proprio"
     diag = ("proprio_zm", "colour+proprio_zm", "colour+geometric+proprio_zm")
-    acc = ablation(table, FEATURE_SETS + diag, args.draws, cfg)
+    acc = ablation(table, FEATURE_SETS + diag, args.draws, cfg, counts=n_patches)
     print(
         f"\nablation: overall accuracy on the test mix, draw 0 and mean +- std over "
         f"{args.draws} draws of the training/test patches"
