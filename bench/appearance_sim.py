@@ -19,6 +19,8 @@ look of before) and on (``after``, the defaults), and the real figure beside the
 photographs, from which the colour-drift defaults in furrow/sim/settings.py come.
 
 Usage: .venv/bin/python bench/appearance_sim.py [--seeds 4] [--data DIR] [--real-stats]
+[--photos-per-class N] [--folds 5] (``--quick``: the appearance of issue 16 only, 2 runs per
+class at 160x120, a keyframe every 2 m, 15 photographs per class, 2 folds)
 """
 
 from __future__ import annotations
@@ -31,7 +33,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pandas as pd
+from _common import data_default, parse_args
+from classify_images import first_per_class
 
+from furrow.config import ClassifierConfig
 from furrow.eval.classifier import evaluate_classifier
 from furrow.features.colour import (
     COLOUR_EXT_FEATURES,
@@ -44,7 +49,6 @@ from furrow.features.colour import (
 from furrow.features.table import finalize_table
 from furrow.sim import build_run, load_route
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 CLASSES = ("ploughed", "unploughed", "dirt_road", "gravel")
 LUMA = np.array([0.299, 0.587, 0.114])
 
@@ -152,7 +156,7 @@ def real_stats(folder: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=Path(os.environ.get("FURROW_DATA", DATA)))
+    ap.add_argument("--data", type=Path, default=data_default(), help="default: FURROW_DATA")
     ap.add_argument("--seeds", type=int, default=4, help="runs per class")
     ap.add_argument("--resolution", default="320x240")
     ap.add_argument("--spacing", type=float, default=0.7, help="keyframe spacing, m")
@@ -165,17 +169,30 @@ def main() -> None:
     )
     ap.add_argument("--only", choices=("before", "after"), default=None)
     ap.add_argument("--real-stats", action="store_true")
-    args = ap.parse_args()
+    ap.add_argument("--photos-per-class", type=int, default=0, help="real photographs (0: all)")
+    ap.add_argument("--folds", type=int, default=5, help="folds of the cross-validations")
+    quick = {
+        "seeds": 2,
+        "resolution": "160x120",
+        "spacing": 2.0,
+        "photos_per_class": 15,
+        "folds": 2,
+        "only": "after",
+    }
+    args = parse_args(ap, quick)
     from furrow.sim.simulate import parse_resolution
 
     res = parse_resolution(args.resolution)
+    folds = ClassifierConfig(n_splits=args.folds)
     summary = []
-    photos = args.data / "terrain_images"
+    photos = (args.data or Path("FURROW_DATA-not-set")) / "terrain_images"
     if photos.is_dir():
         if args.real_stats:
             real_stats(photos)
+        if args.photos_per_class > 0:
+            photos = first_per_class(photos, args.photos_per_class)
         real = image_folder_table(photos)
-        rep = evaluate_classifier(real, "colour_ext", "kfold")
+        rep = evaluate_classifier(real, "colour_ext", "kfold", folds)
         summary.append(
             ["real photographs (5 classes)", len(real), "kfold", 100 * rep.overall_accuracy]
         )
@@ -194,7 +211,7 @@ def main() -> None:
         )
         print(spread(table).to_string())
         for protocol in ("kfold", "grouped"):
-            rep = evaluate_classifier(table, "colour_ext", protocol)
+            rep = evaluate_classifier(table, "colour_ext", protocol, folds)
             summary.append(
                 [
                     f"simulated, appearance {name} (4 classes)",
