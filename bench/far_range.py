@@ -27,7 +27,10 @@ Simulations and the training runs' outputs are cached under ``--cache`` (reused 
 route, seed, duration and resolution match). Everything is simulated: there is no real log
 with a far-range truth.
 
-Run: ``.venv/bin/python bench/far_range.py [--seeds 1,2,3] [--resolution 320x240]``
+Run: ``.venv/bin/python bench/far_range.py [--seeds 1,2,3] [--resolution 320x240]
+[--train-duration 24] [--test-duration S]`` (``--test-duration`` cuts the parcels runs;
+``--quick``: seed 1, 8 s training runs and 10 s of parcels at 160x120, cached apart from the
+full-size runs)
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import cache_dir, parse_args
 
 from furrow.config import FurrowConfig
 from furrow.demo import TRAIN_ROUTES, _sim_cached, _sim_key, _simulate_task
@@ -141,19 +145,32 @@ def pct(v) -> str:
     return "   n/a" if v is None or not np.isfinite(v) else f"{100 * v:5.1f}%"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+QUICK = {
+    "seeds": "1",
+    "resolution": "160x120",
+    "train_duration": 8.0,
+    "test_duration": 10.0,
+    "cache": cache_dir("furrow_far_range_quick"),
+}
+"""``--quick`` (bench/far_range_model.py's too, with two seeds): its own cache folder, since the
+simulations are cached by route and seed."""
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    """The options that make the runs (shared with bench/far_range_model.py)."""
     ap.add_argument("--seeds", default="1,2,3")
     ap.add_argument("--resolution", default="320x240")
     ap.add_argument("--train-duration", type=float, default=24.0)
-    ap.add_argument("--cache", type=Path, default=Path("/tmp/furrow_far_range"))
-    args = ap.parse_args()
+    ap.add_argument("--test-duration", type=float, default=None, help="cut the parcels runs (s)")
+    ap.add_argument("--cache", type=Path, default=cache_dir("furrow_far_range"))
+
+
+def prepare(args: argparse.Namespace, cfg: FurrowConfig) -> tuple[Path, dict[int, dict]]:
+    """The trained model (training runs simulated and processed, reused from the cache) and
+    each test seed's ``furrow run`` metrics (``args``: see :func:`add_arguments`)."""
     seeds = [int(s) for s in args.seeds.split(",")]
     res = tuple(int(v) for v in args.resolution.split("x"))
-    cfg = FurrowConfig()
     cache = args.cache
-    print(f"far-range bench: seeds {seeds}, {res[0]}x{res[1]}; load before {load()}", flush=True)
-
     runs = []
     for i, name in enumerate(TRAIN_ROUTES):
         sim = simulated(name, 100 + i, args.train_duration, res, cache)
@@ -171,12 +188,25 @@ def main() -> None:
             f"{trained.far_range_tiles} far-range tiles, in {time.perf_counter() - t0:.0f} s",
             flush=True,
         )
-
-    rows, oracle = [], []
+    tests = {}
     for seed in seeds:
-        sim = simulated("parcels", seed, None, res, cache)
-        out = cache / "test" / f"parcels-{seed}"
-        m = processed(sim, out, cfg, model)
+        sim = simulated("parcels", seed, args.test_duration, res, cache)
+        tests[seed] = processed(sim, cache / "test" / f"parcels-{seed}", cfg, model)
+    return model, tests
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    args = parse_args(ap, QUICK)
+    cfg = FurrowConfig()
+    print(
+        f"far-range bench: seeds {args.seeds}, {args.resolution}; load before {load()}", flush=True
+    )
+    model, tests = prepare(args, cfg)
+    rows, oracle = [], []
+    for seed, m in tests.items():
+        out = args.cache / "test" / f"parcels-{seed}"
         pacc = m.get("classification", {}).get("accuracy")
         rows.append((seed, m.get("far_range", {}), pacc))
         oracle.append((seed, with_true_near_labels(out, model), None))

@@ -7,8 +7,9 @@ seed's tiles, per range bin. Both kinds of ``FarRangeModel`` (gradient boosting,
 and logistic regression) see the same features; range-aware, gradient boosting also gets the
 range, and the linear model one-hot range bins and their interactions with the features.
 
-Run after ``bench/far_range.py``: ``.venv/bin/python bench/far_range_model.py
-[--seeds 1,2,3] [--cache /tmp/furrow_far_range]``
+Run after ``bench/far_range.py``, with the options it was run with (the runs it lacks are
+made as that bench makes them): ``.venv/bin/python bench/far_range_model.py [--seeds 1,2,3]
+[--cache /tmp/furrow_far_range]`` (``--quick``: bench/far_range.py's quick runs, seeds 1 and 2)
 """
 
 from __future__ import annotations
@@ -17,8 +18,10 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from _common import parse_args
+from far_range import QUICK, add_arguments, prepare
 
-from furrow.config import load_config
+from furrow.config import FurrowConfig, load_config
 from furrow.farmap import PosesFromFile, truth_raster
 from furrow.farrange import FarRangeModel, tile_run
 from furrow.io import read_run
@@ -45,9 +48,9 @@ def tiles_with_truth(cache: Path, seed: int):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="1,2,3")
-    ap.add_argument("--cache", type=Path, default=Path("/tmp/furrow_far_range"))
-    args = ap.parse_args()
+    add_arguments(ap)
+    args = parse_args(ap, {**QUICK, "seeds": "1,2"})  # leave one seed out: two at least
+    prepare(args, FurrowConfig())  # the runs of bench/far_range.py, from its cache
     seeds = [int(s) for s in args.seeds.split(",")]
     data = {s: tiles_with_truth(args.cache, s) for s in seeds}
     print(
