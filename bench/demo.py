@@ -5,8 +5,10 @@ simulated and processed on the other, so the per-task times (``simulate <route>`
 ``furrow run <route>``) add up to more than the wall time; the ``(wall)`` lines and
 ``total`` are wall clock. The machine is shared: the load average is printed before and after.
 
-Run: ``.venv/bin/python bench/demo.py [--out DIR] [--keep]`` (a fresh temporary folder by
-default, deleted at the end unless --keep).
+Run: ``.venv/bin/python bench/demo.py [--out DIR] [--keep] [--train-duration S]
+[--test-segments M,M] [--resolution WxH]`` (a fresh temporary folder by default, deleted at the
+end unless --keep; the sizes default to ``furrow demo``'s; ``--quick``: 8 s training runs, a
+3 + 2 m test route, 160x120).
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
+
+from _common import parse_args
 
 from furrow.demo import DemoSettings, run_demo
 
@@ -29,11 +33,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="demo folder (must not exist)")
     ap.add_argument("--keep", action="store_true", help="keep the demo folder")
-    args = ap.parse_args()
+    d = DemoSettings()
+    ap.add_argument("--train-duration", type=float, default=d.train_duration_s)
+    ap.add_argument("--test-segments", default=",".join(f"{m:g}" for m in d.test_segments_m))
+    ap.add_argument("--resolution", default=f"{d.resolution[0]}x{d.resolution[1]}")
+    quick = {"train_duration": 8.0, "test_segments": "3,2", "resolution": "160x120"}
+    args = parse_args(ap, quick)
     out = args.out or Path(tempfile.mkdtemp(prefix="furrow-bench-demo-")) / "demo"
     if out.exists():
         raise SystemExit(f"{out} exists: the benchmark times the demo from nothing")
-    s = DemoSettings()
+    s = DemoSettings(
+        train_duration_s=args.train_duration,
+        test_segments_m=tuple(float(m) for m in args.test_segments.split(",")),
+        resolution=tuple(int(v) for v in args.resolution.split("x")),
+    )
     print(
         f"furrow demo: train {s.train_duration_s} s x 4, test segments {s.test_segments_m} m, "
         f"{s.resolution[0]}x{s.resolution[1]} {s.image_format}, {s.workers} workers; "
