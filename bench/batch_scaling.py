@@ -14,7 +14,8 @@ Measurements alternate 1 and 2 workers (``--repeats`` rounds) so that a change o
 load (it is shared) hits both; the load average is printed beside each. Throughput is runs per
 minute of wall time; the ratio is 2-worker over 1-worker throughput within a round.
 
-Run: ``.venv/bin/python bench/batch_scaling.py [--runs 8] [--duration 20] [--repeats 1]``
+Run: ``.venv/bin/python bench/batch_scaling.py [--runs 8] [--duration 20] [--repeats 1]
+[--resolution 320x240]`` (``--quick``: 2 runs of 6 s at 160x120)
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from _common import parse_args
+
 from furrow.batch import local_cluster, run_batch
 
 ROUTES = ("train-ploughed", "train-unploughed", "train-dirt-road", "train-gravel")
@@ -36,13 +39,13 @@ def load() -> str:
     return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
 
-def _simulate(args: tuple[str, int, Path, float, bool]) -> Path:
+def _simulate(args: tuple[str, int, Path, float, bool, tuple[int, int]]) -> Path:
     from furrow.sim import simulate
 
-    route, seed, folder, duration, images = args
+    route, seed, folder, duration, images, resolution = args
     if (folder / "run.mcap").is_file():  # kept by an earlier --keep run
         return folder
-    simulate(route, seed, folder, duration, (320, 240), images=images, image_format="jpeg")
+    simulate(route, seed, folder, duration, resolution, images=images, image_format="jpeg")
     return folder
 
 
@@ -77,7 +80,9 @@ def main() -> None:
     ap.add_argument(
         "--keep", type=Path, default=None, help="keep everything here (simulations are reused)"
     )
-    args = ap.parse_args()
+    ap.add_argument("--resolution", default="320x240")
+    args = parse_args(ap, {"runs": 2, "duration": 6.0, "resolution": "160x120"})
+    resolution = tuple(int(v) for v in args.resolution.split("x"))
     root = args.keep or Path(tempfile.mkdtemp(prefix="furrow-bench-batch-"))
     root.mkdir(parents=True, exist_ok=True)
     jobs = [
@@ -86,10 +91,11 @@ def main() -> None:
     ]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(2) as pool:
-        sims = list(pool.map(_simulate, [(*j, not args.no_images) for j in jobs]))
+        sims = list(pool.map(_simulate, [(*j, not args.no_images, resolution) for j in jobs]))
+    images = "no images" if args.no_images else args.resolution
     print(
-        f"{args.runs} runs of {args.duration:.0f} s ({'no images' if args.no_images else '320x240'}"
-        f") simulated in {time.perf_counter() - t0:.0f} s; {os.cpu_count()} cores"
+        f"{args.runs} runs of {args.duration:.0f} s ({images}) simulated in "
+        f"{time.perf_counter() - t0:.0f} s; {os.cpu_count()} cores"
     )
     print(
         f"{'round':>5} {'mode':>5} {'workers':>7} {'wall s':>8} {'runs/min':>9} {'load 1/5/15':>15}"
