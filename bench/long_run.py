@@ -11,7 +11,7 @@ time per minute of log within 20 %).
 Usage: .venv/bin/python bench/long_run.py [--minutes 5,30] [--resolution 320x240]
        [--out DIR] [--seed 1] [--reuse]
 (--reuse: print from the results-<N>min.json of earlier invocations in --out, e.g. after
-running the lengths in parallel, one invocation each.)
+running the lengths in parallel, one invocation each; --quick: --minutes 0.1,0.2 at 160x120.)
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _common import parse_args
 
 ROW_M = 30.0
 SPEED_M_S = 0.5
@@ -139,7 +141,7 @@ def main() -> None:
     ap.add_argument(
         "--reuse", action="store_true", help="take results.json of earlier runs in --out"
     )
-    args = ap.parse_args()
+    args = parse_args(ap, {"minutes": "0.1,0.2", "resolution": "160x120"})
     root = args.out or Path(tempfile.mkdtemp(prefix="furrow-long-run-"))
     lengths = [float(x) for x in args.minutes.split(",")]
     results: dict[float, dict] = {}
