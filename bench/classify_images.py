@@ -42,8 +42,10 @@ def first_per_class(folder: Path, n: int) -> Path:
         (out / d.name).mkdir(parents=True, exist_ok=True)
         for f in sorted(d.iterdir())[:n]:
             link = out / d.name / f.name
-            if not link.exists():
+            try:
                 link.symlink_to(f.resolve())
+            except FileExistsError:  # made before (or by another bench at the same time)
+                pass
     return out
 
 
