@@ -24,7 +24,7 @@ Run: ``.venv/bin/python bench/classify_sim.py [--resolution 320x240] [--draws 20
 [--out DIR] [--classes ploughed,...] [--runs-per-role N] [--duration S] [--patches N]``
 (``--classes``, ``--runs-per-role``: part of the data set; ``--duration`` cuts every run;
 ``--patches``: N training and N test patches per class instead of the paper's counts;
-``--quick``: ploughed and dirt road, one training and one test run each cut to 10 s at 160x120,
+``--quick``: ploughed and dirt road, one training and one test run each cut to 8 s at 160x120,
 2 patches per class, 2 draws)
 """
 
@@ -201,7 +201,7 @@ def main() -> None:
         "draws": 2,
         "classes": "ploughed,dirt_road",
         "runs_per_role": 1,
-        "duration": 10.0,
+        "duration": 8.0,
         "patches": 2,
     }
     args = parse_args(ap, quick)

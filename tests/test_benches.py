@@ -5,8 +5,10 @@ unnoticed and a README figure can always be reproduced with the command beside i
 Each bench runs as a subprocess, as a user runs it. TMPDIR points at one folder for the whole
 session, so the benches' caches (bench/_common.py's ``cache_dir``) and their temporary folders
 land there and a bench reuses what an earlier one simulated (bench/far_range_model.py the runs
-of bench/far_range.py). A new script in bench/ fails here until it has a ``--quick`` mode and
-its figure lines are listed in :data:`FIGURES`. Times are printed by ``--durations``, never
+of bench/far_range.py). The rest of the suite keeps one core busy; the benches run two at a
+time (:data:`LANES`), started when the first of these tests asks, the longest first, and each
+test waits for its own. A new script in bench/ fails here until it has a ``--quick`` mode and
+its figure lines are listed in :data:`FIGURES`. Each bench's time is printed (``-s``), never
 asserted on (habit 10).
 """
 
@@ -17,6 +19,8 @@ import re
 import subprocess
 import sys
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -150,10 +154,102 @@ FIGURES: dict[str, tuple[bool, tuple[str, ...]]] = {
 }
 
 
+LANES = 2
+"""Benches running at once (the CI machine has two cores)."""
+CHAINS = (("batch_scaling.py", "demo.py"), ("far_range.py", "far_range_model.py"))
+"""Benches run one after the other: the two that start dask clusters (together they would
+need twice the memory), and far_range_model.py after far_range.py, whose runs it reuses."""
+LONGEST = ("classify_sim.py", "long_run.py", "calibration_sim.py", "features_sim.py")
+"""Started right after the chains, so that the two lanes end together."""
+
+
+@dataclass
+class QuickRun:
+    """One bench's ``--quick`` run: the finished process, its wall time and the load average
+    (1 min) at its start and end."""
+
+    proc: subprocess.CompletedProcess
+    seconds: float
+    load: tuple[float, float]
+
+
+def _run(script: str, env: dict[str, str]) -> QuickRun:
+    load0, t0 = os.getloadavg()[0], time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / script), "--quick"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    return QuickRun(proc, time.perf_counter() - t0, (load0, os.getloadavg()[0]))
+
+
+def _env(tmp: Path, data: Path | None) -> dict[str, str]:
+    env = {
+        **os.environ,
+        "TMPDIR": str(tmp),
+        "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]),
+        # the figures of a quick run are not timings to trust; one OpenMP thread keeps
+        # scikit-learn's gradient boosting from spinning against the other bench and the
+        # benches' own workers (a far-range model fit took 35 s instead of 1 s on a loaded
+        # 2-core machine)
+        "OMP_NUM_THREADS": "1",
+        "COLUMNS": "200",
+    }
+    if data is not None:
+        env["FURROW_DATA"] = str(data)
+    return env
+
+
 @pytest.fixture(scope="session")
 def bench_tmp(tmp_path_factory) -> Path:
     """One temporary folder (TMPDIR) for every bench of the session: their shared cache."""
     return tmp_path_factory.mktemp("bench")
+
+
+@pytest.fixture(scope="session")
+def quick_runs(request, bench_tmp: Path):
+    """The ``--quick`` runs of the benches this session selected, started at once in
+    :data:`LANES` lanes (chains in order, the longest first): script -> Future[QuickRun]."""
+    selected = {
+        item.callspec.params["script"]
+        for item in request.session.items
+        if getattr(item, "originalname", "") == "test_bench_quick_mode"
+    }
+    data = None
+    if any(FIGURES.get(s, (False,))[0] for s in selected):
+        try:
+            data = request.getfixturevalue("data_root")
+        except pytest.skip.Exception:  # the real-data benches skip, the others run
+            data = None
+    runnable = {s for s in selected if s in FIGURES and (data is not None or not FIGURES[s][0])}
+    chains = [[s for s in c if s in runnable] for c in CHAINS]
+    chained = {s for c in chains for s in c}
+    rest = sorted(
+        runnable - chained,
+        key=lambda s: (s not in LONGEST, LONGEST.index(s) if s in LONGEST else 0, s),
+    )
+    jobs = [c for c in chains if c] + [[s] for s in rest]
+    futures: dict[str, Future] = {s: Future() for s in runnable}
+    env = _env(bench_tmp, data)
+
+    def run_chain(chain: list[str]) -> None:
+        for script in chain:
+            if futures[script].set_running_or_notify_cancel():
+                try:
+                    futures[script].set_result(_run(script, env))
+                except Exception as err:  # a timeout: the test reports it
+                    futures[script].set_exception(err)
+
+    pool = ThreadPoolExecutor(LANES, thread_name_prefix="bench")
+    for chain in jobs:
+        pool.submit(run_chain, chain)
+    yield futures
+    for f in futures.values():
+        f.cancel()  # those not started yet (an interrupted session)
+    pool.shutdown(wait=True)
 
 
 def _params():
@@ -172,34 +268,18 @@ def test_every_bench_is_listed():
 
 
 @pytest.mark.parametrize("script", list(_params()))
-def test_bench_quick_mode(script: str, bench_tmp: Path, request):
+def test_bench_quick_mode(script: str, request):
     """``bench/<script> --quick`` leaves with 0 and prints its figures."""
     assert script in FIGURES, f"bench/{script}: list its figure lines in FIGURES"
     needs_data, patterns = FIGURES[script]
-    env = {
-        **os.environ,
-        "TMPDIR": str(bench_tmp),
-        "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]),
-        # the figures of a quick run are not timings to trust; one OpenMP thread keeps
-        # scikit-learn's gradient boosting from spinning against the benches' other processes
-        # (a far-range model fit took 35 s instead of 1 s on a loaded 2-core machine)
-        "OMP_NUM_THREADS": "1",
-        "COLUMNS": "200",
-    }
     if needs_data:
-        env["FURROW_DATA"] = str(request.getfixturevalue("data_root"))  # skips without it
-    t0 = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, str(BENCH / script), "--quick"],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    out = proc.stdout
+        request.getfixturevalue("data_root")  # skips without the real data
+    run = request.getfixturevalue("quick_runs")[script].result()
+    proc, out = run.proc, run.proc.stdout
     tail = f"\n--- stdout ---\n{out[-3000:]}\n--- stderr ---\n{proc.stderr[-3000:]}"
     assert proc.returncode == 0, f"bench/{script} --quick left with {proc.returncode}{tail}"
     missing = [p for p in patterns if not re.search(p, out)]
     assert not missing, f"bench/{script} --quick did not print {missing}{tail}"
-    print(f"bench/{script} --quick: {time.perf_counter() - t0:.1f} s")
+    print(
+        f"bench/{script} --quick: {run.seconds:.1f} s, load {run.load[0]:.1f} -> {run.load[1]:.1f}"
+    )
