@@ -7,7 +7,7 @@ For each image format, prints the wall and CPU time of the whole simulation (mod
 rendering, encoding, bag writing) and the bag size; then the same run without images (the
 non-rendering share) and the machine load. PNG is furrow simulate's default (lossless),
 JPEG (quality 95) its --image-format jpeg. Target (issue 3): <= 120 s for 60 s of mixed at
-640x480 on the 2-core machine. ``--quick``: 4 s at 160x120.
+640x480 on the 2-core machine. ``--quick``: 4 s of train-dirt-road at 160x120.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--formats", default="png,jpeg", help="comma-separated: png, jpeg")
     ap.add_argument("--keep", default=None, help="write the runs here and keep them")
-    args = parse_args(ap, {"duration": 4.0, "resolution": "160x120"})
+    args = parse_args(ap, {"route": "train-dirt-road", "duration": 4.0, "resolution": "160x120"})
     w, h = (int(v) for v in args.resolution.lower().split("x"))
 
     from furrow.sim import simulate
