@@ -29,7 +29,7 @@ with a far-range truth.
 
 Run: ``.venv/bin/python bench/far_range.py [--seeds 1,2,3] [--resolution 320x240]
 [--train-duration 24] [--test-duration S]`` (``--test-duration`` cuts the parcels runs;
-``--quick``: seed 1, 8 s training runs and 10 s of parcels at 160x120, cached apart from the
+``--quick``: seed 1, 8 s training runs and 8 s of parcels at 160x120, cached apart from the
 full-size runs)
 """
 
@@ -149,7 +149,7 @@ QUICK = {
     "seeds": "1",
     "resolution": "160x120",
     "train_duration": 8.0,
-    "test_duration": 10.0,
+    "test_duration": 8.0,
     "cache": cache_dir("furrow_far_range_quick"),
 }
 """``--quick`` (bench/far_range_model.py's too, with two seeds): its own cache folder, since the
