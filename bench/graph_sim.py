@@ -295,9 +295,8 @@ def main() -> None:
     args = parse_args(
         ap, {"routes": "mixed", "resolution": "320x240", "duration": 10.0, "vo_noise": "0.01"}
     )
-    from furrow.sim.simulate import parse_resolution
-
-    sim = {"resolution": parse_resolution(args.resolution), "duration_s": args.duration}
+    resolution = tuple(int(v) for v in args.resolution.lower().split("x"))
+    sim = {"resolution": resolution, "duration_s": args.duration}
     print(f"load average before: {os.getloadavg()}")
     base = FurrowConfig()
     routes = args.routes.split(",")
