@@ -15,7 +15,7 @@ load (it is shared) hits both; the load average is printed beside each. Throughp
 minute of wall time; the ratio is 2-worker over 1-worker throughput within a round.
 
 Run: ``.venv/bin/python bench/batch_scaling.py [--runs 8] [--duration 20] [--repeats 1]
-[--resolution 320x240]`` (``--quick``: 2 runs of 6 s at 160x120)
+[--resolution 320x240]`` (``--quick``: one run of 6 s at 160x120: every path, no scaling)
 """
 
 from __future__ import annotations
@@ -81,7 +81,9 @@ def main() -> None:
         "--keep", type=Path, default=None, help="keep everything here (simulations are reused)"
     )
     ap.add_argument("--resolution", default="320x240")
-    args = parse_args(ap, {"runs": 2, "duration": 6.0, "resolution": "160x120"})
+    # --quick: one run, so every path runs (cold and warm, 1 and 2 workers) but the ratios
+    # say nothing about scaling
+    args = parse_args(ap, {"runs": 1, "duration": 6.0, "resolution": "160x120"})
     resolution = tuple(int(v) for v in args.resolution.split("x"))
     root = args.keep or Path(tempfile.mkdtemp(prefix="furrow-bench-batch-"))
     root.mkdir(parents=True, exist_ok=True)
