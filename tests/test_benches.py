@@ -5,9 +5,10 @@ unnoticed and a README figure can always be reproduced with the command beside i
 Each bench runs as a subprocess, as a user runs it. TMPDIR points at one folder for the whole
 session, so the benches' caches (bench/_common.py's ``cache_dir``) and their temporary folders
 land there and a bench reuses what an earlier one simulated (bench/far_range_model.py the runs
-of bench/far_range.py). The rest of the suite keeps one core busy; the benches run two at a
-time (:data:`LANES`), started when the first of these tests asks, the longest first, and each
-test waits for its own. A new script in bench/ fails here until it has a ``--quick`` mode and
+of bench/far_range.py). pytest runs one test at a time, which leaves one of the CI machine's
+two cores idle beside a one-process bench; so the benches run two at a time (:data:`LANES`),
+started when the first of these tests asks, the longest first, and each test waits for its
+own. A new script in bench/ fails here until it has a ``--quick`` mode and
 its figure lines are listed in :data:`FIGURES`. Each bench's time is printed (``-s``), never
 asserted on (habit 10).
 """
