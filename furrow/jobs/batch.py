@@ -207,7 +207,12 @@ def local_cluster(workers: int = 2, processes: bool = True):
     glibc's mmap threshold at 128 kB: every larger numpy temporary is then mmapped and faulted
     in afresh. A simulated run took 14.2 s in such a worker against 8.8 s in a plain process
     (10 s of system time, 5.2 M page faults against 57 k); the workers here keep glibc's
-    defaults (7.0 s)."""
+    defaults (7.0 s).
+
+    The workers log only what is critical (``silence_logs``): when the cluster closes, a worker
+    whose heartbeat meets the scheduler already gone logs "ERROR - Failed to communicate with
+    scheduler during heartbeat" with a traceback (seen on `make demo`), and a run's own errors
+    come back through its task's result, one line each, not through the workers' logs."""
     import dask
     from dask.distributed import LocalCluster
 
@@ -218,6 +223,7 @@ def local_cluster(workers: int = 2, processes: bool = True):
             processes=processes,
             dashboard_address="127.0.0.1:0",
             scheduler_kwargs={"dashboard": False},
+            silence_logs=logging.CRITICAL,
         )
 
 
