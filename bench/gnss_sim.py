@@ -38,7 +38,7 @@ from graph_sim import sim_graph_config  # noqa: E402
 
 from furrow.config import FurrowConfig  # noqa: E402
 from furrow.graph import smooth_run  # noqa: E402
-from furrow.graph.api import evaluate_against_truth, position_nees  # noqa: E402
+from furrow.graph.api import evaluate_against_truth, nees_blocks  # noqa: E402
 from furrow.graph.simeval import vo_from_truth  # noqa: E402
 from furrow.sim import build_run, load_route  # noqa: E402
 
@@ -67,7 +67,7 @@ def evaluate(profile: str, route: str, seed: int, gnss_bias: str = "off") -> dic
     return {
         "keyframes": len(res),
         "smooth_s": time.perf_counter() - t0,
-        "nees_position_mean": position_nees(res, sim.run)["nees_position_mean"],
+        "nees_position_mean": nees_blocks(res, sim.run)["nees_position_mean"],
         "slip_within_2sigma": float(m.get("slip_within_2sigma", np.nan)),
         "ate_fused_m": float(m["ate_fused_m"]),
         "ate_vo_m": float(m.get("ate_vo_m", np.nan)),

@@ -21,7 +21,6 @@ from furrow.streams import GnssData, Run
 __all__ = [
     "evaluate_against_truth",
     "nees_blocks",
-    "position_nees",
     "reference_at_keyframes",
     "smooth_run",
 ]
@@ -108,37 +107,6 @@ def evaluate_against_truth(result: SmoothedRun, run: Run) -> dict[str, Any]:
     return out
 
 
-def position_nees(result: SmoothedRun, run: Run) -> dict[str, float]:
-    """Mean NEES of the fused keyframe positions against the truth (3 dof; 3 when the pose
-    covariances are consistent). Only when GNSS anchored the graph in the truth's world frame
-    (ENU): without it the two frames differ by an unobservable pose and NEES means nothing;
-    empty then, and without a truth or pose covariances."""
-    gt = run.ground_truth
-    S = result.position_cov_world()
-    if gt is None or gt.position_xyz_m is None or S is None or run.gnss is None:
-        return {}
-    t = result.t_ns.astype(float)
-    p_true = np.column_stack([np.interp(t, gt.t_ns.astype(float), c) for c in gt.position_xyz_m.T])
-    e = result.position_xyz_m - p_true
-    nees = np.einsum("ni,ni->n", e, np.linalg.solve(S, e[..., None])[..., 0])
-    return {"nees_position_mean": float(nees.mean()), "nees_position_dof": 3}
-
-
-def _truth_at_keyframes(result: SmoothedRun, run: Run) -> np.ndarray | None:
-    """(N, 4, 4) true poses at the keyframe times, or None without a truth with poses."""
-    from scipy.spatial.transform import Rotation
-
-    from furrow.graph.lie import interpolate_poses
-
-    gt = run.ground_truth
-    if gt is None or gt.position_xyz_m is None or gt.quat_wxyz is None:
-        return None
-    T = np.tile(np.eye(4), (len(gt.t_ns), 1, 1))
-    T[:, :3, :3] = Rotation.from_quat(gt.quat_wxyz[:, [1, 2, 3, 0]]).as_matrix()
-    T[:, :3, 3] = gt.position_xyz_m
-    return interpolate_poses(gt.t_ns, T, result.t_ns)
-
-
 def roll_pitch_jacobian(rpy_rad: np.ndarray) -> np.ndarray:
     """(N, 2, 3) d(roll, pitch) / d(theta) for a rotation perturbed in the body frame,
     R' = R Exp(theta), with R = Rz(yaw) Ry(pitch) Rx(roll) (Eq. 14): the first two rows of the
@@ -163,7 +131,8 @@ def nees_blocks(result: SmoothedRun, run: Run) -> dict[str, float]:
     degrees of freedom (the mean a consistent estimate gives):
 
     - ``nees_position`` (3) and ``nees_position_h`` (2, east and north): only when GNSS
-      anchored the graph in the truth's world frame (see :func:`position_nees`);
+      anchored the graph in the truth's world frame (ENU): without it the two frames differ
+      by an unobservable pose and a position NEES means nothing;
     - ``nees_roll_pitch`` (2): gravity observes roll and pitch whatever anchors the path; the
       error (truth - estimate, wrapped) against the pose covariance's rotation block taken
       through :func:`roll_pitch_jacobian`;
@@ -173,21 +142,22 @@ def nees_blocks(result: SmoothedRun, run: Run) -> dict[str, float]:
     empty without a truth with poses or pose covariances."""
     from furrow.graph.lie import rpy_from_matrix
 
-    T_true = _truth_at_keyframes(result, run)
-    if T_true is None or result.pose_cov_6x6 is None:
+    ref, inside = reference_at_keyframes(result, run)
+    if ref is None or not inside.any() or result.pose_cov_6x6 is None:
         return {}
+    T_true, cov = ref.T_world_body, result.pose_cov_6x6[inside]
+    T_est = result.T_world_body[inside]
     out: dict[str, float] = {}
-    S = result.position_cov_world()
-    if run.gnss is not None and S is not None:
-        e = result.position_xyz_m - T_true[:, :3, 3]
+    if run.gnss is not None:
+        e = T_est[:, :3, 3] - T_true[:, :3, 3]
+        S = result.position_cov_world()[inside]
         out |= {"nees_position_mean": _mean_nees(e, S), "nees_position_dof": 3}
         out |= {"nees_position_h_mean": _mean_nees(e[:, :2], S[:, :2, :2])}
         out["nees_position_h_dof"] = 2
-    rpy = result.rpy_rad
-    rpy_true = rpy_from_matrix(T_true[:, :3, :3])
-    e_rp = np.angle(np.exp(1j * (rpy_true[:, :2] - rpy[:, :2])))
+    rpy = rpy_from_matrix(T_est[:, :3, :3])
+    e_rp = np.angle(np.exp(1j * (rpy_from_matrix(T_true[:, :3, :3])[:, :2] - rpy[:, :2])))
     J = roll_pitch_jacobian(rpy)
-    S_rp = J @ result.pose_cov_6x6[:, :3, :3] @ np.swapaxes(J, 1, 2)
+    S_rp = J @ cov[:, :3, :3] @ np.swapaxes(J, 1, 2)
     out |= {"nees_roll_pitch_mean": _mean_nees(e_rp, S_rp), "nees_roll_pitch_dof": 2}
     out["roll_error_mean_deg"] = float(np.degrees(-e_rp[:, 0].mean()))
     out["pitch_error_mean_deg"] = float(np.degrees(-e_rp[:, 1].mean()))
