@@ -113,9 +113,10 @@ def run_pipeline(
             _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg, far)
         if cfg.map.mcap:
             with clock("mcap"):
+                from furrow.io.results import Results
                 from furrow.mapping.mcap import write_results_mcap
 
-                mc = write_results_mcap(tmp)
+                mc = write_results_mcap(Results(tmp))  # metrics.json comes last, below
                 files.update({"mcap": mc.mcap, "foxglove_layout": mc.layout})
         metrics["timing_s"] = timing
         from furrow.io.trajectory import write_json

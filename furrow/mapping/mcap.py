@@ -43,9 +43,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from furrow.errors import DataError, ReaderError
+from furrow.errors import ReaderError
 from furrow.io.atomic import atomic_path, atomic_write_text
 from furrow.io.geodesy import enu_to_lla
+from furrow.io.results import PATHS, Results, load
+from furrow.io.trajectory import Trajectory
 from furrow.mapping.farrange import TAB10  # class colours, as the GeoTIFF colour table
 
 __all__ = [
@@ -63,13 +65,11 @@ MCAP_FILE = "results.mcap"
 LAYOUT_FILE = "foxglove_layout.json"
 WORLD, BODY, CAMERA = "world", "base_link", "camera"
 IMAGE_TOPIC = "/camera/left/compressed"
-PATH_NAMES = {"fused": "trajectory_tum.txt", "vo": "vo_tum.txt", "wheel": "wheel_tum.txt"}
-PATH_NAMES["reference"] = "reference_tum.txt"
 
 TOPICS = {
     "/tf": "foxglove.FrameTransforms",
     "/furrow/pose": "foxglove.PoseInFrame",
-    **{f"/furrow/paths/{name}": "foxglove.PosesInFrame" for name in PATH_NAMES},
+    **{f"/furrow/paths/{name}": "foxglove.PosesInFrame" for name in PATHS},
     "/furrow/fix": "foxglove.LocationFix",
     "/furrow/state": "furrow.State",
     "/furrow/patches": "foxglove.SceneUpdate",
@@ -134,13 +134,6 @@ def _pose(p: Sequence[float], q_wxyz: Sequence[float]) -> Any:
     )
 
 
-def _quat_wxyz(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    return np.array([w, x, y, z])
-
-
 def _num(v: Any) -> float | None:
     try:
         f = float(v)
@@ -149,71 +142,36 @@ def _num(v: Any) -> float | None:
     return f if math.isfinite(f) else None
 
 
-class _Output:
-    """The files of one run output folder that the MCAP is made of."""
+def _read_json(path: Path) -> dict[str, Any] | None:
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except ValueError as err:
+        raise ReaderError(f"{path}: not valid JSON ({err}); rerun `furrow run`") from None
 
-    def __init__(self, out_dir: Path) -> None:
-        self.dir = out_dir
-        states = out_dir / "states.csv"
-        if (
-            not out_dir.is_dir()
-            or not states.is_file()
-            or not (out_dir / PATH_NAMES["fused"]).is_file()
-        ):
-            raise ReaderError(
-                f"{out_dir}: not a furrow run output (no states.csv / trajectory_tum.txt); "
-                "give the folder that `furrow run --out` wrote"
-            )
-        self.states = pd.read_csv(states)
-        self.metrics = self._json("metrics.json") or {}
-        self.config = self._config()
 
-    def _json(self, name: str) -> dict[str, Any] | None:
-        p = self.dir / name
-        if not p.is_file():
-            return None
-        try:
-            return json.loads(p.read_text())
-        except ValueError as err:
-            raise ReaderError(f"{p}: not valid JSON ({err}); rerun `furrow run`") from None
+def _origin(res: Results) -> tuple[np.ndarray | None, float]:
+    """The geodetic origin (lat, lon, alt) of the world frame and its yaw (deg, the world's x
+    axis from east), as the GeoJSON map was made with, or (None, 0) for a run that is not
+    georeferenced."""
+    head = (_read_json(res.out_dir / "terrain_map.geojson") or {}).get("furrow", {})
+    if head.get("geodetic_origin_lla") is not None:
+        return np.asarray(head["geodetic_origin_lla"], float), float(head.get("local_yaw_deg", 0))
+    mcfg = res.config.map
+    if mcfg.geodetic_origin_lla is not None:
+        return np.asarray(mcfg.geodetic_origin_lla, float), float(mcfg.local_yaw_deg)
+    return None, 0.0
 
-    def _config(self):
-        from furrow.config import FurrowConfig, load_config
 
-        p = self.dir / "config.yaml"
-        return load_config(p) if p.is_file() else FurrowConfig()
-
-    def path(self, name: str):
-        from furrow.io.trajectory import read_tum
-
-        p = self.dir / PATH_NAMES[name]
-        return read_tum(p) if p.is_file() else None
-
-    def patches(self) -> pd.DataFrame | None:
-        p = self.dir / "patches.csv"
-        return pd.read_csv(p) if p.is_file() else None
-
-    def origin(self) -> tuple[np.ndarray | None, float]:
-        """The geodetic origin (lat, lon, alt) of the world frame and its yaw (deg, the
-        world's x axis from east), or (None, 0) for a run that is not georeferenced."""
-        g = self._json("terrain_map.geojson")
-        head = (g or {}).get("furrow", {})
-        if head.get("geodetic_origin_lla") is not None:
-            return np.asarray(head["geodetic_origin_lla"], float), float(
-                head.get("local_yaw_deg", 0.0)
-            )
-        mcfg = self.config.map
-        if mcfg.geodetic_origin_lla is not None:
-            return np.asarray(mcfg.geodetic_origin_lla, float), float(mcfg.local_yaw_deg)
-        return None, 0.0
-
-    def class_names(self) -> list[str]:
-        meta = self._json("terrain_map.meta.json")
-        if meta:
-            names = meta.get("class_names", {})
-            return [names[k] for k in sorted(names, key=int) if int(k) >= 0]
-        labels = self.states.get("predicted_label", self.states.get("label"))
-        return sorted({str(v) for v in labels.dropna()}) if labels is not None else []
+def _class_names(res: Results) -> list[str]:
+    """The class names in index order, as the PLY's sidecar gives them (else the labels seen)."""
+    meta = _read_json(res.out_dir / "terrain_map.meta.json")
+    if meta:
+        names = meta.get("class_names", {})
+        return [names[k] for k in sorted(names, key=int) if int(k) >= 0]
+    column = _label_column(res.states)
+    return sorted({str(v) for v in res.states[column].dropna()}) if column else []
 
 
 def _colour(label: Any, class_names: Sequence[str], alpha: float = 1.0) -> Any:
@@ -234,23 +192,23 @@ def _label_column(df: pd.DataFrame) -> str | None:
 
 
 def _state_messages(states: pd.DataFrame) -> list[dict[str, Any]]:
-    lab = _label_column(states)
-    out = []
+    """One /furrow/state message per keyframe (NaN becomes null; angles in degrees)."""
+    n = len(states)
     cols = {
-        k: (states[c].to_numpy(float) if c in states else None) for k, c in STATE_FIELDS.items()
+        k: states[c].to_numpy(float) if c in states else np.full(n, np.nan)
+        for k, c in STATE_FIELDS.items()
     }
-    for i, t in enumerate(states["t_ns"].to_numpy(np.int64)):
-        m: dict[str, Any] = {"t_ns": int(t)}
-        for k, a in cols.items():
-            v = None if a is None else _num(a[i])
-            m[k] = math.degrees(v) if v is not None and k.endswith("_deg") else v
-        s, sd = m["travel_reduction"], m["travel_reduction_std"]
-        both = s is not None and sd is not None
-        m["travel_reduction_lo2"] = s - 2 * sd if both else None
-        m["travel_reduction_hi2"] = s + 2 * sd if both else None
-        m["label"] = None if lab is None or pd.isna(states[lab].iat[i]) else str(states[lab].iat[i])
-        out.append(m)
-    return out
+    for k in [k for k in cols if k.endswith("_deg")]:
+        cols[k] = np.degrees(cols[k])
+    s, sd = cols["travel_reduction"], cols["travel_reduction_std"]
+    cols["travel_reduction_lo2"], cols["travel_reduction_hi2"] = s - 2 * sd, s + 2 * sd
+    frame = pd.DataFrame(cols).astype(object)
+    frame = frame.where(np.isfinite(frame.to_numpy(float)), None)
+    frame.insert(0, "t_ns", states["t_ns"].to_numpy(np.int64).tolist())
+    lab = _label_column(states)
+    labels = states[lab].astype(object) if lab else pd.Series([None] * n)
+    frame["label"] = pd.Series([None if pd.isna(v) else str(v) for v in labels], dtype=object)
+    return frame.to_dict("records")
 
 
 def _location_fixes(states: pd.DataFrame, origin: np.ndarray, yaw_deg: float) -> list[Any]:
@@ -263,18 +221,17 @@ def _location_fixes(states: pd.DataFrame, origin: np.ndarray, yaw_deg: float) ->
     R = np.array([[math.cos(y), -math.sin(y), 0.0], [math.sin(y), math.cos(y), 0.0], [0, 0, 1]])
     lla = enu_to_lla(xyz @ R.T, origin)
     names = ("xx", "xy", "xz", "yy", "yz", "zz")
-    have = all(f"pos_cov_{n}_m2" in states for n in names)
+    S = np.full((len(states), 3, 3), np.nan)
+    if all(f"pos_cov_{n}_m2" in states for n in names):
+        c = states[[f"pos_cov_{n}_m2" for n in names]].to_numpy(float)
+        S = c[:, [[0, 1, 2], [1, 3, 4], [2, 4, 5]]]
+    S = R @ S @ R.T  # world -> ENU
+    known = np.isfinite(S).all(axis=(1, 2))
     out = []
     for i, t in enumerate(states["t_ns"].to_numpy(np.int64)):
         cov, kind = [0.0] * 9, LocationFixPositionCovarianceType.Unknown
-        if have:
-            c = [float(states[f"pos_cov_{n}_m2"].iat[i]) for n in names]
-            S = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
-            if np.isfinite(S).all():
-                cov, kind = (
-                    (R @ S @ R.T).reshape(-1).tolist(),
-                    LocationFixPositionCovarianceType.Known,
-                )
+        if known[i]:
+            cov, kind = S[i].reshape(-1).tolist(), LocationFixPositionCovarianceType.Known
         out.append(
             LocationFix(
                 timestamp=_time(t),
@@ -295,11 +252,9 @@ def _patch_updates(patches: pd.DataFrame, class_names: Sequence[str]) -> list[tu
     from foxglove.messages import CubePrimitive, SceneEntity, SceneUpdate, TextPrimitive, Vector3
 
     lab = _label_column(patches)
-    cx, cy = _centre_columns(patches)
     out = []
-    for i in range(len(patches)):
-        row = patches.iloc[i]
-        x, y = float(row[cx]), float(row[cy])
+    for _, row in patches.iterrows():
+        x, y = float(row["centre_x_m"]), float(row["centre_y_m"])
         z = _num(row.get("centre_z_m")) or 0.0
         if not (math.isfinite(x) and math.isfinite(y)):
             continue
@@ -337,15 +292,6 @@ def _patch_updates(patches: pd.DataFrame, class_names: Sequence[str]) -> list[tu
         )
         out.append((t_end, SceneUpdate(entities=[entity])))
     return out
-
-
-def _centre_columns(patches: pd.DataFrame) -> tuple[str, str]:
-    if "centre_x_m" in patches and "centre_y_m" in patches:
-        return "centre_x_m", "centre_y_m"
-    raise DataError(
-        f"patches.csv has no patch centre columns (centre_x_m, centre_y_m); columns: "
-        f"{', '.join(patches.columns[:12])}...; rerun `furrow run`"
-    )
 
 
 def _point_cloud(ply: Path, t_ns: int) -> Any:
@@ -391,7 +337,7 @@ def _point_cloud(ply: Path, t_ns: int) -> Any:
     )
 
 
-def _grid(out: _Output, origin: np.ndarray | None, yaw_deg: float, t_ns: int) -> Any | None:
+def _grid(out_dir: Path, origin: np.ndarray | None, yaw_deg: float, t_ns: int) -> Any | None:
     """The class (uint8, 255 unseen) and confidence (float32) rasters as one Grid in the world
     frame. A UTM raster's corner and columns are taken through WGS84 into the world, so the
     grid sits where the map is (the UTM scale factor, < 0.1 %, is left out)."""
@@ -403,7 +349,7 @@ def _grid(out: _Output, origin: np.ndarray | None, yaw_deg: float, t_ns: int) ->
         Vector2,
     )
 
-    cls_p, conf_p = out.dir / "map_class.tif", out.dir / "map_confidence.tif"
+    cls_p, conf_p = out_dir / "map_class.tif", out_dir / "map_confidence.tif"
     if not cls_p.is_file():
         return None
     with rasterio.open(cls_p) as src:
@@ -451,40 +397,42 @@ def _grid(out: _Output, origin: np.ndarray | None, yaw_deg: float, t_ns: int) ->
     )
 
 
-def _camera_images(out: _Output) -> list[tuple[int, Any]]:
-    """The source log's left images as CompressedImage (JPEG), and the body -> camera mount.
+def _source_stereo(res: Results):
+    """The source log's stereo sequence (frames read on demand).
 
     Raises:
         ReaderError: the source log named in metrics.json is gone or has no stereo camera.
     """
+    from furrow.io import read_run
+
+    src = res.metrics.get("input")
+    if not src or not Path(src).exists():
+        raise ReaderError(
+            f"{res.out_dir}: its source log {src or '(not recorded)'} is gone; give "
+            "--with-source only while the log that `furrow run` read is in place"
+        )
+    stereo = read_run(Path(src), res.config).stereo
+    if stereo is None:
+        raise ReaderError(f"{src}: has no stereo camera; export without --with-source")
+    return stereo
+
+
+def _log_images(channel: Any, stereo) -> int:
+    """Encode each left image as JPEG and log it as it is read (no frame is kept)."""
     import cv2
     from foxglove.messages import CompressedImage
 
-    from furrow.io import read_run
-
-    src = out.metrics.get("input")
-    if not src or not Path(src).exists():
-        raise ReaderError(
-            f"{out.dir}: its source log {src or '(not recorded)'} is gone; give --with-source "
-            "only while the log that `furrow run` read is in place"
-        )
-    run = read_run(Path(src), out.config)
-    if run.stereo is None:
-        raise ReaderError(f"{src}: has no stereo camera; export without --with-source")
-    msgs = []
-    for i, (_, left, _) in zip(range(len(run.stereo)), run.stereo, strict=False):
-        t = int(run.stereo.t_ns[i])
+    n = 0
+    for t_ns, left, _ in stereo:
         ok, jpg = cv2.imencode(".jpg", left, [cv2.IMWRITE_JPEG_QUALITY, 85])
         if ok:
-            msgs.append(
-                (
-                    t,
-                    CompressedImage(
-                        timestamp=_time(t), frame_id=CAMERA, data=jpg.tobytes(), format="jpeg"
-                    ),
-                )
+            t = int(t_ns)
+            msg = CompressedImage(
+                timestamp=_time(t), frame_id=CAMERA, data=jpg.tobytes(), format="jpeg"
             )
-    return msgs
+            channel.log(msg, log_time=t)
+            n += 1
+    return n
 
 
 def foxglove_layout(topics: Sequence[str]) -> dict[str, Any]:
@@ -538,13 +486,14 @@ def foxglove_layout(topics: Sequence[str]) -> dict[str, Any]:
 
 
 def write_results_mcap(
-    out_dir: str | Path, *, with_source: bool = False, path: str | Path | None = None
+    out: str | Path | Results, *, with_source: bool = False, path: str | Path | None = None
 ) -> McapFiles:
-    """Write ``results.mcap`` (and ``foxglove_layout.json``) for the run output ``out_dir``
-    from its files (module docstring: topics and schemas), on the log's clock.
+    """Write ``results.mcap`` (and ``foxglove_layout.json``) for the run output ``out`` (a
+    folder, or its :class:`~furrow.io.results.Results`) from its files (module docstring:
+    topics and schemas), on the log's clock.
 
     Raises:
-        ReaderError: ``out_dir`` is not a run output, or ``with_source`` and its log is gone.
+        ReaderError: ``out`` is not a run output, or ``with_source`` and its log is gone.
         WriterError: the file cannot be written.
     """
     import foxglove
@@ -558,17 +507,17 @@ def write_results_mcap(
         PosesInFrameChannel,
         SceneUpdateChannel,
     )
-    from foxglove.messages import FrameTransform, FrameTransforms, PoseInFrame, PosesInFrame
+    from foxglove.messages import FrameTransforms, PoseInFrame, PosesInFrame
 
-    out = _Output(Path(out_dir))
-    target = Path(path) if path is not None else out.dir / MCAP_FILE
-    states = out.states
+    res = out if isinstance(out, Results) else load(out)
+    target = Path(path) if path is not None else res.out_dir / MCAP_FILE
+    states = res.states
     if states.empty:
-        raise ReaderError(f"{out.dir}: states.csv has no keyframes; rerun `furrow run`")
+        raise ReaderError(f"{res.out_dir}: states.csv has no keyframes; rerun `furrow run`")
     t = states["t_ns"].to_numpy(np.int64)
     t0 = int(t[0])
-    origin, yaw = out.origin()
-    images = _camera_images(out) if with_source else []
+    origin, yaw = _origin(res)
+    stereo = _source_stereo(res) if with_source else None  # refuse before writing anything
     counts: dict[str, int] = {}
     ctx = foxglove.Context()
     with atomic_path(target) as tmp:
@@ -580,26 +529,26 @@ def write_results_mcap(
                     channel.log(m, log_time=int(ts))
                 counts[topic] = len(msgs)
 
-            fused = out.path("fused")
-            T_body_cam = out.config.sensors.T_body_cam()  # noqa: N806 (frame naming)
-            mount = (T_body_cam[:3, 3], _quat_wxyz(T_body_cam[:3, :3]))
+            fused = res.tracks["fused"]
+            T_body_cam = res.config.sensors.T_body_cam()  # noqa: N806 (frame naming)
+            mount = Trajectory.from_matrices(np.zeros(1, np.int64), T_body_cam[None])
             tf_msgs, pose_msgs = [], []
-            for i, ti in enumerate(fused.t_ns):
+            for i, ti in enumerate(fused.t_ns.tolist()):
                 p, q = fused.position_xyz_m[i], fused.quat_wxyz[i]
-                tfs = [_transform(FrameTransform, int(ti), WORLD, BODY, p, q)]
-                tfs.append(_transform(FrameTransform, int(ti), BODY, CAMERA, *mount))
-                tf_msgs.append((int(ti), FrameTransforms(transforms=tfs)))
-                pose_msgs.append(
-                    (int(ti), PoseInFrame(timestamp=_time(ti), frame_id=WORLD, pose=_pose(p, q)))
-                )
+                tfs = [
+                    _transform(ti, WORLD, BODY, p, q),
+                    _transform(ti, BODY, CAMERA, mount.position_xyz_m[0], mount.quat_wxyz[0]),
+                ]
+                tf_msgs.append((ti, FrameTransforms(transforms=tfs)))
+                pose = PoseInFrame(timestamp=_time(ti), frame_id=WORLD, pose=_pose(p, q))
+                pose_msgs.append((ti, pose))
             log_all(FrameTransformsChannel("/tf", context=ctx), "/tf", tf_msgs)
             log_all(PoseInFrameChannel("/furrow/pose", context=ctx), "/furrow/pose", pose_msgs)
-            for name in PATH_NAMES:
-                traj = fused if name == "fused" else out.path(name)
-                if traj is None or len(traj.t_ns) == 0:
+            for name, traj in res.tracks.items():
+                if len(traj.t_ns) == 0:
                     continue
                 poses = [
-                    _pose(traj.position_xyz_m[i], traj.quat_wxyz[i]) for i in range(len(traj.t_ns))
+                    _pose(p, q) for p, q in zip(traj.position_xyz_m, traj.quat_wxyz, strict=True)
                 ]
                 topic = f"/furrow/paths/{name}"
                 msg = PosesInFrame(timestamp=_time(t0), frame_id=WORLD, poses=poses)
@@ -615,26 +564,25 @@ def write_results_mcap(
                 "/furrow/state", schema=STATE_SCHEMA, message_encoding="json", context=ctx
             )
             log_all(state_ch, "/furrow/state", [(m["t_ns"], m) for m in _state_messages(states)])
-            patches = out.patches()
-            names = out.class_names()
-            if patches is not None and len(patches):
+            if len(res.patches):
                 log_all(
                     SceneUpdateChannel("/furrow/patches", context=ctx),
                     "/furrow/patches",
-                    _patch_updates(patches, names),
+                    _patch_updates(res.patches, _class_names(res)),
                 )
-            ply = out.dir / "terrain_map.ply"
+            ply = res.out_dir / "terrain_map.ply"
             if ply.is_file():
                 log_all(
                     PointCloudChannel("/furrow/terrain", context=ctx),
                     "/furrow/terrain",
                     [(t0, _point_cloud(ply, t0))],
                 )
-            grid = _grid(out, origin, yaw, t0)
+            grid = _grid(res.out_dir, origin, yaw, t0)
             if grid is not None:
                 log_all(GridChannel("/furrow/map", context=ctx), "/furrow/map", [(t0, grid)])
-            if images:
-                log_all(CompressedImageChannel(IMAGE_TOPIC, context=ctx), IMAGE_TOPIC, images)
+            if stereo is not None:
+                channel = CompressedImageChannel(IMAGE_TOPIC, context=ctx)
+                counts[IMAGE_TOPIC] = _log_images(channel, stereo)
         finally:
             writer.close()
     layout = atomic_write_text(
@@ -644,12 +592,11 @@ def write_results_mcap(
     return McapFiles(target, layout, counts)
 
 
-def _transform(
-    cls: Any, t_ns: int, parent: str, child: str, p: Sequence[float], q: Sequence[float]
-) -> Any:
-    from foxglove.messages import Quaternion, Vector3
+def _transform(t_ns: int, parent: str, child: str, p: Sequence[float], q: Sequence[float]) -> Any:
+    """A FrameTransform from ``parent`` to ``child`` (``q`` as w, x, y, z)."""
+    from foxglove.messages import FrameTransform, Quaternion, Vector3
 
-    return cls(
+    return FrameTransform(
         timestamp=_time(t_ns),
         parent_frame_id=parent,
         child_frame_id=child,
