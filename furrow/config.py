@@ -54,19 +54,14 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
-def _yaml_bool_word(false: str | None = None, true: str | None = None) -> BeforeValidator:
-    """For a Literal setting with the word ``false`` (``off``/``no``) or ``true``
-    (``on``/``yes``) among its values: YAML 1.1 reads those words unquoted as booleans, so
-    ``gnss_bias: off`` arrives as False; this gives the setting its word back."""
+def _yaml_off(value: Any) -> Any:
+    """YAML 1.1 reads an unquoted ``off`` as the boolean False (``gnss_bias: off`` arrives as
+    False): give a setting with ``off`` among its values its word back. No setting has an
+    ``on``, ``yes`` or ``no`` value (tests/test_config.py finds any that is added)."""
+    return "off" if value is False else value
 
-    def word(value: Any) -> Any:
-        if value is False and false is not None:
-            return false
-        if value is True and true is not None:
-            return true
-        return value
 
-    return BeforeValidator(word)
+YAML_OFF = BeforeValidator(_yaml_off)
 
 
 class VehicleConfig(_Model):
@@ -448,7 +443,7 @@ class GraphConfig(_Model):
     use_gnss: bool = Field(True, description="put GNSS fixes in the graph when the log has any")
     vo_scale: Annotated[
         Literal["off", "with_gnss", "always"],
-        _yaml_bool_word(false="off"),
+        YAML_OFF,
     ] = Field(
         "with_gnss",
         description=(
@@ -470,7 +465,7 @@ class GraphConfig(_Model):
     )
     gnss_bias: Annotated[
         Literal["auto", "off", "rtk", "sbas", "consumer"],
-        _yaml_bool_word(false="off"),
+        YAML_OFF,
     ] = Field(
         "auto",
         description=(

@@ -496,7 +496,9 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
     if smoothed.stats.get("gnss_receiver") is not None:  # the receiver class and bias model
         m["gnss_receiver"] = dict(smoothed.stats["gnss_receiver"])
     truth = evaluate_against_truth(smoothed, run)
-    truth.update(_nees_blocks(smoothed, run))
+    from furrow.graph.api import nees_blocks
+
+    truth.update(nees_blocks(smoothed, run))
     m["truth"] = truth
     key.update({k: v for k, v in truth.items() if k.startswith("ate_") or k == "slip_rmse"})
     by = "label"
@@ -555,12 +557,6 @@ def _sensors(run) -> dict[str, list[str]]:
         "used": [k for k, v in have.items() if v],
         "missing": [k for k, v in have.items() if not v],
     }
-
-
-def _nees_blocks(smoothed, run) -> dict[str, float]:
-    from furrow.graph.api import nees_blocks
-
-    return nees_blocks(smoothed, run)
 
 
 def _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg, far=None) -> Path:

@@ -12,7 +12,6 @@ image settings.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,7 +35,6 @@ __all__ = [
     "build_run",
 ]
 
-log = logging.getLogger(__name__)
 
 T0_NS = 1_600_000_000_000_000_000
 """Epoch of simulated logs (2020-09-13T12:26:40Z), as a real log would have one."""
