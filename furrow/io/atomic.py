@@ -159,9 +159,10 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> P
 
 
 @contextmanager
-def batch_attempt(batch_id: str) -> Iterator[None]:
+def batch_attempt(batch_id: str | None) -> Iterator[None]:
     """Mark the output folders written inside this block as attempts of one batch's runs: a
-    retried attempt of a run (its first worker lost) then takes over the first one's lock."""
+    retried attempt of a run (its first worker lost) then takes over the first one's lock.
+    ``None``: no batch (a single run's lock)."""
     token = _batch.set(batch_id)
     try:
         yield

@@ -11,10 +11,8 @@ import json
 import logging
 import os
 import secrets
-import socket
 import time
 from collections.abc import Callable, Sequence
-from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -158,7 +156,7 @@ def _run_one(
 
         cv2.setNumThreads(cv_threads)
     try:
-        with batch_attempt(batch_id) if batch_id else nullcontext():
+        with batch_attempt(batch_id):
             figures = task(inp, out_dir, config, model_dir) or {}
         return BatchItem(
             inp.name, str(inp), str(out_dir), "ok", time.perf_counter() - t0, figures=figures
@@ -290,7 +288,7 @@ def run_batch(
             ) from None
         try:
             cv_threads = _cores_per_worker(client)
-            batch_id = f"{socket.gethostname()}:{os.getpid()}:{secrets.token_hex(6)}"
+            batch_id = secrets.token_hex(8)  # this batch's attempts, whichever worker runs them
             futures = {
                 client.submit(
                     _run_one,
