@@ -30,7 +30,7 @@ import numpy as np
 
 from furrow.graph.factors import extract_poses, robust_threshold
 from furrow.graph.keys import pose_key
-from furrow.streams import GnssData
+from furrow.streams import NAVSAT_STATUS, GnssData
 
 __all__ = [
     "GNSS_BIAS_CHAR",
@@ -58,7 +58,7 @@ SBAS_SIGMA_H_MAX_M = 1.0
 fix 1-3 m (datasheet CEP 2.5 m is 2.1 m per axis; furrow.sim's consumer profile, optimistic
 by 2x, 1.08 m); 1 m lies between them."""
 
-_STATUS_NAMES = {-1: "NO_FIX", 0: "FIX", 1: "SBAS_FIX", 2: "GBAS_FIX"}
+_STATUS_NAMES = {v: k.upper() for k, v in NAVSAT_STATUS.items()}  # 1 -> "SBAS_FIX"
 _STATUS_CLASS = {0: "consumer", 1: "sbas", 2: "rtk"}
 _COV_TYPE_NAMES = {0: "UNKNOWN", 1: "approximated", 2: "diagonal known", 3: "known"}
 

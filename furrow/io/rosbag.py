@@ -763,7 +763,6 @@ class _FixCollector(_Collector):
         self.rows: list[tuple[float, ...]] = []
         self.cov: list[Any] = []
         self.status: list[tuple[int, int, int]] = []  # status, service, covariance type
-        self.cov_types: set[int] = set()
         self.invalid = 0
 
     def add(self, msg: Any, t_ns: int) -> None:
@@ -773,9 +772,9 @@ class _FixCollector(_Collector):
         self.t.append(t_ns)
         self.rows.append((msg.latitude, msg.longitude, msg.altitude))
         self.cov.append(msg.position_covariance)
-        cov_type = int(msg.position_covariance_type)
-        self.status.append((int(msg.status.status), int(msg.status.service), cov_type))
-        self.cov_types.add(cov_type)
+        self.status.append(
+            (int(msg.status.status), int(msg.status.service), int(msg.position_covariance_type))
+        )
 
     def build(self, origin_lla: tuple[float, float, float] | None = None) -> GnssData | None:
         if self.invalid:
@@ -1217,7 +1216,7 @@ class RosbagReader:
             "duplicates_dropped": {c.topic: c.duplicates for c in cols.values() if c.duplicates},
         }
         if "gnss" in cols:
-            metadata["gnss_covariance_types"] = sorted(cols["gnss"].cov_types)  # type: ignore[attr-defined]
+            metadata["gnss_covariance_types"] = sorted({c for *_, c in cols["gnss"].status})  # type: ignore[attr-defined]
         return Run(
             name=src.name,
             source=Path(src.bag),
