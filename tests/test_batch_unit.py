@@ -81,3 +81,26 @@ def test_local_cluster_leaves_port_8787_alone():
         holder.close()
     assert port != 8787
     assert not [w for w in caught if "8787" in str(w.message)], [str(w.message) for w in caught]
+
+
+def test_worker_thread_pools_capped(tmp_path):
+    """A task in a worker sees its share of the cores in OpenCV, OpenMP and BLAS alike (the
+    far-range gradient boosting spun OpenMP threads against the other worker: 170 s, not 12)."""
+    import cv2
+    from threadpoolctl import threadpool_info
+
+    from furrow.jobs.batch import _run_one
+
+    seen = {}
+
+    def task(inp, out_dir, config, model_dir):
+        seen["cv"] = cv2.getNumThreads()
+        seen["pools"] = {p["user_api"]: p["num_threads"] for p in threadpool_info()}
+        return {}
+
+    before = cv2.getNumThreads()
+    item = _run_one(task, tmp_path / "in", tmp_path / "out", FurrowConfig(), None, cv_threads=1)
+    assert item.status == "ok"
+    assert seen["cv"] == 1
+    assert seen["pools"] and all(n == 1 for n in seen["pools"].values()), seen["pools"]
+    cv2.setNumThreads(before)

@@ -13,6 +13,7 @@ import os
 import secrets
 import time
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -146,17 +147,22 @@ def _run_one(
 ) -> BatchItem:
     """Run one task; any error becomes a failed item with a one-line message.
 
-    ``cv_threads`` caps OpenCV's thread pool in this worker (a local cluster splits the cores
-    between its workers instead of letting each worker's OpenCV take them all). ``batch_id``
+    ``cv_threads`` caps OpenCV's thread pool and the OpenMP and BLAS pools (threadpoolctl) in
+    this worker: a local cluster splits the cores between its workers instead of letting each
+    worker's libraries take them all (the far-range gradient-boosting fit took 170 s with
+    OpenMP spinning against the other worker, 12 s with one thread). ``batch_id``
     marks the task's output folder as this batch's: when the scheduler retries the task after
     losing its worker, the retry takes over the lost attempt's lock (furrow.io.atomic)."""
     t0 = time.perf_counter()
+    limits: Any = nullcontext()
     if cv_threads is not None:
         import cv2
+        from threadpoolctl import threadpool_limits
 
         cv2.setNumThreads(cv_threads)
+        limits = threadpool_limits(limits=cv_threads)  # OpenMP (gradient boosting) and BLAS
     try:
-        with batch_attempt(batch_id):
+        with limits, batch_attempt(batch_id):
             figures = task(inp, out_dir, config, model_dir) or {}
         return BatchItem(
             inp.name, str(inp), str(out_dir), "ok", time.perf_counter() - t0, figures=figures
