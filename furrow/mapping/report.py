@@ -272,8 +272,9 @@ def _table_html(name: str, df: pd.DataFrame, max_rows: int) -> str:
     if not isinstance(df.index, pd.RangeIndex):  # the index names the rows: keep it, named
         df = df.rename_axis(df.index.name or "row").reset_index()
     df = df.loc[:, df.notna().any(axis=0) | (len(df) == 0)].copy()  # empty columns: left out
-    for c in df.select_dtypes(include="object").columns:
-        df[c] = df[c].where(df[c].notna(), "–")
+    for c in df.columns:  # text columns (object, or pandas 3's str dtype)
+        if df[c].dtype == object or isinstance(df[c].dtype, pd.StringDtype):
+            df[c] = df[c].where(df[c].notna(), "–")
     shown = df if len(df) <= max_rows else df.head(max_rows)
     body = shown.to_html(
         escape=True, index=False, border=0, na_rep="–", float_format=lambda x: f"{x:.4g}"
