@@ -457,6 +457,31 @@ class GraphConfig(_Model):
     vo_scale_prior_sigma: float = Field(
         0.01, gt=0, description="prior sigma of the VO's scale error (fraction)"
     )
+    vo_scale_min_information: float = Field(
+        0.9,
+        ge=0,
+        le=1,
+        description=(
+            "with_gnss: the share of the VO scale's posterior information that must come from "
+            "the data (1 - posterior variance / prior variance) for the scale to be estimated; "
+            "below it the scale stays at its prior mean as a consider parameter, as without "
+            "GNSS: on furrow.sim's runs an RTK receiver gives 99-100 %, SBAS 17 % over 45 s and "
+            "47-87 % over 100-600 s, consumer 3-52 %; a partly observed scale is pulled short by "
+            "the slip random walk and the wheel counts (furrow.graph.voscale), by about one "
+            "posterior sigma at 50 %"
+        ),
+    )
+    vo_tilt_drift_sigma_deg_per_m: float = Field(
+        0.1,
+        ge=0,
+        description=(
+            "prior sigma of the VO's roll and pitch drift per metre driven (batch smoother), one "
+            "latent constant for the run that the attitude factors, the gyro and GNSS observe: "
+            "a stereo rig slightly off bends the ground it sees and its rotations drift "
+            "(furrow.sim's parcels: 0.03-0.04 deg/m in pitch, which without it pulled the "
+            "smoothed roll 0.8 deg off in turns; furrow.graph.voscale); 0 leaves it out"
+        ),
+    )
     keyframe_rate_hz: float = Field(
         8.5, gt=0, description="keyframe rate without VO, and inside VO gaps"
     )

@@ -39,21 +39,38 @@ def _steps(kernel: str, seed: int = 0, offset: float = 0.01):
     return steps, P
 
 
-def test_vo_scale_jacobians_match_numerical_derivatives():
+@pytest.mark.parametrize("drift", [None, (0.02, -0.05)])
+def test_vo_scale_jacobians_match_numerical_derivatives(drift):
     steps, P = _steps("none")
     lam = 0.003
     T0, T1 = P[:-1], P[1:]
-    r, _, rr, H0, H1, Hl = vo_scale_residuals(T0, T1, lam, steps, jacobians=True)
+    beta = None if drift is None else np.array(drift)
+    r, _, rr, H0, H1, Hl, Hd = vo_scale_residuals(T0, T1, lam, steps, True, beta)
     np.testing.assert_allclose(rr, r)  # no kernel: no reweighting
     h = 1e-6
-    nums = pose_jacobians(lambda a, b: vo_scale_residuals(a, b, lam, steps)[0], T0, T1, h)
+    nums = pose_jacobians(
+        lambda a, b: vo_scale_residuals(a, b, lam, steps, False, beta)[0], T0, T1, h
+    )
     for H, num in zip((H0, H1), nums, strict=True):
         np.testing.assert_allclose(H, num, atol=1e-5 * np.abs(H).max())
     num = (
-        vo_scale_residuals(T0, T1, lam + h, steps)[0]
-        - vo_scale_residuals(T0, T1, lam - h, steps)[0]
+        vo_scale_residuals(T0, T1, lam + h, steps, False, beta)[0]
+        - vo_scale_residuals(T0, T1, lam - h, steps, False, beta)[0]
     ) / (2 * h)
     np.testing.assert_allclose(Hl[:, :, 0], num, atol=1e-5 * np.abs(Hl).max())
+    if beta is None:
+        assert Hd is None
+        return
+    for j in range(2):
+        d = np.zeros(2)
+        d[j] = h
+        num = (
+            vo_scale_residuals(T0, T1, lam, steps, False, beta + d)[0]
+            - vo_scale_residuals(T0, T1, lam, steps, False, beta - d)[0]
+        ) / (2 * h)
+        np.testing.assert_allclose(Hd[:, :, j], num, atol=1e-5 * np.abs(Hd).max())
+    # the drift moves the rotation rows only, lambda the translation rows only
+    assert not Hd[:, 3:].any() and not Hl[:, :3].any()
 
 
 @pytest.mark.parametrize("kernel", ["none", "huber", "cauchy"])
@@ -91,7 +108,7 @@ def test_vo_scale_block_error_and_linear_factors():
     assert sorted(g.keys()) == sorted([pose_key(j) for j in range(P.shape[0])] + [VO_SCALE_KEY])
 
 
-def _short_vo_run(scale: float, gnss: bool):
+def _short_vo_run(scale: float, gnss: bool, gnss_sigma_m: float = 0.01):
     cfg = FurrowConfig()
     syn = synthetic_run(
         90.0,
@@ -100,7 +117,7 @@ def _short_vo_run(scale: float, gnss: bool):
         vo_trans_sigma_frac=0.001,
         vo_trans_sigma_floor_m=1e-4,
         gnss_hz=5.0 if gnss else None,
-        gnss_sigma_m=0.01,
+        gnss_sigma_m=gnss_sigma_m,
     )
     T = syn.vo.T_rel.copy()
     T[:, :3, 3] *= scale  # the VO's translations short by 1 - scale
@@ -112,6 +129,9 @@ def test_with_gnss_the_graph_finds_the_vo_scale_and_unbiases_the_slip():
     res = smooth(build_problem(syn.run, cfg, vo), cfg)
     lam, lam_std = res.stats["vo_scale"], res.stats["vo_scale_std"]
     assert lam == pytest.approx(1 / 0.995 - 1, abs=max(3 * lam_std, 2e-4))
+    # cm fixes over 50 m observe the scale: nearly all its information is the data's
+    assert res.stats["vo_scale_estimated"]
+    assert res.stats["vo_scale_information_share"] > 0.99
     off = cfg.model_copy(deep=True)
     off.graph.vo_scale = "off"
     res_off = smooth(build_problem(syn.run, off, vo), off)
@@ -136,3 +156,26 @@ def test_without_gnss_the_scale_is_only_its_prior_and_widens_the_slip_sigma():
     np.testing.assert_allclose(res.slip, res_off.slip, atol=2e-3)
     want = np.sqrt(res_off.slip_std**2 + (cfg.graph.vo_scale_prior_sigma * (1 - res.slip)) ** 2)
     np.testing.assert_allclose(np.median(res.slip_std), np.median(want), rtol=0.1)
+
+
+def test_a_scale_the_fixes_barely_observe_stays_at_its_prior():
+    # 0.5 m fixes, read as an SBAS receiver's (a 0.5 m, 120 s bias state), over 90 s: the
+    # fixes hold a small share of the scale's information, so the scale stays at its prior
+    # mean (the VO's own) instead of moving by what the slip and wheel residuals prefer
+    syn, vo, cfg = _short_vo_run(0.995, gnss=True, gnss_sigma_m=0.5)
+    problem = build_problem(syn.run, cfg, vo)
+    assert problem.gnss_receiver.name == "sbas"
+    res = smooth(problem, cfg)
+    st = res.stats
+    assert st["vo_scale_information_share"] < cfg.graph.vo_scale_min_information
+    assert not st["vo_scale_estimated"]
+    assert st["vo_scale"] == 0.0  # the prior mean
+    assert st["vo_scale_data_std"] == pytest.approx(
+        st["vo_scale_prior_std"] * np.sqrt(1 - st["vo_scale_information_share"])
+    )
+    # the same threshold at 0 estimates it: the scale then moves off its prior
+    est = cfg.model_copy(deep=True)
+    est.graph.vo_scale_min_information = 0.0
+    res_est = smooth(build_problem(syn.run, est, vo), est)
+    assert res_est.stats["vo_scale_estimated"]
+    assert res_est.stats["vo_scale"] != 0.0

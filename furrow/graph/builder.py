@@ -35,7 +35,12 @@ from furrow.graph.factors import (
     wheel_count_factors,
 )
 from furrow.graph.gnssbias import ReceiverClass, gnss_receiver_summary, receiver_class
-from furrow.graph.imu import AttitudeMeasurements, attitude_at_keyframes, integrate_gyro
+from furrow.graph.imu import (
+    AttitudeMeasurements,
+    attitude_at_keyframes,
+    decorrelated_keyframes,
+    integrate_gyro,
+)
 from furrow.graph.inputs import RelativeMotions
 from furrow.graph.keys import Z_COUNT, Z_DIM, Z_TRAVEL, pose_key, slip_key
 from furrow.graph.lie import compose_chain, jl_so3, log_so3
@@ -98,6 +103,9 @@ class GraphProblem:
     slip_walk_travel_m: np.ndarray
     bias_walk_sigma: np.ndarray
     vo_scale: VOScaleSteps | None = None
+    vo_steps: VOScaleSteps | None = None
+    """The VO steps for the batch smoother's numpy VO block (the VO's tilt drift, and its scale
+    when ``vo_scale`` is set: the same steps), whatever ``graph.vo_scale``; None without VO."""
     initial_vo_scale: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
     constants_mean: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -472,15 +480,10 @@ def build_problem(
             speed.t_ns,
             speed.v_m_s,
         )
-        # IMU tilt errors are correlated over attitude_correlation_s: spread one measurement's
-        # information over the keyframes inside a correlation time (sigma * sqrt(tau / dt))
-        dt_k = np.empty(n)
-        dt_k[1:-1] = 0.5 * (dt[:-1] + dt[1:])
-        dt_k[0], dt_k[-1] = dt[0], dt[-1]
-        inflate = np.sqrt(np.maximum(1.0, gc.attitude_correlation_s / np.maximum(dt_k, 1e-3)))
-        for k in range(n):
-            sig_k = att.sigma_rad[k] * inflate[k]
-            add(attitude_factor(k, att.up_in_body[k], sig_k), "attitude", k, k)
+        # IMU tilt errors are correlated over attitude_correlation_s: one factor per two
+        # correlation times, nearly independent (furrow.graph.imu.decorrelated_keyframes)
+        for k in decorrelated_keyframes(t_kf, att.sigma_rad, gc.attitude_correlation_s):
+            add(attitude_factor(int(k), att.up_in_body[k], att.sigma_rad[k]), "attitude", k, k)
 
     # --- VO
     T_bc = cfg.sensors.T_body_cam()
@@ -539,11 +542,11 @@ def build_problem(
             add(f, "slip_rw", k, k + 1)
 
     have_gnss = g_t.size > 0
-    vo_scale = None
+    vo_scale = vo_steps = None
     estimate_vo_scale = gc.vo_scale == "always" or (gc.vo_scale == "with_gnss" and have_gnss)
-    if scale_steps and gc.vo_scale != "off":
+    if scale_steps:
         i0, i1, Tb, u, cov = zip(*scale_steps, strict=True)
-        vo_scale = VOScaleSteps(
+        vo_steps = VOScaleSteps(
             np.array(i0),
             np.array(i1),
             np.stack(Tb),
@@ -552,6 +555,8 @@ def build_problem(
             gc.robust_kernel,
             robust_threshold(6, gc.robust_quantile) if gc.robust_kernel != "none" else 0.0,
         )
+        if gc.vo_scale != "off":
+            vo_scale = vo_steps
     R0 = np.eye(3)
     if att is not None:
         rp = att.roll_pitch()[0]
@@ -584,7 +589,10 @@ def build_problem(
             for P in (init, wheel_only, *(() if vo_only is None else (vo_only,))):
                 P[:, :3, 3] += shift
     T_prior = init[0]
-    s_att = float(att.sigma_rad[0]) if att is not None else 0.1
+    # roll and pitch: the attitude factors measure them (the first keyframe's among them), so
+    # the prior only keeps the first pose's tilt regular (0.1 rad), without counting the first
+    # attitude measurement twice
+    s_att = 0.1
     s_yaw = math.pi if have_gnss else math.radians(gc.first_yaw_sigma_deg)
     s_pos = 100.0 if have_gnss else gc.first_pose_sigma_m
     prior_sig = np.array([s_att, s_att, s_yaw, s_pos, s_pos, s_pos])
@@ -663,6 +671,7 @@ def build_problem(
         slip_walk_travel_m=d_mid[: n - 1].copy(),
         bias_walk_sigma=bias_walk,
         vo_scale=vo_scale,
+        vo_steps=vo_steps,
         estimate_vo_scale=bool(estimate_vo_scale and vo_scale is not None),
         info=info,
         constants_mean=c_mean,

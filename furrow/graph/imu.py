@@ -5,6 +5,16 @@
   and pitch; yaw free), from the IMU orientation when the log has one, else from the
   accelerometer's gravity direction corrected for the motion's own acceleration, with a noise
   that grows with the dynamics.
+- :func:`decorrelated_keyframes`: the keyframes that carry an attitude factor. An AHRS's
+  roll/pitch error is time-correlated (an Xsens-class filter: a few tenths of a degree over
+  about 10 s; furrow.sim's 0.2 deg, 10 s), a first-order Gauss-Markov process of std sigma and
+  time constant tau. Its mean over a run of T >> tau has variance 2 tau sigma^2 / T; one
+  factor every 2 tau, each with the full sigma, carries exactly that information (T / 2 tau
+  factors of sigma^2), and two errors 2 tau apart correlate by exp(-2) = 0.14, so counting
+  them as independent is nearly right. A factor at every keyframe (8.5 Hz) would count
+  85 correlated samples per 10 s as independent (sigma too small by 9x); spreading one
+  measurement's information over the keyframes of a tau, as before, still overstated the
+  mean's information by 2x. Between the factors the gyro (and VO) carry the attitude.
 """
 
 from __future__ import annotations
@@ -17,7 +27,12 @@ from scipy.spatial.transform import Rotation, Slerp
 from furrow.graph.lie import exp_so3
 from furrow.streams import ImuData
 
-__all__ = ["AttitudeMeasurements", "attitude_at_keyframes", "integrate_gyro"]
+__all__ = [
+    "AttitudeMeasurements",
+    "attitude_at_keyframes",
+    "decorrelated_keyframes",
+    "integrate_gyro",
+]
 
 G = 9.80665
 
@@ -130,3 +145,21 @@ def attitude_at_keyframes(
     d = np.abs(norm - G) + f_std
     sigma = np.sqrt(accel_sigma_rad**2 + (accel_dynamics_gain * d / G) ** 2)
     return AttitudeMeasurements(up, sigma, "accelerometer")
+
+
+def decorrelated_keyframes(
+    t_kf_ns: np.ndarray, sigma_rad: np.ndarray, correlation_s: float
+) -> np.ndarray:
+    """Indices of the keyframes that carry an attitude factor: one per window of
+    2 x ``correlation_s`` (the module docstring says why), the one with the smallest noise
+    ``sigma_rad`` in each window (the accelerometer's least disturbed; the first one for a
+    constant noise); every keyframe when ``correlation_s`` is 0."""
+    t = (np.asarray(t_kf_ns, np.int64) - int(t_kf_ns[0])) * 1e-9
+    n = t.size
+    if correlation_s <= 0 or n == 0:
+        return np.arange(n)
+    win = np.floor(t / (2.0 * correlation_s)).astype(np.int64)
+    order = np.lexsort((np.arange(n), np.asarray(sigma_rad, np.float64), win))
+    first = np.ones(n, bool)
+    first[1:] = win[order][1:] != win[order][:-1]
+    return np.sort(order[first])

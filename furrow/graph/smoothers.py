@@ -30,7 +30,13 @@ from furrow.graph.factors import WheelSlipBlock, extract_state
 from furrow.graph.gnssbias import GnssBiasBlock
 from furrow.graph.keys import RADIUS_KEY, Z_BIAS, Z_DIM, Z_SLIP, pose_key, slip_key
 from furrow.graph.result import SmoothedRun, forward_speed_m_s
-from furrow.graph.voscale import VO_SCALE_KEY, CombinedBlock, VOScaleBlock
+from furrow.graph.voscale import (
+    VO_DRIFT_KEY,
+    VO_SCALE_KEY,
+    CombinedBlock,
+    VOScaleBlock,
+    scale_posterior_std,
+)
 
 __all__ = [
     "SolveStats",
@@ -521,11 +527,36 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     after = bias.after() if bias is not None else None
     if bias is not None:
         bias.insert_initial(values0)
-    graph, block = _graph_and_block(opt, problem.estimate_vo_scale, bias)
+    # the VO's tilt drift (graph.vo_tilt_drift_sigma_deg_per_m), eliminated after the last
+    # keyframe, before the tail
+    drift = _vo_drift_prior(problem, gc)
+    if drift is not None:
+        values0.insert(VO_DRIFT_KEY, np.zeros(2))
+        after = {k: list(v) for k, v in (after or {}).items()}
+        after.setdefault(int(kf[-1]), []).append(VO_DRIFT_KEY)
+    graph, block = _graph_and_block(opt, problem.estimate_vo_scale, bias, drift)
+    scale_obs: dict = {}
     if problem.vo_scale is not None and problem.estimate_vo_scale:
         values0.insert(VO_SCALE_KEY, np.array([problem.initial_vo_scale]))
         lam_key = (VO_SCALE_KEY,)
-        graph.add(_vo_scale_prior(problem))
+        prior_lam = _vo_scale_prior(problem)
+        graph.add(prior_lam)
+        # how much of lambda the data observe (graph.vo_scale_min_information): below the
+        # threshold it stays at its prior mean, a consider parameter as without GNSS
+        gfg0 = graph.linearize(values0)
+        block.linearize_into(gfg0, values0, kf)
+        post = scale_posterior_std(gfg0, time_ordering(kf, after, tail=lam_key))
+        prior_sd = float(prior_lam.noiseModel().sigmas()[0])
+        share = max(0.0, 1.0 - (post / prior_sd) ** 2)
+        scale_obs = {
+            "vo_scale_prior_std": prior_sd,
+            "vo_scale_data_std": post,
+            "vo_scale_information_share": share,
+        }
+        if gc.vo_scale == "with_gnss" and share < gc.vo_scale_min_information:
+            graph, block = _graph_and_block(opt, False, bias, drift)
+            values0.erase(VO_SCALE_KEY)
+            lam_key = ()
     values, st = gauss_newton(
         graph,
         block,
@@ -559,7 +590,7 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
             tail += (VO_SCALE_KEY,)
             if not lam_key:
                 vals.insert(VO_SCALE_KEY, np.zeros(1))
-        graph_c, block_c = _graph_and_block(problem, True, bias)
+        graph_c, block_c = _graph_and_block(problem, True, bias, drift)
         if tail:
             graph_c.add(constants_prior_factor(problem, tail))
         gfg = _linear_system(graph_c, block_c, vals, kf)
@@ -583,6 +614,10 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     stats = solver_stats(st, t0)
     lam = float(problem.constants_mean[2]) + dlam if problem.vo_scale is not None else None
     stats.update(_constants_stats(problem, lam, dlam if lam_key else None, tail_post))
+    stats.update(scale_obs)
+    if drift is not None:
+        b = values.atVector(VO_DRIFT_KEY)
+        stats["vo_tilt_drift_deg_per_m"] = [float(math.degrees(x)) for x in b]
     if bias is not None:
         b = bias.biases(values)
         stats["gnss_bias_rms_h_m"] = float(np.sqrt(np.mean(np.sum(b[:, :2] ** 2, axis=1))))
@@ -600,15 +635,38 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
 
 
 def _graph_and_block(
-    problem: GraphProblem, vo_in_block: bool, bias: GnssBiasBlock | None
+    problem: GraphProblem,
+    vo_in_block: bool,
+    bias: GnssBiasBlock | None,
+    drift: gtsam.NonlinearFactor | None = None,
 ) -> tuple[gtsam.NonlinearFactorGraph, CombinedBlock]:
     """The native factors of ``problem`` and the numpy blocks beside them: the wheel-slip
-    block always; with ``vo_in_block`` (and VO-scale steps) the VO factors leave the native
-    graph for the block that scales them; with the GNSS ``bias`` block the fixes leave it
+    block always; with ``vo_in_block`` (and VO-scale steps) or the VO tilt ``drift`` (its
+    prior factor, added to the graph) the VO factors leave the native graph for the block
+    that scales them and carries the drift; with the GNSS ``bias`` block the fixes leave it
     for that block."""
-    vo = VOScaleBlock(problem.vo_scale) if vo_in_block and problem.vo_scale is not None else None
+    scale = vo_in_block and problem.vo_scale is not None
+    steps = problem.vo_steps if problem.vo_steps is not None else problem.vo_scale
+    vo = None
+    if steps is not None and (scale or drift is not None):
+        vo = VOScaleBlock(steps, scale=scale, drift=drift is not None)
     exclude = (*(("vo",) if vo is not None else ()), *(("gnss",) if bias is not None else ()))
-    return problem.graph(exclude=exclude), CombinedBlock(WheelSlipBlock(problem.wheel), vo, bias)
+    graph = problem.graph(exclude=exclude)
+    if drift is not None:
+        graph.add(drift)
+    return graph, CombinedBlock(WheelSlipBlock(problem.wheel), vo, bias)
+
+
+def _vo_drift_prior(problem: GraphProblem, gc) -> gtsam.NonlinearFactor | None:
+    """The prior of the VO's tilt drift (graph.vo_tilt_drift_sigma_deg_per_m), or None (off,
+    or no VO steps)."""
+    s = gc.vo_tilt_drift_sigma_deg_per_m
+    steps = problem.vo_steps if problem.vo_steps is not None else problem.vo_scale
+    if s <= 0 or steps is None or len(steps) == 0:
+        return None
+    return gtsam.PriorFactorVector(
+        VO_DRIFT_KEY, np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, math.radians(s))
+    )
 
 
 def _vo_scale_prior(problem: GraphProblem) -> gtsam.NonlinearFactor:

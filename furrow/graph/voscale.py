@@ -20,6 +20,23 @@ does: for the step from keyframe a to b with body-frame measurement [R_m, t_m + 
 whitened with the VO covariance moved to this residual (its translation block rotated by R_m)
 and reweighted by the same robust kernel (Huber or Cauchy, GTSAM's threshold), so that to first
 order it is GTSAM's BetweenFactorPose3 on the scaled measurement.
+
+The VO's tilt drift. A stereo VO whose rig is off (a disparity offset, a baseline error) sees
+the ground slightly bent and drifts in pitch (and roll) with the distance driven: on furrow.sim's
+``parcels`` runs +0.027 and +0.040 deg/m in pitch (1.5-2.2 deg over 55 m), while its reported
+rotation sigma is 0.01 deg per step. Trusted as white, that drift met the GNSS-held pitch and,
+in every turn, found a cheaper way out: a body frame rolled by delta turns a yaw rate w into a
+pitch rate delta x w, and the gyro bias took up what the gyro then disagreed with, so the
+smoothed roll sat 0.76-0.79 deg off the truth (the VO factors' pull, against the attitude
+factors; with the VO's rotations taken from the truth it was 0.12 deg). So the VO steps carry a
+run-wide drift beta = [roll, pitch] per metre (key ``VO_DRIFT_KEY``, body frame, yaw left to
+the VO and the gyro as before): the step's rotation residual is Log(R_m^T R_a^T R_b Exp(s
+beta)) with s the step's length, and the attitude factors, the gyro and the GNSS observe beta.
+The whitening is the lower-triangular one (rotation rows first, then the translation given the
+rotation), and the translation rows take the rotation residual without the drift: the
+translation error that the VO's covariance ties to its rotation error moves with the drift, so
+the rotation rows act on (X_a, X_b, beta) and the translation rows on (X_a, X_b, lambda),
+each a JacobianFactor of GTSAM's three keys at most.
 """
 
 from __future__ import annotations
@@ -32,18 +49,24 @@ import numpy as np
 
 from furrow.graph.factors import extract_poses, relative_motion, relative_motion_jacobians
 from furrow.graph.keys import pose_key
-from furrow.graph.lie import log_so3
+from furrow.graph.lie import exp_so3, jl_so3, jr_inv_so3, log_so3
 
 __all__ = [
+    "VO_DRIFT_KEY",
     "VO_SCALE_KEY",
     "CombinedBlock",
     "VOScaleBlock",
     "VOScaleSteps",
+    "scale_posterior_std",
     "vo_scale_residuals",
 ]
 
 VO_SCALE_KEY = gtsam.Symbol("l", 0).key()
 """Key of lambda (a 1-vector): true camera translation = (1 + lambda) x the VO's."""
+
+VO_DRIFT_KEY = gtsam.Symbol("l", 1).key()
+"""Key of the VO's tilt drift beta (a 2-vector, rad per metre of step, about the body's x and y
+axes): the VO's step rotation is the true one times Exp(-s [beta, 0])."""
 
 
 @dataclass(frozen=True)
@@ -66,33 +89,61 @@ class VOScaleSteps:
 
     @cached_property
     def sqrt_info(self) -> np.ndarray:
-        """(M, 6, 6) L with L^T L the information of [e_rot, e_trans]: the covariance's
-        translation rows and columns rotated by R_m (T_m Exp(xi) moves t_m by R_m xi_t)."""
+        """(M, 6, 6) lower-triangular L with L^T L the information of [e_rot, e_trans] (L =
+        chol(C)^-1: its rotation rows whiten the rotation alone, its translation rows the
+        translation given the rotation): the covariance's translation rows and columns
+        rotated by R_m (T_m Exp(xi) moves t_m by R_m xi_t)."""
         B = np.tile(np.eye(6), (len(self), 1, 1))
         B[:, 3:, 3:] = self.T_body[:, :3, :3]
         C = B @ self.cov @ np.swapaxes(B, -1, -2)
         C = 0.5 * (C + np.swapaxes(C, -1, -2))
-        return np.swapaxes(np.linalg.cholesky(np.linalg.inv(C)), -1, -2)
+        return np.linalg.inv(np.linalg.cholesky(C))
+
+    @cached_property
+    def length_m(self) -> np.ndarray:
+        """(M,) the steps' length (m, at lambda's prior mean): the drift's lever."""
+        return np.linalg.norm(self.T_body[:, :3, 3], axis=1)
 
 
 def vo_scale_residuals(
-    T0: np.ndarray, T1: np.ndarray, lam: float, steps: VOScaleSteps, jacobians: bool = False
+    T0: np.ndarray,
+    T1: np.ndarray,
+    lam: float,
+    steps: VOScaleSteps,
+    jacobians: bool = False,
+    drift: np.ndarray | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Whitened residuals (M, 6) of the scaled VO factors, their robust loss (M,), and with
     ``jacobians`` the whitened, reweighted Jacobians with respect to GTSAM's Pose3 tangent at
-    ``T0`` = X_i0 and ``T1`` = X_i1 (M, 6, 6) and to lambda (M, 6, 1), with the reweighted
-    residuals (M, 6) they go with.
+    ``T0`` = X_i0 and ``T1`` = X_i1 (M, 6, 6), to lambda (M, 6, 1) and to the tilt drift
+    ``drift`` (M, 6, 2; None without a drift), with the reweighted residuals (M, 6) they go
+    with. ``drift`` (2,): the VO's roll and pitch drift per metre (module docstring).
 
     Returns:
-        ``(r_w, loss)`` or ``(r_w, loss, rr, H0, H1, Hl)``.
+        ``(r_w, loss)`` or ``(r_w, loss, rr, H0, H1, Hl, Hd)``.
     """
     R_rel, t_rel = relative_motion(T0, T1)
     Rm = steps.T_body[:, :3, :3]
-    e_rot = log_so3(np.swapaxes(Rm, -1, -2) @ R_rel)
+    E = np.swapaxes(Rm, -1, -2) @ R_rel
+    e_rot0 = log_so3(E)
+    m = E.shape[0]
+    if drift is not None:
+        sb = np.zeros((m, 3))
+        sb[:, :2] = steps.length_m[:, None] * np.asarray(drift, np.float64).reshape(1, 2)
+        D = exp_so3(sb)
+        e_rot = log_so3(E @ D)
+    else:
+        e_rot = e_rot0
     e_trans = t_rel - (steps.T_body[:, :3, 3] + lam * steps.u)
-    r = np.concatenate([e_rot, e_trans], axis=1)
     L = steps.sqrt_info
-    r_w = np.einsum("kij,kj->ki", L, r)
+    L11, L21, L22 = L[:, :3, :3], L[:, 3:, :3], L[:, 3:, 3:]
+    r_w = np.concatenate(
+        [
+            np.einsum("kij,kj->ki", L11, e_rot),
+            np.einsum("kij,kj->ki", L21, e_rot0) + np.einsum("kij,kj->ki", L22, e_trans),
+        ],
+        axis=1,
+    )
     e = np.linalg.norm(r_w, axis=1)
     k = steps.k
     if steps.kernel == "huber":
@@ -105,32 +156,51 @@ def vo_scale_residuals(
         loss, w = 0.5 * e**2, np.ones_like(e)
     if not jacobians:
         return r_w, loss
-    m = r.shape[0]
-    H0, H1 = relative_motion_jacobians(R_rel, t_rel, e_rot)
+    H0, H1 = relative_motion_jacobians(R_rel, t_rel, e_rot0)
+    # the rotation rows at the drift-corrected residual Log(E D): X_b's rotation enters as
+    # E D Exp(D^T xi), X_a's as E D Exp(-(R_rel D)^T xi)
+    H0r, H1r = H0[:, :3].copy(), H1[:, :3].copy()
+    Hd = None
+    if drift is not None:
+        Jri = jr_inv_so3(e_rot)
+        Dt = np.swapaxes(D, -1, -2)
+        H0r[:, :, :3] = -Jri @ Dt @ np.swapaxes(R_rel, -1, -2)
+        H1r[:, :, :3] = Jri @ Dt
+        # Exp(s (beta + d)) = Exp(s beta) Exp(J_r(s beta) s d), J_r(x) = J_l(-x)
+        Jd = Jri @ jl_so3(-sb) * steps.length_m[:, None, None]
+        Hd = np.zeros((m, 6, 2))
+        Hd[:, :3] = L11 @ Jd[:, :, :2]
+    Hw0 = np.concatenate([L11 @ H0r, L21 @ H0[:, :3] + L22 @ H0[:, 3:]], axis=1)
+    Hw1 = np.concatenate([L11 @ H1r, L21 @ H1[:, :3] + L22 @ H1[:, 3:]], axis=1)
     Hl = np.zeros((m, 6, 1))
-    Hl[:, 3:, 0] = -steps.u
+    Hl[:, 3:, 0] = -np.einsum("kij,kj->ki", L22, steps.u)
     sw = np.sqrt(w)[:, None, None]
     return (
         r_w,
         loss,
         r_w * sw[:, :, 0],
-        sw * (L @ H0),
-        sw * (L @ H1),
-        sw * (L @ Hl),
+        sw * Hw0,
+        sw * Hw1,
+        sw * Hl,
+        None if Hd is None else sw * Hd,
     )
 
 
 class VOScaleBlock:
-    """The VO factors with the scale lambda, all evaluated at once in numpy (the Values must
-    hold the poses of exactly the keyframes ``kf`` and lambda)."""
+    """The VO factors, all evaluated at once in numpy, with the scale lambda (``scale``) and
+    the tilt drift (``drift``) among their variables (the Values must hold the poses of
+    exactly the keyframes ``kf``, and lambda and the drift when they are used)."""
 
-    def __init__(self, steps: VOScaleSteps) -> None:
+    def __init__(self, steps: VOScaleSteps, scale: bool = True, drift: bool = False) -> None:
         self.steps = steps
+        self.scale = scale
+        self.drift = drift
         self._keys = (
             [pose_key(int(i)) for i in steps.i0],
             [pose_key(int(i)) for i in steps.i1],
         )
         self._unit = gtsam.noiseModel.Unit.Create(6)
+        self._unit3 = gtsam.noiseModel.Unit.Create(3)
 
     def __len__(self) -> int:
         return len(self.steps)
@@ -145,20 +215,37 @@ class VOScaleBlock:
         poses = extract_poses(values)
         i0 = np.searchsorted(kf, self.steps.i0)
         i1 = np.searchsorted(kf, self.steps.i1)
-        lam = float(values.atVector(VO_SCALE_KEY)[0])
-        out = vo_scale_residuals(poses[i0], poses[i1], lam, self.steps, jacobians)
+        lam = float(values.atVector(VO_SCALE_KEY)[0]) if self.scale else 0.0
+        beta = values.atVector(VO_DRIFT_KEY) if self.drift else None
+        out = vo_scale_residuals(poses[i0], poses[i1], lam, self.steps, jacobians, beta)
         return float(np.sum(out[1])), (out[2:] if jacobians else None)
 
     def push_linear(self, gfg: gtsam.GaussianFactorGraph, lin: tuple[np.ndarray, ...]) -> None:
-        """Append one JacobianFactor on (X_i0, X_i1, lambda) per step (b = -r)."""
-        rr, H0, H1, Hl = lin
+        """Append the linearised steps (b = -r): one JacobianFactor on (X_i0, X_i1[, lambda])
+        per step, or with the drift two, its rotation rows on (X_i0, X_i1, beta) and its
+        translation rows on (X_i0, X_i1[, lambda])."""
+        rr, H0, H1, Hl, Hd = lin
         b = -rr
         k0, k1 = self._keys
         jf = gtsam.JacobianFactor
-        unit = self._unit
         push = gfg.push_back
+        lk = VO_SCALE_KEY
+        if not self.drift:
+            unit = self._unit
+            for i in range(rr.shape[0]):
+                if self.scale:
+                    push(jf(k0[i], H0[i], k1[i], H1[i], lk, Hl[i], b[i], unit))
+                else:
+                    push(jf(k0[i], H0[i], k1[i], H1[i], b[i], unit))
+            return
+        unit = self._unit3
+        dk = VO_DRIFT_KEY
         for i in range(rr.shape[0]):
-            push(jf(k0[i], H0[i], k1[i], H1[i], VO_SCALE_KEY, Hl[i], b[i], unit))
+            push(jf(k0[i], H0[i, :3], k1[i], H1[i, :3], dk, Hd[i, :3], b[i, :3], unit))
+            if self.scale:
+                push(jf(k0[i], H0[i, 3:], k1[i], H1[i, 3:], lk, Hl[i, 3:], b[i, 3:], unit))
+            else:
+                push(jf(k0[i], H0[i, 3:], k1[i], H1[i, 3:], b[i, 3:], unit))
 
     def linearize_into(
         self, gfg: gtsam.GaussianFactorGraph, values: gtsam.Values, kf: np.ndarray
@@ -199,3 +286,23 @@ class CombinedBlock:
     ) -> None:
         for b in self.blocks:
             b.linearize_into(gfg, values, kf)
+
+
+def scale_posterior_std(gfg: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering) -> float:
+    """Posterior sigma of lambda in the linear system ``gfg`` (its prior included), with
+    lambda last in ``ordering``: after the sequential elimination lambda's conditional has no
+    parents, and its R (1 x 1, over the noise model's sigma) is the square root of lambda's
+    marginal information. One elimination, as one Gauss-Newton iteration costs.
+
+    Raises:
+        ValueError: lambda is not the last variable of ``ordering``.
+    """
+    if ordering.at(ordering.size() - 1) != VO_SCALE_KEY:
+        raise ValueError("scale_posterior_std: lambda must be eliminated last")
+    bn = gfg.eliminateSequential(ordering)
+    c = bn.at(bn.size() - 1)
+    r = float(np.asarray(c.R())[0, 0])
+    model = c.get_model()
+    if model is not None:
+        r /= float(np.asarray(model.sigmas())[0])
+    return 1.0 / abs(r) if r != 0 else float("inf")
