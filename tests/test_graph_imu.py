@@ -7,7 +7,7 @@ import pytest
 
 from furrow.config import FurrowConfig
 from furrow.graph import build_problem, smooth_run
-from furrow.graph.imu import attitude_at_keyframes, integrate_gyro
+from furrow.graph.imu import attitude_at_keyframes, decorrelated_keyframes, integrate_gyro
 from furrow.graph.lie import exp_so3, log_so3, rpy_from_matrix
 from furrow.graph.synthetic import synthetic_run
 from furrow.streams import ImuData
@@ -74,3 +74,20 @@ def test_robust_slip_random_walk_option_runs():
     res = smooth_run(syn.run, cfg, syn.vo)
     assert np.sqrt(np.mean((res.slip - syn.slip_true) ** 2)) < 0.03
     assert np.all(np.isfinite(res.slip_std))
+
+
+def test_attitude_factors_one_per_two_correlation_times():
+    t = (np.arange(0, 850) * (1e9 / 8.5)).astype(np.int64)  # 100 s of keyframes at 8.5 Hz
+    sigma = np.full(t.size, 0.01)
+    sigma[200] = 0.005  # the least disturbed keyframe of its window wins
+    k = decorrelated_keyframes(t, sigma, 10.0)
+    # one per 20 s window: errors 2 tau apart correlate by exp(-2) = 0.14
+    assert k.size == 5 and 200 in k and k[0] == 0
+    assert np.all(np.diff(t[k]) * 1e-9 > 10.0)
+    np.testing.assert_array_equal(decorrelated_keyframes(t, sigma, 0.0), np.arange(t.size))
+    # in the graph: one attitude factor per window
+    syn = synthetic_run(60.0, seed=3, with_orientation=True)
+    cfg = FurrowConfig()
+    cfg.graph.attitude_correlation_s = 5.0
+    p = build_problem(syn.run, cfg)
+    assert int(np.sum(p.kinds == "attitude")) == 6

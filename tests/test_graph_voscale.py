@@ -179,3 +179,42 @@ def test_a_scale_the_fixes_barely_observe_stays_at_its_prior():
     res_est = smooth(build_problem(syn.run, est, vo), est)
     assert res_est.stats["vo_scale_estimated"]
     assert res_est.stats["vo_scale"] != 0.0
+
+
+@pytest.mark.slow
+def test_the_vos_tilt_drift_no_longer_rolls_the_body_in_turns():
+    # the case that showed the roll bias: furrow.sim's parcels route (RTK, a 20 deg and a 10 deg
+    # turn over 55 m), its IMU as simulated (orientation errors 0.2 deg over 10 s), VO steps
+    # from the truth with the pitch drift of furrow's stereo VO on its rendered images there
+    # (+0.040 deg/m on seed 1). Without the drift state the graph rolled the body to turn the
+    # yaw rate into the pitch rate the VO claimed (rendered: 0.76 deg; here 0.6 deg)
+    import math
+
+    from furrow.graph.api import nees_blocks
+    from furrow.graph.simeval import vo_from_truth
+    from furrow.sim import build_run
+
+    sim = build_run("parcels", seed=1, images=False)
+    cfg = FurrowConfig.model_validate(sim.config.model_dump())
+    g = cfg.graph
+    g.attitude_sigma_deg, g.attitude_correlation_s = 0.2, 10.0
+    g.gyro_noise_rad_s_sqrt_hz = math.radians(0.03) * 1.5
+    vo = vo_from_truth(sim.run, cfg, np.random.default_rng(1))
+    drift = 0.040  # deg/m, pitch
+    R_bc = cfg.sensors.T_body_cam()[:3, :3]
+    step = np.linalg.norm(vo.T_rel[:, :3, 3], axis=1)
+    R_drift = exp_so3(np.outer(step * math.radians(drift), [0.0, 1.0, 0.0]))  # body frame
+    T = vo.T_rel.copy()
+    T[:, :3, :3] = T[:, :3, :3] @ (R_bc.T @ R_drift @ R_bc)
+    vo = dataclasses.replace(vo, T_rel=T)
+    off = cfg.model_copy(deep=True)
+    off.graph.vo_tilt_drift_sigma_deg_per_m = 0.0
+    nb_off = nees_blocks(smooth(build_problem(sim.run, off, vo), off), sim.run)
+    res = smooth(build_problem(sim.run, cfg, vo), cfg)
+    nb = nees_blocks(res, sim.run)
+    # measured: roll -0.011 deg, NEES 2.3 for 2 dof, drift 0.045 deg/m; without: 0.61 deg, 48
+    assert abs(nb_off["roll_error_mean_deg"]) > 0.4
+    assert nb_off["nees_roll_pitch_mean"] / 2 > 5
+    assert abs(nb["roll_error_mean_deg"]) < 0.15 and abs(nb["pitch_error_mean_deg"]) < 0.15
+    assert 0.5 <= nb["nees_roll_pitch_mean"] / nb["nees_roll_pitch_dof"] <= 2.0
+    assert res.stats["vo_tilt_drift_deg_per_m"][1] == pytest.approx(drift, abs=0.01)
