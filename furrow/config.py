@@ -463,12 +463,11 @@ class GraphConfig(_Model):
         le=1,
         description=(
             "with_gnss: the share of the VO scale's posterior information that must come from "
-            "the data (1 - posterior variance / prior variance) for the scale to be estimated; "
-            "below it the scale stays at its prior mean as a consider parameter, as without "
-            "GNSS: on furrow.sim's runs an RTK receiver gives 99-100 %, SBAS 17 % over 45 s and "
-            "47-87 % over 100-600 s, consumer 3-52 %; a partly observed scale is pulled short by "
-            "the slip random walk and the wheel counts (furrow.graph.voscale), by about one "
-            "posterior sigma at 50 %"
+            "the fixes (1 - its posterior variance with them / without them) for the scale to "
+            "be estimated; below it the scale stays at its prior mean as a consider parameter, "
+            "as without GNSS. On furrow.sim's runs an RTK receiver gives 99-100 %, SBAS and "
+            "consumer fixes 3-20 % over 45-110 s; a partly observed scale is pulled short by "
+            "the slip random walk and the wheel counts (furrow.graph.voscale)"
         ),
     )
     vo_tilt_drift_sigma_deg_per_m: float = Field(

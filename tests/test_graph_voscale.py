@@ -129,9 +129,9 @@ def test_with_gnss_the_graph_finds_the_vo_scale_and_unbiases_the_slip():
     res = smooth(build_problem(syn.run, cfg, vo), cfg)
     lam, lam_std = res.stats["vo_scale"], res.stats["vo_scale_std"]
     assert lam == pytest.approx(1 / 0.995 - 1, abs=max(3 * lam_std, 2e-4))
-    # cm fixes over 50 m observe the scale: nearly all its information is the data's
+    # cm fixes over 50 m observe the scale: nearly all its information is theirs
     assert res.stats["vo_scale_estimated"]
-    assert res.stats["vo_scale_information_share"] > 0.99
+    assert res.stats["vo_scale_fixes_share"] > 0.99
     off = cfg.model_copy(deep=True)
     off.graph.vo_scale = "off"
     res_off = smooth(build_problem(syn.run, off, vo), off)
@@ -167,12 +167,13 @@ def test_a_scale_the_fixes_barely_observe_stays_at_its_prior():
     assert problem.gnss_receiver.name == "sbas"
     res = smooth(problem, cfg)
     st = res.stats
-    assert st["vo_scale_information_share"] < cfg.graph.vo_scale_min_information
+    assert st["vo_scale_fixes_share"] < cfg.graph.vo_scale_min_information
     assert not st["vo_scale_estimated"]
     assert st["vo_scale"] == 0.0  # the prior mean
     assert st["vo_scale_data_std"] == pytest.approx(
-        st["vo_scale_prior_std"] * np.sqrt(1 - st["vo_scale_information_share"])
+        st["vo_scale_without_fixes_std"] * np.sqrt(1 - st["vo_scale_fixes_share"])
     )
+    assert st["vo_scale_data_std"] <= st["vo_scale_without_fixes_std"] <= st["vo_scale_prior_std"]
     # the same threshold at 0 estimates it: the scale then moves off its prior
     est = cfg.model_copy(deep=True)
     est.graph.vo_scale_min_information = 0.0

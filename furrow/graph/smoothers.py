@@ -541,18 +541,12 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
         lam_key = (VO_SCALE_KEY,)
         prior_lam = _vo_scale_prior(problem)
         graph.add(prior_lam)
-        # how much of lambda the data observe (graph.vo_scale_min_information): below the
+        # how much of lambda the fixes observe (graph.vo_scale_min_information): below the
         # threshold it stays at its prior mean, a consider parameter as without GNSS
-        gfg0 = graph.linearize(values0)
-        block.linearize_into(gfg0, values0, kf)
-        post = scale_posterior_std(gfg0, time_ordering(kf, after, tail=lam_key))
-        prior_sd = float(prior_lam.noiseModel().sigmas()[0])
-        share = max(0.0, 1.0 - (post / prior_sd) ** 2)
-        scale_obs = {
-            "vo_scale_prior_std": prior_sd,
-            "vo_scale_data_std": post,
-            "vo_scale_information_share": share,
-        }
+        scale_obs = _scale_observability(
+            opt, graph, block, prior_lam, drift, values0, kf, after, lam_key
+        )
+        share = scale_obs["vo_scale_fixes_share"]
         if gc.vo_scale == "with_gnss" and share < gc.vo_scale_min_information:
             graph, block = _graph_and_block(opt, False, bias, drift)
             values0.erase(VO_SCALE_KEY)
@@ -632,6 +626,47 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     res = _result(problem, poses, z, std, cov, tr, tr_std, "batch", stats, sys, tr_sys)
     res.slip_posterior = posterior
     return res
+
+
+def _scale_observability(
+    opt: GraphProblem,
+    graph: gtsam.NonlinearFactorGraph,
+    block: CombinedBlock,
+    prior_lam: gtsam.NonlinearFactor,
+    drift: gtsam.NonlinearFactor | None,
+    values: gtsam.Values,
+    kf: np.ndarray,
+    after: dict[int, list[int]] | None,
+    lam_key: tuple[int, ...],
+) -> dict[str, float]:
+    """What the fixes observe of the VO scale lambda: its posterior sigma in the linearised
+    system at ``values`` with everything (``graph`` and ``block``) and without the fixes (the
+    same system less the GNSS factors or the GNSS bias block), and the fixes' share of its
+    posterior information, 1 - (sigma_all / sigma_without_fixes)^2. Without the fixes the
+    wheels still "observe" lambda in the graph (their per-step travel noise counts as white,
+    and the VO noise in the slip shrinks with the scale: 76 % of the prior's information on
+    furrow.sim's parcels, none of it real), so the share is taken against that, not the
+    prior."""
+    gfg = graph.linearize(values)
+    block.linearize_into(gfg, values, kf)
+    post = scale_posterior_std(gfg, time_ordering(kf, after, tail=lam_key))
+    g_nf = opt.graph(exclude=("vo", "gnss"))
+    g_nf.add(prior_lam)
+    if drift is not None:
+        g_nf.add(drift)
+    vo = [b for b in block.blocks if isinstance(b, VOScaleBlock)]
+    b_nf = CombinedBlock(WheelSlipBlock(opt.wheel), *vo)
+    gfg_nf = g_nf.linearize(values)
+    b_nf.linearize_into(gfg_nf, values, kf)
+    after_nf = {int(kf[-1]): [VO_DRIFT_KEY]} if drift is not None else None
+    post_nf = scale_posterior_std(gfg_nf, time_ordering(kf, after_nf, tail=lam_key))
+    prior_sd = float(prior_lam.noiseModel().sigmas()[0])
+    return {
+        "vo_scale_prior_std": prior_sd,
+        "vo_scale_data_std": post,
+        "vo_scale_without_fixes_std": post_nf,
+        "vo_scale_fixes_share": max(0.0, 1.0 - (post / post_nf) ** 2),
+    }
 
 
 def _graph_and_block(
