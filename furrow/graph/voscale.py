@@ -9,6 +9,19 @@ short with 247 fixes). One scalar lambda, true camera translation = (1 + lambda)
 fixes that: with GNSS it is observed, without it is not (scale and slip are degenerate) and
 only its prior remains.
 
+Only as far as the fixes observe it (``graph.vo_scale_min_information``, issue 24): a scale
+the fixes barely tell (consumer or SBAS fixes over a short run: 3-20 % of its information
+theirs) stays at its prior mean, a consider parameter as without GNSS. Estimated there, it
+moved by up to a prior sigma on what the fixes' slow error and a spurious pull said, and the
+fused path came out worse than VO alone (issue 24: 0.074-0.090 m against 0.035 m). The pull:
+the VO's step noise that the slip random walk and the wheel counts absorb scales with
+(1 + lambda) while their sigmas stay, so their cost falls with a shorter scale (about 7.5 per
+unit lambda over 460 keyframes of furrow.sim's mixed route: -0.3 % on a scale the fixes tell to
+2 %, -0.5 % over 300 m with a consumer receiver, all seeds short). The same residuals make the
+wheels alone seem to observe the scale (70-76 % of the prior's information on parcels, none of
+it real), so the share is the fixes' against the system without them
+(:func:`scale_posterior_std` with and without the GNSS rows).
+
 The VO factors then depend on lambda, so they leave the native graph for
 :class:`VOScaleBlock`, which evaluates all of them at once in numpy, as the wheel-slip block
 does: for the step from keyframe a to b with body-frame measurement [R_m, t_m + lambda u]
