@@ -481,6 +481,15 @@ class GraphConfig(_Model):
             "smoothed roll 0.8 deg off in turns; furrow.graph.voscale); 0 leaves it out"
         ),
     )
+    vo_tilt_drift_walk_deg_per_m_sqrt_m: float = Field(
+        0.005,
+        ge=0,
+        description=(
+            "random walk of the VO's tilt drift per sqrt(m) of VO steps (nodes every 5 m): "
+            "the drift follows the scene (furrow.sim's parcels: 0.01-0.08 deg/m from one 10 m "
+            "to the next); 0 keeps one drift for the whole run"
+        ),
+    )
     keyframe_rate_hz: float = Field(
         8.5, gt=0, description="keyframe rate without VO, and inside VO gaps"
     )

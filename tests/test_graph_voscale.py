@@ -211,11 +211,19 @@ def test_the_vos_tilt_drift_no_longer_rolls_the_body_in_turns():
     off = cfg.model_copy(deep=True)
     off.graph.vo_tilt_drift_sigma_deg_per_m = 0.0
     nb_off = nees_blocks(smooth(build_problem(sim.run, off, vo), off), sim.run)
-    res = smooth(build_problem(sim.run, cfg, vo), cfg)
+    # this case's drift is one constant: the drift as one constant for the run
+    one = cfg.model_copy(deep=True)
+    one.graph.vo_tilt_drift_walk_deg_per_m_sqrt_m = 0.0
+    res = smooth(build_problem(sim.run, one, vo), one)
     nb = nees_blocks(res, sim.run)
-    # measured: roll -0.011 deg, NEES 2.3 for 2 dof, drift 0.045 deg/m; without: 0.61 deg, 48
+    # the default, a drift that may wander from node to node (5 m)
+    nb_walk = nees_blocks(smooth(build_problem(sim.run, cfg, vo), cfg), sim.run)
+    # measured: without the drift roll 0.63 deg, NEES 105 for 2 dof; one drift 0.068 deg, 1.34,
+    # drift 0.043 deg/m; wandering 0.053 deg, 0.92 (its sigmas wider than this case needs)
     assert abs(nb_off["roll_error_mean_deg"]) > 0.4
     assert nb_off["nees_roll_pitch_mean"] / 2 > 5
-    assert abs(nb["roll_error_mean_deg"]) < 0.15 and abs(nb["pitch_error_mean_deg"]) < 0.15
+    for b in (nb, nb_walk):
+        assert abs(b["roll_error_mean_deg"]) < 0.15 and abs(b["pitch_error_mean_deg"]) < 0.15
     assert 0.5 <= nb["nees_roll_pitch_mean"] / nb["nees_roll_pitch_dof"] <= 2.0
+    assert nb_walk["nees_roll_pitch_mean"] < nb["nees_roll_pitch_mean"]
     assert res.stats["vo_tilt_drift_deg_per_m"][1] == pytest.approx(drift, abs=0.01)

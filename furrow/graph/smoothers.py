@@ -31,9 +31,9 @@ from furrow.graph.gnssbias import GnssBiasBlock
 from furrow.graph.keys import RADIUS_KEY, Z_BIAS, Z_DIM, Z_SLIP, pose_key, slip_key
 from furrow.graph.result import SmoothedRun, forward_speed_m_s
 from furrow.graph.voscale import (
-    VO_DRIFT_KEY,
     VO_SCALE_KEY,
     CombinedBlock,
+    VODrift,
     VOScaleBlock,
     scale_posterior_std,
 )
@@ -529,11 +529,13 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
         bias.insert_initial(values0)
     # the VO's tilt drift (graph.vo_tilt_drift_sigma_deg_per_m), eliminated after the last
     # keyframe, before the tail
-    drift = _vo_drift_prior(problem, gc)
+    drift = _vo_drift(problem, gc)
     if drift is not None:
-        values0.insert(VO_DRIFT_KEY, np.zeros(2))
+        for key in drift.keys:
+            values0.insert(key, np.zeros(2))
         after = {k: list(v) for k, v in (after or {}).items()}
-        after.setdefault(int(kf[-1]), []).append(VO_DRIFT_KEY)
+        for k, keys in drift.after().items():
+            after.setdefault(k, []).extend(keys)
     graph, block = _graph_and_block(opt, problem.estimate_vo_scale, bias, drift)
     scale_obs: dict = {}
     if problem.vo_scale is not None and problem.estimate_vo_scale:
@@ -610,8 +612,12 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     stats.update(_constants_stats(problem, lam, dlam if lam_key else None, tail_post))
     stats.update(scale_obs)
     if drift is not None:
-        b = values.atVector(VO_DRIFT_KEY)
-        stats["vo_tilt_drift_deg_per_m"] = [float(math.degrees(x)) for x in b]
+        b = np.degrees(drift.values(values))
+        stats["vo_tilt_drift_deg_per_m"] = [float(x) for x in b.mean(axis=0)]
+        stats["vo_tilt_drift_range_deg_per_m"] = [
+            [float(x) for x in b.min(0)],
+            [float(x) for x in b.max(0)],
+        ]
     if bias is not None:
         b = bias.biases(values)
         stats["gnss_bias_rms_h_m"] = float(np.sqrt(np.mean(np.sum(b[:, :2] ** 2, axis=1))))
@@ -633,7 +639,7 @@ def _scale_observability(
     graph: gtsam.NonlinearFactorGraph,
     block: CombinedBlock,
     prior_lam: gtsam.NonlinearFactor,
-    drift: gtsam.NonlinearFactor | None,
+    drift: VODrift | None,
     values: gtsam.Values,
     kf: np.ndarray,
     after: dict[int, list[int]] | None,
@@ -652,13 +658,13 @@ def _scale_observability(
     post = scale_posterior_std(gfg, time_ordering(kf, after, tail=lam_key))
     g_nf = opt.graph(exclude=("vo", "gnss"))
     g_nf.add(prior_lam)
-    if drift is not None:
-        g_nf.add(drift)
+    for f in () if drift is None else drift.factors():
+        g_nf.add(f)
     vo = [b for b in block.blocks if isinstance(b, VOScaleBlock)]
     b_nf = CombinedBlock(WheelSlipBlock(opt.wheel), *vo)
     gfg_nf = g_nf.linearize(values)
     b_nf.linearize_into(gfg_nf, values, kf)
-    after_nf = {int(kf[-1]): [VO_DRIFT_KEY]} if drift is not None else None
+    after_nf = drift.after() if drift is not None else None
     post_nf = scale_posterior_std(gfg_nf, time_ordering(kf, after_nf, tail=lam_key))
     prior_sd = float(prior_lam.noiseModel().sigmas()[0])
     return {
@@ -673,7 +679,7 @@ def _graph_and_block(
     problem: GraphProblem,
     vo_in_block: bool,
     bias: GnssBiasBlock | None,
-    drift: gtsam.NonlinearFactor | None = None,
+    drift: VODrift | None = None,
 ) -> tuple[gtsam.NonlinearFactorGraph, CombinedBlock]:
     """The native factors of ``problem`` and the numpy blocks beside them: the wheel-slip
     block always; with ``vo_in_block`` (and VO-scale steps) or the VO tilt ``drift`` (its
@@ -684,24 +690,21 @@ def _graph_and_block(
     steps = problem.vo_steps if problem.vo_steps is not None else problem.vo_scale
     vo = None
     if steps is not None and (scale or drift is not None):
-        vo = VOScaleBlock(steps, scale=scale, drift=drift is not None)
+        vo = VOScaleBlock(steps, scale=scale, drift=drift)
     exclude = (*(("vo",) if vo is not None else ()), *(("gnss",) if bias is not None else ()))
     graph = problem.graph(exclude=exclude)
-    if drift is not None:
-        graph.add(drift)
+    for f in () if drift is None else drift.factors():
+        graph.add(f)
     return graph, CombinedBlock(WheelSlipBlock(problem.wheel), vo, bias)
 
 
-def _vo_drift_prior(problem: GraphProblem, gc) -> gtsam.NonlinearFactor | None:
-    """The prior of the VO's tilt drift (graph.vo_tilt_drift_sigma_deg_per_m), or None (off,
-    or no VO steps)."""
+def _vo_drift(problem: GraphProblem, gc) -> VODrift | None:
+    """The VO's tilt drift (graph.vo_tilt_drift_*), or None (off, or no VO steps)."""
     s = gc.vo_tilt_drift_sigma_deg_per_m
     steps = problem.vo_steps if problem.vo_steps is not None else problem.vo_scale
     if s <= 0 or steps is None or len(steps) == 0:
         return None
-    return gtsam.PriorFactorVector(
-        VO_DRIFT_KEY, np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, math.radians(s))
-    )
+    return VODrift.of(steps, math.radians(s), math.radians(gc.vo_tilt_drift_walk_deg_per_m_sqrt_m))
 
 
 def _vo_scale_prior(problem: GraphProblem) -> gtsam.NonlinearFactor:

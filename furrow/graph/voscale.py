@@ -54,6 +54,7 @@ each a JacobianFactor of GTSAM's three keys at most.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -69,17 +70,86 @@ __all__ = [
     "VO_SCALE_KEY",
     "CombinedBlock",
     "VOScaleBlock",
+    "VODrift",
     "VOScaleSteps",
     "scale_posterior_std",
+    "vo_drift_key",
     "vo_scale_residuals",
 ]
 
 VO_SCALE_KEY = gtsam.Symbol("l", 0).key()
 """Key of lambda (a 1-vector): true camera translation = (1 + lambda) x the VO's."""
 
-VO_DRIFT_KEY = gtsam.Symbol("l", 1).key()
-"""Key of the VO's tilt drift beta (a 2-vector, rad per metre of step, about the body's x and y
-axes): the VO's step rotation is the true one times Exp(-s [beta, 0])."""
+DRIFT_NODE_M = 5.0
+"""Spacing (m of VO steps) of the tilt drift's nodes when it may wander."""
+
+
+def vo_drift_key(j: int) -> int:
+    """Key of the VO's tilt drift at node ``j`` (a 2-vector, rad per metre of step, about the
+    body's x and y axes): the VO's step rotation is the true one times Exp(-s [beta, 0])."""
+    return int(gtsam.Symbol("v", int(j)).key())
+
+
+VO_DRIFT_KEY = vo_drift_key(0)
+"""Key of the first (or only) node of the VO's tilt drift."""
+
+
+@dataclass(frozen=True)
+class VODrift:
+    """The VO's tilt drift as nodes every ``DRIFT_NODE_M`` of VO steps, linked by a random walk
+    of ``walk`` rad/m per sqrt(m) (one node for the whole run when ``walk`` is 0), the first
+    with a prior of ``sigma`` rad/m: ``node`` (M,) each step's node."""
+
+    node: np.ndarray
+    last_kf: np.ndarray
+    sigma: float
+    walk: float
+
+    @classmethod
+    def of(cls, steps: VOScaleSteps, sigma: float, walk: float) -> VODrift:
+        """The nodes of ``steps`` (in keyframe order)."""
+        order = np.argsort(steps.i0, kind="stable")
+        node = np.zeros(len(steps), np.int64)
+        if walk > 0 and len(steps):
+            along = np.cumsum(steps.length_m[order]) - steps.length_m[order]
+            node[order] = np.floor(along / DRIFT_NODE_M).astype(np.int64)
+            _, node = np.unique(node, return_inverse=True)  # no empty nodes
+        n = int(node.max()) + 1 if len(steps) else 0
+        last = np.zeros(n, np.int64)
+        np.maximum.at(last, node, steps.i1.astype(np.int64))
+        return cls(node, last, float(sigma), float(walk))
+
+    def __len__(self) -> int:
+        return int(self.last_kf.size)
+
+    @property
+    def keys(self) -> list[int]:
+        return [vo_drift_key(j) for j in range(len(self))]
+
+    def factors(self) -> list[gtsam.NonlinearFactor]:
+        """The prior of the first node and the random walk between nodes (native)."""
+        out: list[gtsam.NonlinearFactor] = [
+            gtsam.PriorFactorVector(
+                vo_drift_key(0), np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, self.sigma)
+            )
+        ]
+        step = gtsam.noiseModel.Isotropic.Sigma(2, max(self.walk * math.sqrt(DRIFT_NODE_M), 1e-12))
+        for j in range(len(self) - 1):
+            out.append(
+                gtsam.BetweenFactorVector(vo_drift_key(j), vo_drift_key(j + 1), np.zeros(2), step)
+            )
+        return out
+
+    def after(self) -> dict[int, list[int]]:
+        """Ordering: each node right after the last keyframe its steps touch."""
+        out: dict[int, list[int]] = {}
+        for j, k in enumerate(self.last_kf):
+            out.setdefault(int(k), []).append(vo_drift_key(j))
+        return out
+
+    def values(self, values: gtsam.Values) -> np.ndarray:
+        """(nodes, 2) the drift in ``values``."""
+        return np.array([values.atVector(k) for k in self.keys]).reshape(-1, 2)
 
 
 @dataclass(frozen=True)
@@ -130,7 +200,8 @@ def vo_scale_residuals(
     ``jacobians`` the whitened, reweighted Jacobians with respect to GTSAM's Pose3 tangent at
     ``T0`` = X_i0 and ``T1`` = X_i1 (M, 6, 6), to lambda (M, 6, 1) and to the tilt drift
     ``drift`` (M, 6, 2; None without a drift), with the reweighted residuals (M, 6) they go
-    with. ``drift`` (2,): the VO's roll and pitch drift per metre (module docstring).
+    with. ``drift`` (2,) or (M, 2): the VO's roll and pitch drift per metre (module docstring),
+    one for all steps or each step's.
 
     Returns:
         ``(r_w, loss)`` or ``(r_w, loss, rr, H0, H1, Hl, Hd)``.
@@ -142,7 +213,7 @@ def vo_scale_residuals(
     m = E.shape[0]
     if drift is not None:
         sb = np.zeros((m, 3))
-        sb[:, :2] = steps.length_m[:, None] * np.asarray(drift, np.float64).reshape(1, 2)
+        sb[:, :2] = steps.length_m[:, None] * np.asarray(drift, np.float64).reshape(-1, 2)
         D = exp_so3(sb)
         e_rot = log_so3(E @ D)
     else:
@@ -204,10 +275,13 @@ class VOScaleBlock:
     the tilt drift (``drift``) among their variables (the Values must hold the poses of
     exactly the keyframes ``kf``, and lambda and the drift when they are used)."""
 
-    def __init__(self, steps: VOScaleSteps, scale: bool = True, drift: bool = False) -> None:
+    def __init__(
+        self, steps: VOScaleSteps, scale: bool = True, drift: VODrift | None = None
+    ) -> None:
         self.steps = steps
         self.scale = scale
         self.drift = drift
+        self._dkeys = [] if drift is None else [vo_drift_key(int(j)) for j in drift.node]
         self._keys = (
             [pose_key(int(i)) for i in steps.i0],
             [pose_key(int(i)) for i in steps.i1],
@@ -229,7 +303,7 @@ class VOScaleBlock:
         i0 = np.searchsorted(kf, self.steps.i0)
         i1 = np.searchsorted(kf, self.steps.i1)
         lam = float(values.atVector(VO_SCALE_KEY)[0]) if self.scale else 0.0
-        beta = values.atVector(VO_DRIFT_KEY) if self.drift else None
+        beta = None if self.drift is None else self.drift.values(values)[self.drift.node]
         out = vo_scale_residuals(poses[i0], poses[i1], lam, self.steps, jacobians, beta)
         return float(np.sum(out[1])), (out[2:] if jacobians else None)
 
@@ -243,7 +317,7 @@ class VOScaleBlock:
         jf = gtsam.JacobianFactor
         push = gfg.push_back
         lk = VO_SCALE_KEY
-        if not self.drift:
+        if self.drift is None:
             unit = self._unit
             for i in range(rr.shape[0]):
                 if self.scale:
@@ -252,9 +326,9 @@ class VOScaleBlock:
                     push(jf(k0[i], H0[i], k1[i], H1[i], b[i], unit))
             return
         unit = self._unit3
-        dk = VO_DRIFT_KEY
+        dk = self._dkeys
         for i in range(rr.shape[0]):
-            push(jf(k0[i], H0[i, :3], k1[i], H1[i, :3], dk, Hd[i, :3], b[i, :3], unit))
+            push(jf(k0[i], H0[i, :3], k1[i], H1[i, :3], dk[i], Hd[i, :3], b[i, :3], unit))
             if self.scale:
                 push(jf(k0[i], H0[i, 3:], k1[i], H1[i, 3:], lk, Hl[i, 3:], b[i, 3:], unit))
             else:
