@@ -474,8 +474,8 @@ class GraphConfig(_Model):
         0.1,
         ge=0,
         description=(
-            "prior sigma of the VO's roll and pitch drift per metre driven (batch smoother), one "
-            "latent constant for the run that the attitude factors, the gyro and GNSS observe: "
+            "prior sigma of the VO's roll and pitch drift per metre driven (batch smoother), a "
+            "latent the attitude factors, the gyro and GNSS observe: "
             "a stereo rig slightly off bends the ground it sees and its rotations drift "
             "(furrow.sim's parcels: 0.03-0.04 deg/m in pitch, which without it pulled the "
             "smoothed roll 0.8 deg off in turns; furrow.graph.voscale); 0 leaves it out"

@@ -42,9 +42,10 @@ in every turn, found a cheaper way out: a body frame rolled by delta turns a yaw
 pitch rate delta x w, and the gyro bias took up what the gyro then disagreed with, so the
 smoothed roll sat 0.76-0.79 deg off the truth (the VO factors' pull, against the attitude
 factors; with the VO's rotations taken from the truth it was 0.12 deg). So the VO steps carry a
-run-wide drift beta = [roll, pitch] per metre (key ``VO_DRIFT_KEY``, body frame, yaw left to
-the VO and the gyro as before): the step's rotation residual is Log(R_m^T R_a^T R_b Exp(s
-beta)) with s the step's length, and the attitude factors, the gyro and the GNSS observe beta.
+drift beta = [roll, pitch] per metre (body frame; yaw is left to the VO and the gyro as before)
+that may wander with the scene (:class:`VODrift`: nodes every ``DRIFT_NODE_M`` of steps, a
+random walk between them): the step's rotation residual is Log(R_m^T R_a^T R_b Exp(s beta))
+with s the step's length, and the attitude factors, the gyro and the GNSS observe beta.
 The whitening is the lower-triangular one (rotation rows first, then the translation given the
 rotation), and the translation rows take the rotation residual without the drift: the
 translation error that the VO's covariance ties to its rotation error moves with the drift, so
