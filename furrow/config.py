@@ -470,15 +470,30 @@ class GraphConfig(_Model):
             "the slip random walk and the wheel counts (furrow.graph.voscale)"
         ),
     )
+    vo_tilt_drift: Annotated[
+        Literal["off", "with_gnss", "always"],
+        YAML_OFF,
+    ] = Field(
+        "with_gnss",
+        description=(
+            "the VO's roll and pitch drift per metre as a latent of the batch smoother: "
+            "with_gnss when fixes are in the graph (their heights hold the pitch against the "
+            "VO's, and a turn then rolls the body unless the drift takes the difference); "
+            "without GNSS the drift only trades the VO's shape against the attitude factors' "
+            "correlated errors (on furrow.sim's high-slip run, no drift in its VO, fused ATE "
+            "0.81 -> 1.03 x VO's), so with_gnss leaves it out there; always also estimates it "
+            "then; off never"
+        ),
+    )
     vo_tilt_drift_sigma_deg_per_m: float = Field(
         0.1,
-        ge=0,
+        gt=0,
         description=(
             "prior sigma of the VO's roll and pitch drift per metre driven (batch smoother), a "
             "latent the attitude factors, the gyro and GNSS observe: "
             "a stereo rig slightly off bends the ground it sees and its rotations drift "
             "(furrow.sim's parcels: 0.03-0.04 deg/m in pitch, which without it pulled the "
-            "smoothed roll 0.8 deg off in turns; furrow.graph.voscale); 0 leaves it out"
+            "smoothed roll 0.8 deg off in turns; furrow.graph.voscale)"
         ),
     )
     vo_tilt_drift_walk_deg_per_m_sqrt_m: float = Field(

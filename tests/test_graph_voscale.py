@@ -209,7 +209,7 @@ def test_the_vos_tilt_drift_no_longer_rolls_the_body_in_turns():
     T[:, :3, :3] = T[:, :3, :3] @ (R_bc.T @ R_drift @ R_bc)
     vo = dataclasses.replace(vo, T_rel=T)
     off = cfg.model_copy(deep=True)
-    off.graph.vo_tilt_drift_sigma_deg_per_m = 0.0
+    off.graph.vo_tilt_drift = "off"
     nb_off = nees_blocks(smooth(build_problem(sim.run, off, vo), off), sim.run)
     # this case's drift is one constant: the drift as one constant for the run
     one = cfg.model_copy(deep=True)
