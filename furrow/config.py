@@ -458,16 +458,18 @@ class GraphConfig(_Model):
         0.01, gt=0, description="prior sigma of the VO's scale error (fraction)"
     )
     vo_scale_min_information: float = Field(
-        0.9,
+        0.75,
         ge=0,
         le=1,
         description=(
             "with_gnss: the share of the VO scale's posterior information that must come from "
             "the fixes (1 - its posterior variance with them / without them) for the scale to "
             "be estimated; below it the scale stays at its prior mean as a consider parameter, "
-            "as without GNSS. On furrow.sim's runs an RTK receiver gives 99-100 %, SBAS and "
-            "consumer fixes 3-20 % over 45-110 s; a partly observed scale is pulled short by "
-            "the slip random walk and the wheel counts (furrow.graph.voscale)"
+            "as without GNSS. On furrow.sim's runs an RTK receiver gives 99-100 %; SBAS 16 % "
+            "over 17 m, 45-55 % over 50-110 m, 83 % over 300 m; consumer 3-38 %. A partly "
+            "observed scale is pulled short by the slip random walk and the wheel counts "
+            "(furrow.graph.voscale): estimated at 38-55 % the fused path came out worse than "
+            "VO alone on 3 of 6 runs, at 83-87 % better on 3 of 3"
         ),
     )
     vo_tilt_drift: Annotated[
