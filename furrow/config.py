@@ -473,18 +473,20 @@ class GraphConfig(_Model):
         ),
     )
     vo_tilt_drift: Annotated[
-        Literal["off", "with_gnss", "always"],
+        Literal["off", "rtk", "with_gnss", "always"],
         YAML_OFF,
     ] = Field(
-        "with_gnss",
+        "rtk",
         description=(
-            "the VO's roll and pitch drift per metre as a latent of the batch smoother: "
-            "with_gnss when fixes are in the graph (their heights hold the pitch against the "
-            "VO's, and a turn then rolls the body unless the drift takes the difference); "
-            "without GNSS the drift only trades the VO's shape against the attitude factors' "
-            "correlated errors (on furrow.sim's high-slip run, no drift in its VO, fused ATE "
-            "0.81 -> 1.03 x VO's), so with_gnss leaves it out there; always also estimates it "
-            "then; off never"
+            "the VO's roll and pitch drift per metre as a latent of the batch smoother: rtk "
+            "when the fixes in the graph are an RTK receiver's (furrow.graph.gnssbias."
+            "receiver_class): their cm heights hold the pitch against the VO's drift, and a "
+            "turn then rolls the body unless the drift takes the difference (furrow.sim's "
+            "parcels: roll 0.84 deg off without it); with fixes that wander by metres, or "
+            "none, the pull is 0.2 deg and the drift only trades the VO's shape against the "
+            "attitude factors' correlated errors (the tilt sigma then 2.5-3x the error; "
+            "high-slip without GNSS, no drift in its VO: fused ATE 0.81 -> 1.03 x VO's); "
+            "with_gnss with fixes of any class, always also without, off never"
         ),
     )
     vo_tilt_drift_sigma_deg_per_m: float = Field(

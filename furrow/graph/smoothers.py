@@ -699,13 +699,16 @@ def _graph_and_block(
 
 
 def _vo_drift(problem: GraphProblem, gc) -> VODrift | None:
-    """The VO's tilt drift (graph.vo_tilt_drift_*), or None (off, with_gnss without fixes in
-    the graph, or no VO steps)."""
+    """The VO's tilt drift (graph.vo_tilt_drift_*), or None (off; rtk without an RTK
+    receiver's fixes in the graph; with_gnss without fixes; no VO steps)."""
     s = gc.vo_tilt_drift_sigma_deg_per_m
     steps = problem.vo_steps if problem.vo_steps is not None else problem.vo_scale
     if gc.vo_tilt_drift == "off" or steps is None or len(steps) == 0:
         return None
     if gc.vo_tilt_drift == "with_gnss" and problem.gnss_index.size == 0:
+        return None
+    rtk = problem.gnss_receiver is not None and problem.gnss_receiver.name == "rtk"
+    if gc.vo_tilt_drift == "rtk" and not (rtk and problem.gnss_index.size > 0):
         return None
     return VODrift.of(steps, math.radians(s), math.radians(gc.vo_tilt_drift_walk_deg_per_m_sqrt_m))
 
