@@ -527,8 +527,8 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     after = bias.after() if bias is not None else None
     if bias is not None:
         bias.insert_initial(values0)
-    # the VO's tilt drift (graph.vo_tilt_drift_sigma_deg_per_m), eliminated after the last
-    # keyframe, before the tail
+    # the VO's tilt drift (graph.vo_tilt_drift): each node eliminated right after the last
+    # keyframe its steps touch
     drift = _vo_drift(problem, gc)
     if drift is not None:
         for key in drift.keys:
@@ -683,9 +683,9 @@ def _graph_and_block(
 ) -> tuple[gtsam.NonlinearFactorGraph, CombinedBlock]:
     """The native factors of ``problem`` and the numpy blocks beside them: the wheel-slip
     block always; with ``vo_in_block`` (and VO-scale steps) or the VO tilt ``drift`` (its
-    prior factor, added to the graph) the VO factors leave the native graph for the block
-    that scales them and carries the drift; with the GNSS ``bias`` block the fixes leave it
-    for that block."""
+    nodes' prior and random walk go into the graph) the VO factors leave the native graph for
+    the block that scales them and carries the drift; with the GNSS ``bias`` block the fixes
+    leave it for that block."""
     scale = vo_in_block and problem.vo_scale is not None
     steps = problem.vo_steps if problem.vo_steps is not None else problem.vo_scale
     vo = None
