@@ -501,12 +501,14 @@ class GraphConfig(_Model):
         ),
     )
     vo_tilt_drift_walk_deg_per_m_sqrt_m: float = Field(
-        0.005,
+        0.0025,
         ge=0,
         description=(
             "random walk of the VO's tilt drift per sqrt(m) of VO steps (nodes every 5 m): "
             "the drift follows the scene (furrow.sim's parcels: 0.01-0.08 deg/m from one 10 m "
-            "to the next); 0 keeps one drift for the whole run"
+            "to the next); 0 keeps one drift for the whole run. On bench/consistency_sim.py's "
+            "RTK runs (seeds 1-5), 0.0025: roll-pitch NEES/dof 0.55-0.59, mean roll +0.02 / "
+            "+0.03 deg (mixed / parcels); 0.005: 0.47-0.48, -0.01 / +0.02 deg"
         ),
     )
     keyframe_rate_hz: float = Field(

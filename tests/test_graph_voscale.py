@@ -219,7 +219,7 @@ def test_the_vos_tilt_drift_no_longer_rolls_the_body_in_turns():
     # the default, a drift that may wander from node to node (5 m)
     nb_walk = nees_blocks(smooth(build_problem(sim.run, cfg, vo), cfg), sim.run)
     # measured: without the drift roll 0.63 deg, NEES 105 for 2 dof; one drift 0.068 deg, 1.34,
-    # drift 0.043 deg/m; wandering 0.053 deg, 0.92 (its sigmas wider than this case needs)
+    # drift 0.043 deg/m; wandering 0.060 deg, 1.03 (its sigmas wider than this case needs)
     assert abs(nb_off["roll_error_mean_deg"]) > 0.4
     assert nb_off["nees_roll_pitch_mean"] / 2 > 5
     for b in (nb, nb_walk):
