@@ -457,6 +457,60 @@ class GraphConfig(_Model):
     vo_scale_prior_sigma: float = Field(
         0.01, gt=0, description="prior sigma of the VO's scale error (fraction)"
     )
+    vo_scale_min_information: float = Field(
+        0.75,
+        ge=0,
+        le=1,
+        description=(
+            "with_gnss: the share of the VO scale's posterior information that must come from "
+            "the fixes (1 - its posterior variance with them / without them) for the scale to "
+            "be estimated; below it the scale stays at its prior mean as a consider parameter, "
+            "as without GNSS. On furrow.sim's runs an RTK receiver gives 99-100 %; SBAS 16 % "
+            "over 17 m, 45-55 % over 50-110 m, 83 % over 300 m; consumer 3-38 %. A partly "
+            "observed scale is pulled short by the slip random walk and the wheel counts "
+            "(furrow.graph.voscale): estimated at 38-55 % the fused path came out worse than "
+            "VO alone on 3 of 6 runs, at 83-87 % better on 3 of 3"
+        ),
+    )
+    vo_tilt_drift: Annotated[
+        Literal["off", "rtk", "with_gnss", "always"],
+        YAML_OFF,
+    ] = Field(
+        "rtk",
+        description=(
+            "the VO's roll and pitch drift per metre as a latent of the batch smoother: rtk "
+            "when the fixes in the graph are an RTK receiver's (furrow.graph.gnssbias."
+            "receiver_class): their cm heights hold the pitch against the VO's drift, and a "
+            "turn then rolls the body unless the drift takes the difference (furrow.sim's "
+            "parcels: roll 0.84 deg off without it); with fixes that wander by metres, or "
+            "none, the pull is 0.2 deg and the drift only trades the VO's shape against the "
+            "attitude factors' correlated errors (the tilt sigma then 2.5-3x the error; "
+            "high-slip without GNSS, no drift in its VO: fused ATE 0.81 -> 1.03 x VO's); "
+            "with_gnss with fixes of any class, always also without, off never"
+        ),
+    )
+    vo_tilt_drift_sigma_deg_per_m: float = Field(
+        0.1,
+        gt=0,
+        description=(
+            "prior sigma of the VO's roll and pitch drift per metre driven (batch smoother), a "
+            "latent the attitude factors, the gyro and GNSS observe: "
+            "a stereo rig slightly off bends the ground it sees and its rotations drift "
+            "(furrow.sim's parcels: 0.03-0.04 deg/m in pitch, which without it pulled the "
+            "smoothed roll 0.8 deg off in turns; furrow.graph.voscale)"
+        ),
+    )
+    vo_tilt_drift_walk_deg_per_m_sqrt_m: float = Field(
+        0.0025,
+        ge=0,
+        description=(
+            "random walk of the VO's tilt drift per sqrt(m) of VO steps (nodes every 5 m): "
+            "the drift follows the scene (furrow.sim's parcels: 0.01-0.08 deg/m from one 10 m "
+            "to the next); 0 keeps one drift for the whole run. On bench/consistency_sim.py's "
+            "RTK runs (seeds 1-5), 0.0025: roll-pitch NEES/dof 0.55-0.59, mean roll +0.02 / "
+            "+0.03 deg (mixed / parcels); 0.005: 0.47-0.48, -0.01 / +0.02 deg"
+        ),
+    )
     keyframe_rate_hz: float = Field(
         8.5, gt=0, description="keyframe rate without VO, and inside VO gaps"
     )

@@ -30,7 +30,13 @@ from furrow.graph.factors import WheelSlipBlock, extract_state
 from furrow.graph.gnssbias import GnssBiasBlock
 from furrow.graph.keys import RADIUS_KEY, Z_BIAS, Z_DIM, Z_SLIP, pose_key, slip_key
 from furrow.graph.result import SmoothedRun, forward_speed_m_s
-from furrow.graph.voscale import VO_SCALE_KEY, CombinedBlock, VOScaleBlock
+from furrow.graph.voscale import (
+    VO_SCALE_KEY,
+    CombinedBlock,
+    VODrift,
+    VOScaleBlock,
+    scale_posterior_std,
+)
 
 __all__ = [
     "SolveStats",
@@ -521,11 +527,32 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     after = bias.after() if bias is not None else None
     if bias is not None:
         bias.insert_initial(values0)
-    graph, block = _graph_and_block(opt, problem.estimate_vo_scale, bias)
+    # the VO's tilt drift (graph.vo_tilt_drift): each node eliminated right after the last
+    # keyframe its steps touch
+    drift = _vo_drift(problem, gc)
+    if drift is not None:
+        for key in drift.keys:
+            values0.insert(key, np.zeros(2))
+        after = {k: list(v) for k, v in (after or {}).items()}
+        for k, keys in drift.after().items():
+            after.setdefault(k, []).extend(keys)
+    graph, block = _graph_and_block(opt, problem.estimate_vo_scale, bias, drift)
+    scale_obs: dict = {}
     if problem.vo_scale is not None and problem.estimate_vo_scale:
         values0.insert(VO_SCALE_KEY, np.array([problem.initial_vo_scale]))
         lam_key = (VO_SCALE_KEY,)
-        graph.add(_vo_scale_prior(problem))
+        prior_lam = _vo_scale_prior(problem)
+        graph.add(prior_lam)
+        # how much of lambda the fixes observe (graph.vo_scale_min_information): below the
+        # threshold it stays at its prior mean, a consider parameter as without GNSS
+        scale_obs = _scale_observability(
+            opt, graph, block, prior_lam, drift, values0, kf, after, lam_key
+        )
+        share = scale_obs["vo_scale_fixes_share"]
+        if gc.vo_scale == "with_gnss" and share < gc.vo_scale_min_information:
+            graph, block = _graph_and_block(opt, False, bias, drift)
+            values0.erase(VO_SCALE_KEY)
+            lam_key = ()
     values, st = gauss_newton(
         graph,
         block,
@@ -559,7 +586,7 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
             tail += (VO_SCALE_KEY,)
             if not lam_key:
                 vals.insert(VO_SCALE_KEY, np.zeros(1))
-        graph_c, block_c = _graph_and_block(problem, True, bias)
+        graph_c, block_c = _graph_and_block(problem, True, bias, drift)
         if tail:
             graph_c.add(constants_prior_factor(problem, tail))
         gfg = _linear_system(graph_c, block_c, vals, kf)
@@ -583,6 +610,14 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     stats = solver_stats(st, t0)
     lam = float(problem.constants_mean[2]) + dlam if problem.vo_scale is not None else None
     stats.update(_constants_stats(problem, lam, dlam if lam_key else None, tail_post))
+    stats.update(scale_obs)
+    if drift is not None:
+        b = np.degrees(drift.values(values))
+        stats["vo_tilt_drift_deg_per_m"] = [float(x) for x in b.mean(axis=0)]
+        stats["vo_tilt_drift_range_deg_per_m"] = [
+            [float(x) for x in b.min(0)],
+            [float(x) for x in b.max(0)],
+        ]
     if bias is not None:
         b = bias.biases(values)
         stats["gnss_bias_rms_h_m"] = float(np.sqrt(np.mean(np.sum(b[:, :2] ** 2, axis=1))))
@@ -599,16 +634,83 @@ def batch_smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> S
     return res
 
 
+def _scale_observability(
+    opt: GraphProblem,
+    graph: gtsam.NonlinearFactorGraph,
+    block: CombinedBlock,
+    prior_lam: gtsam.NonlinearFactor,
+    drift: VODrift | None,
+    values: gtsam.Values,
+    kf: np.ndarray,
+    after: dict[int, list[int]] | None,
+    lam_key: tuple[int, ...],
+) -> dict[str, float]:
+    """What the fixes observe of the VO scale lambda: its posterior sigma in the linearised
+    system at ``values`` with everything (``graph`` and ``block``) and without the fixes (the
+    same system less the GNSS factors or the GNSS bias block), and the fixes' share of its
+    posterior information, 1 - (sigma_all / sigma_without_fixes)^2. Without the fixes the
+    wheels still "observe" lambda in the graph (their per-step travel noise counts as white,
+    and the VO noise in the slip shrinks with the scale: 76 % of the prior's information on
+    furrow.sim's parcels, none of it real), so the share is taken against that, not the
+    prior."""
+    gfg = graph.linearize(values)
+    block.linearize_into(gfg, values, kf)
+    post = scale_posterior_std(gfg, time_ordering(kf, after, tail=lam_key))
+    g_nf = opt.graph(exclude=("vo", "gnss"))
+    g_nf.add(prior_lam)
+    for f in () if drift is None else drift.factors():
+        g_nf.add(f)
+    vo = [b for b in block.blocks if isinstance(b, VOScaleBlock)]
+    b_nf = CombinedBlock(WheelSlipBlock(opt.wheel), *vo)
+    gfg_nf = g_nf.linearize(values)
+    b_nf.linearize_into(gfg_nf, values, kf)
+    after_nf = drift.after() if drift is not None else None
+    post_nf = scale_posterior_std(gfg_nf, time_ordering(kf, after_nf, tail=lam_key))
+    prior_sd = float(prior_lam.noiseModel().sigmas()[0])
+    return {
+        "vo_scale_prior_std": prior_sd,
+        "vo_scale_data_std": post,
+        "vo_scale_without_fixes_std": post_nf,
+        "vo_scale_fixes_share": max(0.0, 1.0 - (post / post_nf) ** 2),
+    }
+
+
 def _graph_and_block(
-    problem: GraphProblem, vo_in_block: bool, bias: GnssBiasBlock | None
+    problem: GraphProblem,
+    vo_in_block: bool,
+    bias: GnssBiasBlock | None,
+    drift: VODrift | None = None,
 ) -> tuple[gtsam.NonlinearFactorGraph, CombinedBlock]:
     """The native factors of ``problem`` and the numpy blocks beside them: the wheel-slip
-    block always; with ``vo_in_block`` (and VO-scale steps) the VO factors leave the native
-    graph for the block that scales them; with the GNSS ``bias`` block the fixes leave it
-    for that block."""
-    vo = VOScaleBlock(problem.vo_scale) if vo_in_block and problem.vo_scale is not None else None
+    block always; with ``vo_in_block`` (and VO-scale steps) or the VO tilt ``drift`` (its
+    nodes' prior and random walk go into the graph) the VO factors leave the native graph for
+    the block that scales them and carries the drift; with the GNSS ``bias`` block the fixes
+    leave it for that block."""
+    scale = vo_in_block and problem.vo_scale is not None
+    steps = problem.vo_steps if problem.vo_steps is not None else problem.vo_scale
+    vo = None
+    if steps is not None and (scale or drift is not None):
+        vo = VOScaleBlock(steps, scale=scale, drift=drift)
     exclude = (*(("vo",) if vo is not None else ()), *(("gnss",) if bias is not None else ()))
-    return problem.graph(exclude=exclude), CombinedBlock(WheelSlipBlock(problem.wheel), vo, bias)
+    graph = problem.graph(exclude=exclude)
+    for f in () if drift is None else drift.factors():
+        graph.add(f)
+    return graph, CombinedBlock(WheelSlipBlock(problem.wheel), vo, bias)
+
+
+def _vo_drift(problem: GraphProblem, gc) -> VODrift | None:
+    """The VO's tilt drift (graph.vo_tilt_drift_*), or None (off; rtk without an RTK
+    receiver's fixes in the graph; with_gnss without fixes; no VO steps)."""
+    s = gc.vo_tilt_drift_sigma_deg_per_m
+    steps = problem.vo_steps if problem.vo_steps is not None else problem.vo_scale
+    if gc.vo_tilt_drift == "off" or steps is None or len(steps) == 0:
+        return None
+    if gc.vo_tilt_drift == "with_gnss" and problem.gnss_index.size == 0:
+        return None
+    rtk = problem.gnss_receiver is not None and problem.gnss_receiver.name == "rtk"
+    if gc.vo_tilt_drift == "rtk" and not (rtk and problem.gnss_index.size > 0):
+        return None
+    return VODrift.of(steps, math.radians(s), math.radians(gc.vo_tilt_drift_walk_deg_per_m_sqrt_m))
 
 
 def _vo_scale_prior(problem: GraphProblem) -> gtsam.NonlinearFactor:
