@@ -75,6 +75,14 @@ FIGURES: dict[str, tuple[bool, tuple[str, ...]]] = {
             rf"paper set, compensation none, a_z low-pass 0 Hz\s+{NUM}",
         ),
     ),
+    "consistency_sim.py": (
+        False,
+        (
+            rf"\nmixed\s+none\s+1\s+\d+\s+-\s+-\s+{NUM}\s+{NUM}",
+            rf"\nmixed\s+rtk\s+1\s+\d+\s+{NUM}\s+{NUM}\s+{NUM}\s+{NUM}",
+            r"cells meeting every target: \d+ of 2",
+        ),
+    ),
     "demo.py": (
         False,
         (

@@ -1,0 +1,466 @@
+"""Does furrow's uncertainty hold by default, for every receiver? NEES per block, slip
+coverage, ATE and attitude bias on simulated runs with rendered stereo VO (issue 24, item 6).
+
+For each route (``mixed``, ``parcels``) and seed, furrow.sim renders the run once at 320x240
+and furrow's stereo VO runs on the images; both are cached on disk (``--cache``). The images
+and every other stream but the fixes do not depend on the receiver: furrow.sim draws each
+component from its own random stream (furrow.sim.seeding) and the renderer reads none of the
+GNSS settings, so per receiver only the cheap image-free simulation is redone (with
+``settings.gnss_profile``: ``rtk``, ``sbas``, ``consumer``; ``none`` drops the fixes) and this
+bench checks that its ground truth, IMU and encoders are the rendered run's, byte for byte.
+Each cell is smoothed as ``furrow run`` smooths a log: the default FurrowConfig (the
+simulator's stereo calibration, as its bag's CameraInfo gives it), ``furrow.graph.smooth_run``,
+and the figures of ``metrics.json["truth"]`` (``furrow.graph.api.evaluate_against_truth`` and
+``nees_blocks``, which furrow.jobs.run calls). ``--set graph.FIELD=VALUE`` overrides a setting.
+
+Per (route, receiver) cell, pooled over the seeds (keyframe-weighted means; ATE as the root
+mean square of the runs' ATEs):
+
+- NEES / dof of the fused keyframes per block: position (3), horizontal position (2), roll
+  and pitch (2); 1 is consistent, target 0.5-2;
+- slip coverage: the share of keyframes whose true slip is within 2 sigma (target 90-99 %);
+- ATE (SE(3)-aligned RMSE, m) fused, VO only, wheel only (target where GNSS is in the
+  graph: fused <= VO only);
+- mean roll and pitch error (estimate - truth, deg; target on parcels: |mean| <= 0.15);
+- the VO's relative-motion NEES (6 dof) against the simulator's exact poses, as reported and
+  with the graph's ``vo_covariance_scale`` applied (issue 24, item 4).
+
+Run: ``.venv/bin/python bench/consistency_sim.py --cache /work/cache/consistency [--routes
+mixed,parcels] [--receivers none,rtk,sbas,consumer] [--seeds 1,2,3,4,5] [--out TABLE.txt]``
+(``--quick``: mixed, seed 1, the first 12 s at 160x120, receivers none and rtk)
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import pickle
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import cache_dir, parse_args  # noqa: E402
+
+from furrow.config import FurrowConfig  # noqa: E402
+from furrow.graph import RelativeMotions  # noqa: E402
+from furrow.graph.api import evaluate_against_truth, nees_blocks, smooth_run  # noqa: E402
+from furrow.streams import Run, StereoCalibration, StereoSequence  # noqa: E402
+
+RECEIVERS = ("none", "rtk", "sbas", "consumer")
+TARGETS = {
+    "nees": (0.5, 2.0),
+    "slip_within_2sigma": (0.90, 0.99),
+    "attitude_bias_deg": 0.15,  # parcels
+}
+VO_SOURCES = ("vo.py", "vo_refine.py", "vo_pnp.py", "stereo_frontend.py")
+"""The files of furrow.estimation whose code makes the VO output (part of its cache key)."""
+
+
+def _tag(route: str, seed: int, resolution: tuple[int, int], duration_s: float | None) -> str:
+    cut = "" if duration_s is None else f"_{duration_s:g}s"
+    return f"{route}_s{seed}_{resolution[0]}x{resolution[1]}{cut}"
+
+
+def _write_atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _strip_stereo(r: Run) -> Run:
+    return Run(
+        name=r.name,
+        wheels=r.wheels,
+        imu=r.imu,
+        gnss=r.gnss,
+        wheel_odom=r.wheel_odom,
+        ground_truth=r.ground_truth,
+        label=r.label,
+        metadata=dict(r.metadata),
+    )
+
+
+def rendered(
+    route: str, seed: int, cache: Path, resolution: tuple[int, int], duration_s: float | None
+) -> dict[str, Any]:
+    """The rendered run: grey stereo frames (an (N, 2, H, W) uint8 .npy, memory-mapped), their
+    times and calibration, the image-free run (the route's own receiver) and the simulator's
+    config; rendered once and cached under ``cache/render``."""
+    d = cache / "render"
+    tag = _tag(route, seed, resolution, duration_s)
+    frames, meta = d / f"{tag}.npy", d / f"{tag}.pkl"
+    if not (frames.is_file() and meta.is_file()):
+        from furrow.estimation.stereo_frontend import to_grey
+        from furrow.sim.simulate import build_run
+
+        d.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        sim = build_run(route, seed=seed, duration_s=duration_s, resolution=resolution)
+        st = sim.run.stereo
+        w, h = resolution
+
+        def write_frames(p: Path) -> None:
+            arr = np.lib.format.open_memmap(p, mode="w+", dtype=np.uint8, shape=(len(st), 2, h, w))
+            for i in range(len(st)):
+                left, right = st.pair(i)
+                arr[i, 0], arr[i, 1] = to_grey(left), to_grey(right)
+            arr.flush()
+            del arr
+
+        _write_atomic(frames, write_frames)
+        info = {
+            "run": _strip_stereo(sim.run),
+            "t_ns": st.t_ns,
+            "calibration": st.calibration,
+            "config": sim.config.model_dump(),
+            "render_s": time.perf_counter() - t0,
+        }
+        _write_atomic(meta, lambda p: p.write_bytes(pickle.dumps(info)))
+    info = pickle.loads(meta.read_bytes())
+    info["resolution"] = resolution
+    info["frames"] = np.load(frames, mmap_mode="r")
+    return info
+
+
+def _vo_key(vo_config: Any) -> str:
+    """Hash of the VO's settings and of the code that computes it (VO_SOURCES)."""
+    import furrow.estimation as est
+
+    h = hashlib.sha256(json.dumps(vo_config.model_dump(), sort_keys=True).encode())
+    for name in VO_SOURCES:
+        h.update((Path(est.__file__).parent / name).read_bytes())
+    return h.hexdigest()[:12]
+
+
+def vo_steps(
+    route: str, seed: int, cache: Path, resolution: tuple[int, int], duration_s: float | None
+) -> dict[str, Any]:
+    """furrow's stereo VO (the simulator's config) on the cached frames: RelativeMotions and
+    its counts, cached under ``cache/vo`` keyed by the VO settings and code."""
+    from furrow.estimation.vo import run_vo
+
+    r = rendered(route, seed, cache, resolution, duration_s)
+    cfg = FurrowConfig.model_validate(r["config"])
+    path = cache / "vo" / f"{_tag(route, seed, resolution, duration_s)}_{_vo_key(cfg.vo)}.pkl"
+    if not path.is_file():
+        frames = r["frames"]
+        calib: StereoCalibration = r["calibration"]
+        st = StereoSequence(r["t_ns"], calib, lambda i: (frames[i, 0], frames[i, 1]))
+        t0 = time.perf_counter()
+        res = run_vo(st, cfg.vo)
+        out = {
+            "vo": RelativeMotions.from_vo_result(res),
+            "failed": res.n_failed,
+            "pairs": len(st),
+            "vo_s": time.perf_counter() - t0,
+        }
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_atomic(path, lambda p: p.write_bytes(pickle.dumps(out)))
+    out = pickle.loads(path.read_bytes())
+    out["render"] = r
+    return out
+
+
+def _same_streams(a: Run, b: Run) -> bool:
+    """Ground truth, IMU and encoders identical (what the images were rendered from)."""
+    pairs = [
+        (a.ground_truth.position_xyz_m, b.ground_truth.position_xyz_m),
+        (a.ground_truth.quat_wxyz, b.ground_truth.quat_wxyz),
+        (a.imu.gyro_rad_s, b.imu.gyro_rad_s),
+        (a.imu.accel_m_s2, b.imu.accel_m_s2),
+        (a.wheels.omega_rad_s, b.wheels.omega_rad_s),
+    ]
+    return all(x.shape == y.shape and np.array_equal(x, y) for x, y in pairs)
+
+
+def receiver_run(
+    route: str, seed: int, receiver: str, rendered_run: dict[str, Any], duration_s: float | None
+) -> Run:
+    """The rendered run (:func:`rendered`) with the fixes of ``receiver`` (none: no fixes).
+
+    The run is simulated again with the receiver's ``gnss_profile``; its truth, IMU and
+    encoders and its first, middle and last stereo pairs must equal the rendered run's
+    (byte for byte), else the images would depend on the receiver and this leaves."""
+    base = rendered_run["run"]
+    if receiver == "none":
+        return Run(**{**_run_fields(base), "gnss": None})
+    from furrow.estimation.stereo_frontend import to_grey
+    from furrow.sim import build_run, load_route
+
+    r = load_route(route)
+    r = r.model_copy(update={"settings": r.settings.with_gnss_profile(receiver)})
+    res = rendered_run["resolution"]
+    sim = build_run(r, seed=seed, duration_s=duration_s, resolution=res, images=True)
+    frames = rendered_run["frames"]
+    n = len(frames)
+    same = _same_streams(sim.run, base) and len(sim.run.stereo) == n
+    for i in sorted({0, n // 2, n - 1}) if same else ():
+        left, right = sim.run.stereo.pair(i)
+        same &= np.array_equal(to_grey(left), frames[i, 0])
+        same &= np.array_equal(to_grey(right), frames[i, 1])
+    if not same:
+        raise SystemExit(
+            f"{route} seed {seed}: the {receiver} run's truth, IMU, encoders or images differ "
+            "from the rendered run's: the images depend on the receiver, cache per cell"
+        )
+    return Run(**{**_run_fields(base), "gnss": sim.run.gnss})
+
+
+def _run_fields(r: Run) -> dict[str, Any]:
+    keys = ("name", "wheels", "imu", "gnss", "wheel_odom", "ground_truth", "label", "metadata")
+    return {k: getattr(r, k) for k in keys}
+
+
+def vo_nees(vo: RelativeMotions, run: Run, T_body_cam: np.ndarray) -> dict[str, float]:
+    """NEES (6 dof; rotation and translation blocks, 3 each) of the valid VO steps against the
+    ground truth's camera motion between the step's frame times, as the VO reports its
+    covariance; also with the run's VO scale error removed (the steps' translations divided
+    by 1 + the least-squares scale of VO vs truth step lengths), since the graph carries that
+    as a latent constant (graph.vo_scale)."""
+    from furrow.estimation.vo_refine import se3_inverse, se3_log
+    from furrow.graph.lie import interpolate_poses
+    from furrow.io.trajectory import Trajectory
+    from furrow.metrics.trajectory import relative_pose_nees
+
+    v = vo.subset(vo.valid)
+    T = Trajectory.from_ground_truth(run.ground_truth).T_world_body
+    A = interpolate_poses(run.ground_truth.t_ns, T, v.t0_ns) @ T_body_cam
+    B = interpolate_poses(run.ground_truth.t_ns, T, v.t1_ns) @ T_body_cam
+    Tt = np.array([se3_inverse(a) @ b for a, b in zip(A, B, strict=True)])
+    Te, C = v.T_rel, v.cov_6x6
+    dt, de = np.linalg.norm(Tt[:, :3, 3], axis=1), np.linalg.norm(Te[:, :3, 3], axis=1)
+    scale = float(de @ dt / (dt @ dt)) - 1.0
+    Ts = Te.copy()
+    Ts[:, :3, 3] /= 1.0 + scale
+    out = {"steps": len(v), "vo_scale_error": scale}
+    for name, E in (("", Te), ("_descaled", Ts)):
+        n = relative_pose_nees(E, C, Tt)
+        out[f"nees{name}_mean"], out[f"nees{name}_median"] = n.mean, n.median
+        xi = np.array([se3_log(se3_inverse(a) @ b) for a, b in zip(E, Tt, strict=True)])
+        for blk, sl in (("rot", slice(0, 3)), ("trans", slice(3, 6))):
+            Sb = C[:, sl, sl]
+            e = xi[:, sl]
+            q = np.einsum("ni,ni->n", e, np.linalg.solve(Sb, e[..., None])[..., 0])
+            out[f"nees{name}_{blk}_mean"] = float(q.mean())
+    return out
+
+
+def evaluate_cell(
+    route: str,
+    seed: int,
+    receiver: str,
+    cache: Path,
+    resolution: tuple[int, int],
+    duration_s: float | None,
+    overrides: list[str],
+) -> dict[str, Any]:
+    """metrics.json["truth"] figures of one run with one receiver."""
+    data = vo_steps(route, seed, cache, resolution, duration_s)
+    rr = data["render"]
+    cfg = apply_overrides(FurrowConfig.model_validate(rr["config"]), overrides)
+    run = receiver_run(route, seed, receiver, rr, duration_s)
+    t0 = time.perf_counter()
+    res = smooth_run(run, cfg, vo=data["vo"])
+    out: dict[str, Any] = {"keyframes": len(res), "smooth_s": time.perf_counter() - t0}
+    out.update(evaluate_against_truth(res, run))
+    out.update(nees_blocks(res, run))
+    out["vo"] = vo_nees(data["vo"], run, cfg.sensors.T_body_cam())
+    out["vo_failed"], out["vo_pairs"] = data["failed"], data["pairs"]
+    out["vo_scale"] = res.stats.get("vo_scale")
+    rec = res.stats.get("gnss_receiver")
+    out["gnss_class"] = rec.get("class") if isinstance(rec, dict) else None
+    return out
+
+
+def apply_overrides(cfg: FurrowConfig, overrides: list[str]) -> FurrowConfig:
+    """``cfg`` with ``section.field=value`` overrides (value read as YAML)."""
+    import yaml
+
+    data = cfg.model_dump()
+    for o in overrides:
+        key, _, text = o.partition("=")
+        node = data
+        *path, last = key.split(".")
+        for p in path:
+            node = node[p]
+        node[last] = yaml.safe_load(text)
+    return FurrowConfig.model_validate(data)
+
+
+def pool(runs: list[dict[str, Any]]) -> dict[str, float]:
+    """One cell's figures over its seeds: keyframe-weighted means; ATE root mean square."""
+    w = np.array([r["keyframes"] for r in runs], float)
+
+    def wmean(key: str) -> float:
+        vals = np.array([r.get(key, np.nan) for r in runs], float)
+        ok = np.isfinite(vals)
+        return float(np.sum(vals[ok] * w[ok]) / np.sum(w[ok])) if ok.any() else float("nan")
+
+    def rms(key: str) -> float:
+        vals = np.array([r.get(key, np.nan) for r in runs], float)
+        return float(np.sqrt(np.mean(vals**2)))
+
+    out = {
+        "runs": len(runs),
+        "keyframes": int(w.sum()),
+        "position": wmean("nees_position_mean") / 3,
+        "position_h": wmean("nees_position_h_mean") / 2,
+        "roll_pitch": wmean("nees_roll_pitch_mean") / 2,
+        "slip_within_2sigma": wmean("slip_within_2sigma"),
+        "ate_fused_m": rms("ate_fused_m"),
+        "ate_vo_m": rms("ate_vo_m"),
+        "ate_wheel_m": rms("ate_wheel_m"),
+        "roll_error_mean_deg": wmean("roll_error_mean_deg"),
+        "pitch_error_mean_deg": wmean("pitch_error_mean_deg"),
+    }
+    steps = np.array([r["vo"]["steps"] for r in runs], float)
+    for k in ("nees_mean", "nees_descaled_mean"):
+        out[f"vo_{k}"] = float(np.sum([r["vo"][k] * s for r, s in zip(runs, steps)]) / steps.sum())
+    return out
+
+
+def verdicts(route: str, receiver: str, p: dict[str, float]) -> list[str]:
+    """The Done-when checks that fail in a cell (empty: all met)."""
+    lo, hi = TARGETS["nees"]
+    bad = []
+    blocks = ["roll_pitch"] + (["position"] if receiver != "none" else [])
+    for b in blocks:
+        if not lo <= p[b] <= hi:
+            bad.append(f"{b} NEES/dof {p[b]:.2f}")
+    s_lo, s_hi = TARGETS["slip_within_2sigma"]
+    if not s_lo <= p["slip_within_2sigma"] <= s_hi:
+        bad.append(f"slip cover {100 * p['slip_within_2sigma']:.0f} %")
+    if receiver != "none" and p["ate_fused_m"] > p["ate_vo_m"]:
+        bad.append("fused ATE > VO")
+    if route == "parcels":
+        lim = TARGETS["attitude_bias_deg"]
+        for k in ("roll", "pitch"):
+            if abs(p[f"{k}_error_mean_deg"]) > lim:
+                bad.append(f"|mean {k}| {abs(p[f'{k}_error_mean_deg']):.2f} deg")
+    return bad
+
+
+def table(cells: dict[tuple[str, str], dict[str, float]]) -> str:
+    """The one table, with the Done-when targets beside it."""
+    lo, hi = TARGETS["nees"]
+    s_lo, s_hi = TARGETS["slip_within_2sigma"]
+    head = (
+        f"{'route':<8}{'receiver':<9}{'runs':>5}{'kf':>6}"
+        f"{'pos/3':>8}{'posH/2':>8}{'rp/2':>8}{'slip2s%':>8}"
+        f"{'ATEfus':>8}{'ATEvo':>8}{'ATEwhl':>8}{'roll°':>8}{'pitch°':>8}"
+        f"{'voNEES':>8}{'voNEESd':>8}  unmet"
+    )
+    lines = [
+        f"targets: position and roll-pitch NEES/dof {lo}-{hi}; slip truth within 2 sigma "
+        f"{100 * s_lo:.0f}-{100 * s_hi:.0f} %; fused ATE <= VO-only ATE with GNSS; parcels "
+        f"|mean roll|, |mean pitch| <= {TARGETS['attitude_bias_deg']} deg; VO NEES 6 (6 dof)",
+        head,
+    ]
+    for (route, rec), p in cells.items():
+        bad = verdicts(route, rec, p)
+        pos = "-" if rec == "none" else f"{p['position']:.2f}"
+        posh = "-" if rec == "none" else f"{p['position_h']:.2f}"
+        lines.append(
+            f"{route:<8}{rec:<9}{p['runs']:>5}{p['keyframes']:>6}"
+            f"{pos:>8}{posh:>8}{p['roll_pitch']:>8.2f}{100 * p['slip_within_2sigma']:>8.1f}"
+            f"{p['ate_fused_m']:>8.3f}{p['ate_vo_m']:>8.3f}{p['ate_wheel_m']:>8.3f}"
+            f"{p['roll_error_mean_deg']:>+8.3f}{p['pitch_error_mean_deg']:>+8.3f}"
+            f"{p['vo_nees_mean']:>8.1f}{p['vo_nees_descaled_mean']:>8.1f}  "
+            f"{'; '.join(bad) if bad else 'all met'}"
+        )
+    met = sum(not verdicts(r, c, p) for (r, c), p in cells.items())
+    lines.append(f"cells meeting every target: {met} of {len(cells)}")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--routes", default="mixed,parcels")
+    ap.add_argument("--receivers", default=",".join(RECEIVERS))
+    ap.add_argument("--seeds", default="1,2,3,4,5")
+    ap.add_argument("--resolution", default="320x240")
+    ap.add_argument("--duration", type=float, default=None, help="cut the routes (s)")
+    ap.add_argument("--cache", default=str(cache_dir("furrow_consistency_sim")))
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override a config setting (YAML value), e.g. --set graph.vo_covariance_scale=4",
+    )
+    ap.add_argument("--runs", action="store_true", help="print each run's figures too")
+    ap.add_argument("--out", default=None, help="also write the table to this file")
+    args = parse_args(
+        ap,
+        {
+            "routes": "mixed",
+            "receivers": "none,rtk",
+            "seeds": "1",
+            "resolution": "160x120",
+            "duration": 12.0,
+        },
+    )
+    resolution = tuple(int(v) for v in args.resolution.lower().split("x"))
+    cache = Path(args.cache)
+    routes, receivers = args.routes.split(","), args.receivers.split(",")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    unknown = set(receivers) - set(RECEIVERS)
+    if unknown:
+        raise SystemExit(f"--receivers: unknown {sorted(unknown)}; choose from {RECEIVERS}")
+    print(f"load average before: {os.getloadavg()}")
+    if args.set:
+        print(f"overrides: {', '.join(args.set)}")
+    t_start = time.perf_counter()
+    cells: dict[tuple[str, str], dict[str, float]] = {}
+    for route in routes:
+        per: dict[str, list[dict[str, Any]]] = {r: [] for r in receivers}
+        for seed in seeds:
+            for rec in receivers:
+                r = evaluate_cell(route, seed, rec, cache, resolution, args.duration, args.set)
+                per[rec].append(r)
+                if args.runs:
+                    print(_run_line(route, seed, rec, r), flush=True)
+        for rec in receivers:
+            cells[(route, rec)] = pool(per[rec])
+    text = table(cells)
+    print(text)
+    took = time.perf_counter() - t_start
+    print(f"took {took:.0f} s; load average after: {os.getloadavg()}")
+    if args.out:
+        head = (
+            f"bench/consistency_sim.py --routes {args.routes} --receivers {args.receivers} "
+            f"--seeds {args.seeds} --resolution {args.resolution}"
+            + (f" --duration {args.duration:g}" if args.duration else "")
+            + "".join(f" --set {s}" for s in args.set)
+            + f"\n{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+            f"load average {os.getloadavg()}\n"
+        )
+        out = Path(args.out)
+        _write_atomic(out, lambda p: p.write_text(head + text + "\n"))
+
+
+def _run_line(route: str, seed: int, rec: str, r: dict[str, Any]) -> str:
+    v = r["vo"]
+    return (
+        f"run {route} seed {seed} {rec}: {r['keyframes']} kf, class {r['gnss_class']}, "
+        f"NEES pos {r.get('nees_position_mean', float('nan')):.2f}/3 rp "
+        f"{r['nees_roll_pitch_mean']:.2f}/2, slip2s {100 * r.get('slip_within_2sigma', 0):.1f} %, "
+        f"ATE {r['ate_fused_m']:.3f}/{r.get('ate_vo_m', float('nan')):.3f}/"
+        f"{r.get('ate_wheel_m', float('nan')):.3f} m, roll {r['roll_error_mean_deg']:+.3f} "
+        f"pitch {r['pitch_error_mean_deg']:+.3f} deg, VO NEES {v['nees_mean']:.1f} "
+        f"(rot {v['nees_rot_mean']:.1f}, trans {v['nees_trans_mean']:.1f}; descaled "
+        f"{v['nees_descaled_mean']:.1f}, scale err {100 * v['vo_scale_error']:+.2f} %), "
+        f"graph vo_scale {r['vo_scale']}, {r['vo_failed']} failed pairs, smooth "
+        f"{r['smooth_s']:.1f} s"
+    )
+
+
+if __name__ == "__main__":
+    main()
