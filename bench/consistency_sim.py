@@ -322,7 +322,9 @@ def pool(runs: list[dict[str, Any]]) -> dict[str, float]:
     }
     steps = np.array([r["vo"]["steps"] for r in runs], float)
     for k in ("nees_mean", "nees_descaled_mean"):
-        out[f"vo_{k}"] = float(np.sum([r["vo"][k] * s for r, s in zip(runs, steps)]) / steps.sum())
+        out[f"vo_{k}"] = float(
+            np.sum([r["vo"][k] * s for r, s in zip(runs, steps, strict=True)]) / steps.sum()
+        )
     return out
 
 
