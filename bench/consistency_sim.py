@@ -157,6 +157,8 @@ def vo_steps(
         res = run_vo(st, cfg.vo)
         out = {
             "vo": RelativeMotions.from_vo_result(res),
+            "inliers": np.array([m.inliers for m in res.motions]),
+            "sigma_px": np.array([m.sigma_px for m in res.motions]),
             "failed": res.n_failed,
             "pairs": len(st),
             "vo_s": time.perf_counter() - t0,
@@ -252,6 +254,25 @@ def vo_nees(vo: RelativeMotions, run: Run, T_body_cam: np.ndarray) -> dict[str, 
     return out
 
 
+def slip_sigma_parts(res: Any, run: Run) -> dict[str, float]:
+    """What the slip sigma is made of: the median total, statistical and systematic (the
+    calibration's share: rolling radius and VO scale priors) sigmas, the keyframes' mean slip
+    error (a systematic error is one constant per run), and the share of keyframes whose error
+    less that mean is within 2 statistical sigmas (as evaluate_against_truth, the truth
+    interpolated at the keyframes)."""
+    gt = run.ground_truth
+    e = res.slip - np.interp(res.t_ns.astype(float), gt.t_ns.astype(float), gt.slip)
+    out = {"slip_error_mean": float(np.mean(e)), "slip_std_median": float(np.median(res.slip_std))}
+    for part in ("stat", "sys"):
+        sd = getattr(res, f"slip_std_{part}")
+        out[f"slip_std_{part}_median"] = float(np.median(sd)) if sd is not None else np.nan
+    if res.slip_std_stat is not None:
+        out["slip_within_2sigma_stat"] = float(
+            np.mean(np.abs(e - e.mean()) <= 2 * res.slip_std_stat)
+        )
+    return out
+
+
 def evaluate_cell(
     route: str,
     seed: int,
@@ -271,6 +292,7 @@ def evaluate_cell(
     out: dict[str, Any] = {"keyframes": len(res), "smooth_s": time.perf_counter() - t0}
     out.update(evaluate_against_truth(res, run))
     out.update(nees_blocks(res, run))
+    out.update(slip_sigma_parts(res, run))
     out["vo"] = vo_nees(data["vo"], run, cfg.sensors.T_body_cam())
     out["vo_failed"], out["vo_pairs"] = data["failed"], data["pairs"]
     out["vo_scale"] = res.stats.get("vo_scale")
@@ -320,6 +342,14 @@ def pool(runs: list[dict[str, Any]]) -> dict[str, float]:
         "roll_error_mean_deg": wmean("roll_error_mean_deg"),
         "pitch_error_mean_deg": wmean("pitch_error_mean_deg"),
     }
+    for k in (
+        "slip_error_mean",
+        "slip_std_median",
+        "slip_std_stat_median",
+        "slip_std_sys_median",
+        "slip_within_2sigma_stat",
+    ):
+        out[k] = wmean(k)
     steps = np.array([r["vo"]["steps"] for r in runs], float)
     for k in ("nees_mean", "nees_descaled_mean"):
         out[f"vo_{k}"] = float(
@@ -376,6 +406,21 @@ def table(cells: dict[tuple[str, str], dict[str, float]]) -> str:
             f"{p['roll_error_mean_deg']:>+8.3f}{p['pitch_error_mean_deg']:>+8.3f}"
             f"{p['vo_nees_mean']:>8.1f}{p['vo_nees_descaled_mean']:>8.1f}  "
             f"{'; '.join(bad) if bad else 'all met'}"
+        )
+    lines.append(
+        "slip sigma, medians (%): total = stat (+) sys (the calibration's share: rolling "
+        "radius and VO scale priors); mean slip error (%); error less its run mean within "
+        "2 stat sigmas (%)"
+    )
+    lines.append(
+        f"{'route':<8}{'receiver':<9}{'total':>8}{'stat':>8}{'sys':>8}{'err mean':>10}"
+        f"{'stat cover':>12}"
+    )
+    for (route, rec), p in cells.items():
+        lines.append(
+            f"{route:<8}{rec:<9}{100 * p['slip_std_median']:>8.2f}"
+            f"{100 * p['slip_std_stat_median']:>8.2f}{100 * p['slip_std_sys_median']:>8.2f}"
+            f"{100 * p['slip_error_mean']:>+10.2f}{100 * p['slip_within_2sigma_stat']:>12.1f}"
         )
     met = sum(not verdicts(r, c, p) for (r, c), p in cells.items())
     lines.append(f"cells meeting every target: {met} of {len(cells)}")
