@@ -220,13 +220,22 @@ def _run_fields(r: Run) -> dict[str, Any]:
     return {k: getattr(r, k) for k in keys}
 
 
-def vo_nees(vo: RelativeMotions, run: Run, T_body_cam: np.ndarray) -> dict[str, float]:
-    """NEES (6 dof; rotation and translation blocks, 3 each) of the valid VO steps against the
-    ground truth's camera motion between the step's frame times, as the VO reports its
-    covariance; also with the run's VO scale error removed (the steps' translations divided
-    by 1 + the least-squares scale of VO vs truth step lengths), since the graph carries that
-    as a latent constant (graph.vo_scale)."""
-    from furrow.estimation.vo_refine import se3_inverse, se3_log
+SPAN_STEPS = 4
+"""Steps of the VO span NEES (4 keyframe steps of ~0.2 m: about one 0.7 m patch)."""
+
+
+def vo_nees(
+    vo: RelativeMotions, run: Run, T_body_cam: np.ndarray, cov_scale: float = 1.0
+) -> dict[str, float]:
+    """NEES of the valid VO steps against the ground truth's camera motion between the
+    steps' frame times (6 dof; rotation and translation blocks, 3 each): ``nees_mean`` with
+    the covariance the VO reports, ``nees_graph_mean`` with it times ``cov_scale`` (the
+    graph's vo_covariance_scale), ``nees_span_graph_mean`` over chains of SPAN_STEPS
+    consecutive steps (composed, covariances propagated as independent), which shows
+    errors that persist from step to step; ``nees_descaled_mean`` with the run's VO scale
+    error removed (translations over 1 + the least-squares scale of VO vs truth step
+    lengths; the graph carries it as a latent constant, graph.vo_scale)."""
+    from furrow.estimation.vo_refine import adjoint_pose3, se3_inverse, se3_log
     from furrow.graph.lie import interpolate_poses
     from furrow.io.trajectory import Trajectory
     from furrow.metrics.trajectory import relative_pose_nees
@@ -247,10 +256,23 @@ def vo_nees(vo: RelativeMotions, run: Run, T_body_cam: np.ndarray) -> dict[str, 
         out[f"nees{name}_mean"], out[f"nees{name}_median"] = n.mean, n.median
         xi = np.array([se3_log(se3_inverse(a) @ b) for a, b in zip(E, Tt, strict=True)])
         for blk, sl in (("rot", slice(0, 3)), ("trans", slice(3, 6))):
-            Sb = C[:, sl, sl]
             e = xi[:, sl]
-            q = np.einsum("ni,ni->n", e, np.linalg.solve(Sb, e[..., None])[..., 0])
+            q = np.einsum("ni,ni->n", e, np.linalg.solve(C[:, sl, sl], e[..., None])[..., 0])
             out[f"nees{name}_{blk}_mean"] = float(q.mean())
+    out["nees_graph_mean"] = out["nees_mean"] / cov_scale
+    chained = np.r_[False, v.t0_ns[1:] == v.t1_ns[:-1]]
+    spans = []
+    for i in range(len(v) - SPAN_STEPS + 1):
+        if not chained[i + 1 : i + SPAN_STEPS].all():
+            continue
+        Tc, Sc = np.eye(4), np.zeros((6, 6))
+        for j in range(i, i + SPAN_STEPS):
+            Ad = adjoint_pose3(se3_inverse(Te[j]))
+            Sc, Tc = Ad @ Sc @ Ad.T + C[j] * cov_scale, Tc @ Te[j]
+        xi = se3_log(se3_inverse(Tc) @ se3_inverse(A[i]) @ B[i + SPAN_STEPS - 1])
+        spans.append(float(xi @ np.linalg.solve(Sc, xi)))
+    out["spans"] = len(spans)
+    out["nees_span_graph_mean"] = float(np.mean(spans)) if spans else float("nan")
     return out
 
 
@@ -293,7 +315,7 @@ def evaluate_cell(
     out.update(evaluate_against_truth(res, run))
     out.update(nees_blocks(res, run))
     out.update(slip_sigma_parts(res, run))
-    out["vo"] = vo_nees(data["vo"], run, cfg.sensors.T_body_cam())
+    out["vo"] = vo_nees(data["vo"], run, cfg.sensors.T_body_cam(), cfg.graph.vo_covariance_scale)
     out["vo_failed"], out["vo_pairs"] = data["failed"], data["pairs"]
     out["vo_scale"] = res.stats.get("vo_scale")
     rec = res.stats.get("gnss_receiver")
@@ -351,10 +373,14 @@ def pool(runs: list[dict[str, Any]]) -> dict[str, float]:
     ):
         out[k] = wmean(k)
     steps = np.array([r["vo"]["steps"] for r in runs], float)
-    for k in ("nees_mean", "nees_descaled_mean"):
-        out[f"vo_{k}"] = float(
-            np.sum([r["vo"][k] * s for r, s in zip(runs, steps, strict=True)]) / steps.sum()
-        )
+    spans = np.array([r["vo"]["spans"] for r in runs], float)
+    for k, wk in (
+        ("nees_mean", steps),
+        ("nees_graph_mean", steps),
+        ("nees_span_graph_mean", spans),
+    ):
+        vals = [r["vo"][k] * n for r, n in zip(runs, wk, strict=True)]
+        out[f"vo_{k}"] = float(np.sum(vals) / wk.sum())
     return out
 
 
@@ -387,12 +413,14 @@ def table(cells: dict[tuple[str, str], dict[str, float]]) -> str:
         f"{'route':<8}{'receiver':<9}{'runs':>5}{'kf':>6}"
         f"{'pos/3':>8}{'posH/2':>8}{'rp/2':>8}{'slip2s%':>8}"
         f"{'ATEfus':>8}{'ATEvo':>8}{'ATEwhl':>8}{'roll°':>8}{'pitch°':>8}"
-        f"{'voNEES':>8}{'voNEESd':>8}  unmet"
+        f"{'voNEES':>8}{'voNEESg':>8}{'voNEES4':>8}  unmet"
     )
     lines = [
         f"targets: position and roll-pitch NEES/dof {lo}-{hi}; slip truth within 2 sigma "
         f"{100 * s_lo:.0f}-{100 * s_hi:.0f} %; fused ATE <= VO-only ATE with GNSS; parcels "
-        f"|mean roll|, |mean pitch| <= {TARGETS['attitude_bias_deg']} deg; VO NEES 6 (6 dof)",
+        f"|mean roll|, |mean pitch| <= {TARGETS['attitude_bias_deg']} deg; VO NEES 6 (6 dof): "
+        f"voNEES as the VO reports, voNEESg as the graph weighs it (vo_covariance_scale), "
+        f"voNEES4 the same over {SPAN_STEPS}-step chains",
         head,
     ]
     for (route, rec), p in cells.items():
@@ -404,7 +432,8 @@ def table(cells: dict[tuple[str, str], dict[str, float]]) -> str:
             f"{pos:>8}{posh:>8}{p['roll_pitch']:>8.2f}{100 * p['slip_within_2sigma']:>8.1f}"
             f"{p['ate_fused_m']:>8.3f}{p['ate_vo_m']:>8.3f}{p['ate_wheel_m']:>8.3f}"
             f"{p['roll_error_mean_deg']:>+8.3f}{p['pitch_error_mean_deg']:>+8.3f}"
-            f"{p['vo_nees_mean']:>8.1f}{p['vo_nees_descaled_mean']:>8.1f}  "
+            f"{p['vo_nees_mean']:>8.1f}{p['vo_nees_graph_mean']:>8.1f}"
+            f"{p['vo_nees_span_graph_mean']:>8.1f}  "
             f"{'; '.join(bad) if bad else 'all met'}"
         )
     lines.append(
