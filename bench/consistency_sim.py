@@ -129,6 +129,19 @@ def rendered(
     return info
 
 
+def sim_config(rendered_run: dict[str, Any]) -> FurrowConfig:
+    """The config furrow run uses on the simulated log: the defaults with the simulator's
+    stereo calibration (its CameraInfo; furrow.sim changes nothing else in the config). Only
+    that part is read from the cache, so a cache written by another version of furrow, whose
+    config has other fields, still serves."""
+    from furrow.config import StereoCalibrationConfig
+
+    cfg = FurrowConfig()
+    stereo = rendered_run["config"]["sensors"]["stereo"]
+    cfg.sensors.stereo = StereoCalibrationConfig.model_validate(stereo)
+    return cfg
+
+
 def _vo_key(vo_config: Any) -> str:
     """Hash of the VO's settings and of the code that computes it (VO_SOURCES)."""
     import furrow.estimation as est
@@ -147,7 +160,7 @@ def vo_steps(
     from furrow.estimation.vo import run_vo
 
     r = rendered(route, seed, cache, resolution, duration_s)
-    cfg = FurrowConfig.model_validate(r["config"])
+    cfg = sim_config(r)
     path = cache / "vo" / f"{_tag(route, seed, resolution, duration_s)}_{_vo_key(cfg.vo)}.pkl"
     if not path.is_file():
         frames = r["frames"]
@@ -307,7 +320,7 @@ def evaluate_cell(
     """metrics.json["truth"] figures of one run with one receiver."""
     data = vo_steps(route, seed, cache, resolution, duration_s)
     rr = data["render"]
-    cfg = apply_overrides(FurrowConfig.model_validate(rr["config"]), overrides)
+    cfg = apply_overrides(sim_config(rr), overrides)
     run = receiver_run(route, seed, receiver, rr, duration_s)
     t0 = time.perf_counter()
     res = smooth_run(run, cfg, vo=data["vo"])
