@@ -343,6 +343,24 @@ class VOConfig(_Model):
         ),
     )
     model_rot_sigma_deg: float = Field(0.0, ge=0, description="added rotation noise per axis")
+    covariance_scale: float = Field(
+        3.0,
+        gt=0,
+        description=(
+            "multiplies each motion's image-noise covariance (before the model_* terms). The "
+            "two-view refinement's covariance counts every observation's noise as independent "
+            "and new in each step, but the errors of consecutive motions are positively "
+            "correlated (over chains of motions the NEES grows faster than independent steps "
+            "allow: part of a feature's error persists while it is tracked, e.g. its texture or a "
+            "moving cloud shadow), which no per-step model sees. Measured on furrow.sim "
+            "against its exact poses (bench/consistency_sim.py: mixed and parcels, seeds 1-5, "
+            "320x240) with scale 1: NEES per motion 11.5 (mixed) and 11.9 (parcels) for 6 dof, "
+            "over chains of 4 motions (about one 0.7 m patch) 19.4 and 20.6; 3 puts them at "
+            "3.8-4.0 and 6.5-6.9 (the graph's roll-pitch NEES and fused ATE also improve). 1 is "
+            "the image-noise model alone (consistent on furrow.sim without its appearance "
+            "effects); the graph's own graph.vo_covariance_scale multiplies on top"
+        ),
+    )
     estimate_disparity_offset: bool = Field(
         True,
         description=(

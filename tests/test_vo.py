@@ -447,3 +447,13 @@ def test_model_error_term_adds_calibration_noise(frames):
         extra = np.diag(b.cov_6x6) - np.diag(a.cov_6x6)
         assert np.allclose(extra[:3], np.radians(0.05) ** 2, rtol=1e-3)
         assert np.allclose(extra[3:], (0.01 * step) ** 2, rtol=1e-2)
+
+
+def test_covariance_scale_multiplies_every_reported_covariance(frames):
+    _, calib, pairs = frames
+    base = run_vo(_seq(calib, pairs[:8]), VOConfig(covariance_scale=1.0))
+    scaled = run_vo(_seq(calib, pairs[:8]), VOConfig(covariance_scale=2.5))
+    assert len(base.motions) == len(scaled.motions) > 0
+    for a, b in zip(base.motions, scaled.motions, strict=True):
+        np.testing.assert_array_equal(a.T_from_to, b.T_from_to)  # the motion is not touched
+        np.testing.assert_allclose(b.cov_6x6, 2.5 * a.cov_6x6, rtol=1e-12)

@@ -26,7 +26,9 @@ def test_vo_on_a_simulated_slow_field_run():
     sim = sim_mod.build_run(route, seed=1, duration_s=24.0, resolution=(320, 240))
     st = sim.run.stereo
     assert abs(1e9 / np.median(np.diff(st.t_ns)) - 8.5) < 0.01
-    res = run_vo(st, VOConfig())
+    # the image-noise covariance alone (VOConfig.covariance_scale = 1): consistent on this look;
+    # the default scale is calibrated on the default look by bench/consistency_sim.py
+    res = run_vo(st, VOConfig(covariance_scale=1.0))
     T_bc = sim.config.sensors.T_body_cam()
     kf = res.frame_index
     Twc = np.array([sim.T_world_body(float(sim.camera_t_s[i])) @ T_bc for i in kf])

@@ -511,8 +511,10 @@ class StereoVO:
             or n_in < c.keyframe_min_tracked_fraction * kf.z.shape[0]
         )
         if is_kf:
-            cov_cam = adjoint_pose3(self._A) @ res.cov_6x6 @ adjoint_pose3(self._A).T
-            cov_cam = cov_cam + _model_error_cov(T, c)
+            Ad = adjoint_pose3(self._A)
+            # the image-noise covariance under-reports errors that persist from step to step:
+            # scaled by the calibrated VOConfig.covariance_scale (see its description)
+            cov_cam = c.covariance_scale * (Ad @ res.cov_6x6 @ Ad.T) + _model_error_cov(T, c)
             self._motions.append(
                 RelativeMotion(
                     from_keyframe=kf.number,
