@@ -22,7 +22,9 @@ truth's travel_reduction):
 - fr_net (f_r net of the calibrated drivetrain loss) per terrain against the simulator's true
   motion resistance.
 
-Rendering and VO are cached (``--cache``, default /tmp/furrow_calibration_sim).
+Rendering and VO are cached apart (``--cache``, default $TMPDIR/furrow_calibration_sim;
+/work/cache/calibration_sim on the shared machine): the renders under ``renders/``, the VO under
+``vo/`` keyed by its settings and code, so a change of the VO re-runs it on the kept frames.
 
 Run: ``.venv/bin/python bench/calibration_sim.py [--seeds 1-10] [--resolution 320x240]
 [--leg-m 30] [--train-duration S]`` (``--leg-m``: the reference's straight legs, its U-turns a
@@ -35,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import pickle
 import time
 from pathlib import Path
@@ -85,6 +88,19 @@ def shortened(route: str, leg_m: float | None):
     return r.model_copy(update={"segments": segs, "speed_m_s": speed})
 
 
+def vo_code_key(vo_config) -> str:
+    """Hash of the VO's settings and of its source files: a cached VO result is reused only
+    while both are unchanged (the renders are kept apart, :mod:`_render_cache`)."""
+    import hashlib
+
+    import furrow.estimation as est
+
+    h = hashlib.sha1(vo_config.model_dump_json().encode())
+    for name in ("stereo_frontend.py", "vo.py", "vo_refine.py", "vo_pnp.py"):
+        h.update((Path(est.__file__).parent / name).read_bytes())
+    return h.hexdigest()[:10]
+
+
 def simulated(
     route: str,
     seed: int,
@@ -93,42 +109,45 @@ def simulated(
     leg_m: float | None = None,
     duration_s: float | None = None,
 ) -> dict[str, Any]:
-    """A rendered run's streams (images dropped), its VO, the simulator's truth; cached.
-    ``leg_m``: see :func:`shortened`; ``duration_s`` cuts the run."""
-    size = "" if leg_m is None else f"_legs{leg_m:g}m"
-    size += "" if duration_s is None else f"_{duration_s:g}s"
-    path = cache / f"{route}_{seed}_{resolution[0]}x{resolution[1]}{size}.pkl"
-    route = shortened(route, leg_m)
-    if path.is_file():
-        with open(path, "rb") as f:
-            out = pickle.load(f)
-        # the VO depends on the images alone (the body's motion); the other streams and the
-        # truth are made again without images (seconds), so a change of the simulator's wheel
-        # or current models does not need a new rendering
-        from furrow.sim.simulate import build_run
+    """A run's streams (images dropped), its VO and the simulator's truth. The rendered frames
+    are cached (``cache/renders``, :func:`_render_cache.cached_stereo`) and so is the VO, keyed
+    by its settings and code (:func:`vo_code_key`); the other streams and the truth are made
+    again without images (seconds), so a change of the simulator's wheel or current models
+    does not need a new rendering. ``leg_m``: see :func:`shortened`; ``duration_s`` cuts the
+    run."""
+    from _render_cache import cached_stereo, render_key
 
-        sim = build_run(route, seed, duration_s, resolution, images=False)
-        out["run"] = _streams(sim.run)
-        out["truth"] = sim.truth
-        out["config"] = sim.config  # today's config model (a pickled one may be older)
-        return out
     from furrow.estimation.vo import run_vo
     from furrow.sim.simulate import build_run
 
-    t0 = time.perf_counter()
-    sim = build_run(route, seed, duration_s, resolution, images=True)
-    vo = run_vo(sim.run.stereo, sim.config.vo)
-    out = {
+    route = shortened(route, leg_m)
+    key = render_key(route, seed, resolution, duration_s)
+    sim = build_run(route, seed, duration_s, resolution, images=False)
+    out: dict[str, Any] = {
         "run": _streams(sim.run),
+        "truth": sim.truth,
+        "config": sim.config,
+    }
+    path = cache / "vo" / f"{key}_vo{vo_code_key(sim.config.vo)}.pkl"
+    if path.is_file():
+        with open(path, "rb") as f:
+            out.update(pickle.load(f))
+        return out
+    t0 = time.perf_counter()
+    sim_img = build_run(route, seed, duration_s, resolution, images=True)
+    stereo = cached_stereo(sim_img, route, seed, resolution, duration_s, cache)
+    vo = run_vo(stereo, sim.config.vo)
+    got = {
         "vo_result": vo,
         "vo": RelativeMotions.from_vo_result(vo),
-        "config": sim.config,
-        "truth": sim.truth,
         "seconds": time.perf_counter() - t0,
     }
-    cache.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as f:
-        pickle.dump(out, f)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        pickle.dump(got, f)
+    os.replace(tmp, path)
+    out.update(got)
     return out
 
 

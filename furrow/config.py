@@ -295,6 +295,14 @@ class VOConfig(_Model):
     bucket_px: int = Field(50, gt=4, description="bucket side; budget spread evenly over them")
     min_feature_distance_px: int = Field(8, ge=1)
     # tracking and stereo matching
+    highpass_sigma_px: float = Field(
+        5.0,
+        ge=0,
+        description=(
+            "images minus their Gaussian blur of this sigma before tracking and matching "
+            "(robust to exposure changes and cloud shadows; 0: off)"
+        ),
+    )
     track_from: Literal["keyframe", "previous"] = Field(
         "keyframe",
         description=(
@@ -305,11 +313,26 @@ class VOConfig(_Model):
     klt_window_px: int = Field(9, ge=5)
     klt_levels: int = Field(3, ge=0)
     klt_max_error: float = Field(30.0, gt=0, description="max mean abs grey difference")
+    track_bias_correction: bool = Field(
+        True,
+        description=(
+            "correct each track for the texture centroid of its window times the local flow "
+            "gradient (estimation.stereo_frontend.window_bias)"
+        ),
+    )
     stereo_window_px: int = Field(9, ge=5, description="LK window of the left-right matches")
     stereo_levels: int = Field(4, ge=0, description="pyramid levels for unguided matches")
     stereo_max_dy_px: float = Field(1.0, gt=0, description="max distance to the epipolar line")
     stereo_lr_check_px: float = Field(0.5, gt=0, description="left-right consistency")
     stereo_gate_px: float = Field(3.0, gt=0, description="max disparity minus prediction")
+    stereo_bias_correction: bool = Field(
+        True,
+        description=(
+            "correct each match's disparity for the texture centroid of its window times the "
+            "local disparity gradient (the window's bias on the ground, which passes for a "
+            "disparity offset; estimation.stereo_frontend.window_bias)"
+        ),
+    )
     min_disparity_px: float = Field(1.0, gt=0)
     # motion
     pnp: Literal["pycolmap", "opencv"] = Field(
@@ -349,6 +372,13 @@ class VOConfig(_Model):
             "estimate a stereo disparity offset (true = measured + offset) jointly with each "
             "motion, carried from frame to frame as a random walk (self-calibration: a wrong "
             "offset makes near and far points disagree under the motion)"
+        ),
+    )
+    disparity_offset_backcorrect: bool = Field(
+        True,
+        description=(
+            "move every motion to the offset's final estimate, to first order (the estimate "
+            "settles over the run; motions made before carry its error as a scale error)"
         ),
     )
     disparity_offset_px: float = Field(0.0, description="known offset, or the estimate's start")

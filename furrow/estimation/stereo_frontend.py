@@ -8,6 +8,7 @@ origin at the centre of the top-left pixel (OpenCV's convention).
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -20,7 +21,9 @@ from furrow.streams import StereoCalibration
 __all__ = [
     "Rectifier",
     "detect_bucketed",
+    "highpass",
     "match_stereo",
+    "window_bias",
     "to_grey",
     "track_klt",
 ]
@@ -41,6 +44,21 @@ def to_grey(img: np.ndarray) -> np.ndarray:
     if img.ndim == 3 and img.shape[2] == 1:
         return img[:, :, 0]
     raise DataError(f"stereo: images must be (H, W) grey or (H, W, 3) RGB, got {img.shape}")
+
+
+def highpass(img: np.ndarray, sigma_px: float) -> np.ndarray:
+    """uint8 grey image minus its blur of about ``sigma_px`` (two passes of a box filter of
+    side ``k``, ``k^2 = 6 sigma^2 + 1``: near a Gaussian, four times cheaper), around 128,
+    saturated.
+
+    Lucas-Kanade matches grey values, so a change of exposure or a moving cloud shadow
+    between the keyframe and a frame pulls its tracks off (on the simulated concrete, a
+    brightening of 5 DN over two frames left 10 % of the corners tracked, 62 % after this
+    filter). The filter is linear and shift-invariant: a pure image translation, and so a
+    disparity, is unchanged by it."""
+    k = max(3, int(round(math.sqrt(6.0 * float(sigma_px) ** 2 + 1.0))) | 1)
+    blur = cv2.boxFilter(cv2.boxFilter(img, -1, (k, k)), -1, (k, k))
+    return cv2.addWeighted(img, 1.0, blur, -1.0, 128.0)
 
 
 @dataclass
@@ -295,14 +313,16 @@ def match_stereo(
     min_disparity_px: float = 1.0,
     max_disparity_px: float = 200.0,
     max_error: float = 30.0,
+    bias_correction: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Match left points (N, 2) into the right image of a rectified pair.
 
     LK from left to right (started at ``u - disparity_guess``), kept when the match lies on
     the epipolar line (``|v_r - v_l| <= max_dy_px``), its disparity is in
     ``[min_disparity_px, max_disparity_px]`` and tracking it back right-to-left lands within
-    ``lr_check_px`` of the left point (the consistency check). Returns ``u_right`` (N,) px and
-    an ok mask.
+    ``lr_check_px`` of the left point (the consistency check). With ``bias_correction`` the
+    matches' disparities are corrected for the window's texture centroid
+    and its local disparity gradient (:func:`window_bias`). Returns ``u_right`` (N,) px and an ok mask.
     """
     n = uv.shape[0]
     if n == 0:
@@ -322,4 +342,89 @@ def match_stereo(
             right, left, pr[idx], uv[idx], window_px=window_px, levels=1, max_error=max_error
         )
         ok[idx] = okb & (np.linalg.norm(pl - uv[idx], axis=1) <= lr_check_px)
-    return pr[:, 0].astype(np.float64), ok
+    u_r = pr[:, 0].astype(np.float64)
+    if bias_correction and ok.sum() >= BIAS_NEIGHBOURS:
+        idx = np.flatnonzero(ok)
+        flow = np.column_stack([u_r[idx] - uv[idx, 0], pr[idx, 1] - uv[idx, 1]])
+        u_r[idx] -= window_bias(left, uv[idx], flow, window_px)[:, 0]
+    return u_r, ok
+
+
+BIAS_NEIGHBOURS = 12
+"""Matches in the local affine fit of the disparity (the point itself included)."""
+BIAS_MAX_GRADIENT = 1.0
+"""Disparity gradients (px/px) beyond this are not trusted (a depth edge, a wrong match)."""
+
+
+def window_bias(img: np.ndarray, uv: np.ndarray, flow: np.ndarray, window_px: int) -> np.ndarray:
+    """The bias of Lucas-Kanade matches where the motion varies over the window: (N, 2) px to
+    subtract from the matched positions.
+
+    Lucas-Kanade fits one shift to the whole window: with the structure tensor ``G(x)`` of
+    the template ``img`` at each window pixel and the motion ``f(x) = f0 + J (x - x0)``
+    varying over the window, it returns ``f0 + M^-1 sum G(x) J (x - x0)`` (``M = sum G``),
+    the motion at the window's texture centroid, not at the point. On the ground the
+    disparity grows ~0.28 px per row (320x240) and the flow from the keyframe expands: on the
+    simulated terrains this bias is most of the measured disparity error (correlation 0.83,
+    slope 1.0 on dirt road), its mean 0.03-0.1 px, growing toward the horizon, where haze and
+    mip-mapping leave the window's near rows the texture; it passes for a disparity offset
+    and moves the VO's scale with the ground's texture. ``J`` is a local affine fit of the
+    matched ``flow`` (N, 2) (a plane in space moves affinely, to first order) over the
+    :data:`BIAS_NEIGHBOURS` nearest matches; fits that do not hold (a depth edge, wrong
+    matches: residual spread >= 1 px or a gradient beyond :data:`BIAS_MAX_GRADIENT`) give no
+    correction."""
+    from scipy.spatial import cKDTree
+
+    n = uv.shape[0]
+    out = np.zeros((n, 2))
+    if n < BIAS_NEIGHBOURS:
+        return out
+    h, w = img.shape
+    r = window_px // 2
+    cu = np.clip(np.rint(uv[:, 0]).astype(int), r + 1, w - r - 2)
+    cv_ = np.clip(np.rint(uv[:, 1]).astype(int), r + 1, h - r - 2)
+    offs = np.arange(-r, r + 1)
+    ys = (cv_[:, None] + offs)[:, :, None]  # (N, k, 1)
+    xs = (cu[:, None] + offs)[:, None, :]  # (N, 1, k)
+    # central differences of the template, gathered in each point's window: (N, k, k)
+    y0, y1 = int(cv_.min()) - r - 1, int(cv_.max()) + r + 2  # rows the windows need
+    band = img[y0:y1]
+    gx = cv2.Sobel(band, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)[ys - y0, xs]
+    gy = cv2.Sobel(band, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)[ys - y0, xs]
+    kk = offs.size * offs.size
+    # window offsets from the point (a sub-pixel point inside its rounded window)
+    ox = np.broadcast_to(xs - uv[:, 0, None, None], gx.shape).astype(np.float32)
+    oy = np.broadcast_to(ys - uv[:, 1, None, None], gx.shape).astype(np.float32)
+    g3 = np.stack([gx * gx, gx * gy, gy * gy], -1).reshape(n, kk, 3)
+    w3 = np.stack([np.ones_like(ox), ox, oy], -1).reshape(n, kk, 3)
+    mom = (g3.transpose(0, 2, 1) @ w3).astype(np.float64)  # (N, [xx, xy, yy], [1, ox, oy])
+
+    def tensor(j):
+        return np.stack(
+            [np.stack([mom[:, 0, j], mom[:, 1, j]], -1), np.stack([mom[:, 1, j], mom[:, 2, j]], -1)],
+            -2,
+        )
+
+    M, Gx, Gy = tensor(0), tensor(1), tensor(2)  # sum G, sum G (x-x0)_u, sum G (x-x0)_v
+    # local affine fit flow = J (x - x_i) + c over the nearest matches
+    _, nb = cKDTree(uv).query(uv, k=BIAS_NEIGHBOURS)
+    U = uv[nb, 0] - uv[:, None, 0]
+    V = uv[nb, 1] - uv[:, None, 1]
+    A = np.stack([U, V, np.ones_like(U)], axis=2)  # (N, k, 3)
+    Y = flow[nb]  # (N, k, 2)
+    AtA = A.transpose(0, 2, 1) @ A + 1e-6 * np.eye(3)
+    coef = np.linalg.solve(AtA, A.transpose(0, 2, 1) @ Y)  # (N, 3, 2): rows du, dv, c
+    res = Y - A @ coef
+    spread = np.sqrt((res * res).sum(axis=2).mean(axis=1))
+    J = coef[:, :2, :].transpose(0, 2, 1)  # (N, 2, 2): d flow_i / d x_j
+    # sum_x G(x) J (x - x0) = Gx J[:, :, 0] + Gy J[:, :, 1]
+    rhs = (Gx @ J[:, :, 0:1] + Gy @ J[:, :, 1:2])[:, :, 0]
+    det = M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] ** 2
+    ok = (
+        (det > 1e-6 * np.maximum(M[:, 0, 0] + M[:, 1, 1], 1e-12) ** 2)
+        & (np.abs(J).max(axis=(1, 2)) <= BIAS_MAX_GRADIENT)
+        & (spread < 1.0)
+    )
+    if ok.any():
+        out[ok] = np.linalg.solve(M[ok], rhs[ok][:, :, None])[:, :, 0]
+    return out

@@ -38,6 +38,7 @@ directly usable as the noise model of a ``gtsam.BetweenFactorPose3``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -53,8 +54,10 @@ from furrow.errors import DataError
 from furrow.estimation.stereo_frontend import (
     Rectifier,
     detect_bucketed,
+    highpass,
     match_stereo,
     track_klt,
+    window_bias,
 )
 from furrow.estimation.vo_pnp import solve_pnp_ransac
 from furrow.estimation.vo_refine import (
@@ -207,6 +210,12 @@ class StereoVO:
         # disparity offset (true = measured + offset) and its variance, px
         self._delta = float(self.cfg.disparity_offset_px)
         self._delta_var = float(self.cfg.disparity_offset_prior_sigma_px) ** 2
+        # the offset's estimate at the current keyframe: the prior of every frame tracked from
+        # it (a frame's posterior is not the next frame's prior: both see the keyframe's
+        # observations, and chaining them would count those again at every frame)
+        self._delta_kf, self._delta_var_kf = self._delta, self._delta_var
+        # per keyframe motion: (T_rect, offset used, d xi / d offset) for the back-correction
+        self._motion_offset: list[tuple[np.ndarray, float, np.ndarray | None]] = []
         self._T_world_kf = np.eye(4)  # rectified frame
         self._n = 0
         self._kf_t: list[int] = []
@@ -301,6 +310,7 @@ class StereoVO:
             max_dy_px=c.stereo_max_dy_px,
             lr_check_px=c.stereo_lr_check_px,
             min_disparity_px=c.min_disparity_px,
+            bias_correction=c.stereo_bias_correction,
         )
         z = np.column_stack([uv[ok, 0], u_r[ok], uv[ok, 1]]).astype(float)
         return z, self._triangulate(z)
@@ -343,6 +353,8 @@ class StereoVO:
         self._n += 1
         t0 = self._tic()
         L, R = self.rect(left, right)
+        if c.highpass_sigma_px > 0:
+            L, R = highpass(L, c.highpass_sigma_px), highpass(R, c.highpass_sigma_px)
         t0 = self._toc("rectify", t0)
 
         if self._kf is None:  # (re)initialise
@@ -391,6 +403,9 @@ class StereoVO:
             levels=c.klt_levels,
             max_error=c.klt_max_error,
         )
+        if c.track_bias_correction and ok.sum() >= 12:
+            k = np.flatnonzero(ok)
+            uv[k] -= window_bias(src_img, src_uv[k], uv[k] - src_uv[k], c.klt_window_px)
         t0 = self._toc("track", t0)
         n_tracked = int(ok.sum())
         if n_tracked < c.min_inliers:
@@ -430,6 +445,7 @@ class StereoVO:
             max_dy_px=c.stereo_max_dy_px,
             lr_check_px=c.stereo_lr_check_px,
             min_disparity_px=c.min_disparity_px,
+            bias_correction=c.stereo_bias_correction,
         )
         ok_s &= np.abs((uv[:, 0] - u_r) - d_pred) <= c.stereo_gate_px
         t0 = self._toc("stereo", t0)
@@ -459,10 +475,10 @@ class StereoVO:
             disparity_inflation=c.disparity_sigma_inflation,
             sigmas_init_px=self._sigmas,
             gate_sigma=c.refine_gate_sigma,
-            disparity_offset_px=self._delta,
+            disparity_offset_px=self._delta_kf,
             estimate_disparity_offset=c.estimate_disparity_offset,
             disparity_offset_prior_sigma_px=math.sqrt(
-                self._delta_var + c.disparity_offset_walk_px**2
+                self._delta_var_kf + c.disparity_offset_walk_px**2
             ),
         )
         t0 = self._toc("refine", t0)
@@ -525,6 +541,8 @@ class StereoVO:
                     sigma_px=res.sigma_px,
                 )
             )
+            self._motion_offset.append((T.copy(), res.disparity_offset_px, res.offset_gain))
+            self._delta_kf, self._delta_var_kf = self._delta, self._delta_var
             self._T_world_kf = self._T_world_kf @ T
             z_keep = z_cur[keep]
             z_keep = z_keep[np.isfinite(z_keep[:, 1])]
@@ -532,17 +550,54 @@ class StereoVO:
         return self._record(index, t_ns, keyframe=is_kf, motion_m=dist, **kw)
 
     def result(self) -> VOResult:
-        """The keyframe trajectory, relative motions and quality records so far."""
-        T = np.array([self._to_cam(T) for T in self._kf_T]).reshape(-1, 4, 4)
+        """The keyframe trajectory, relative motions and quality records so far.
+
+        With ``VOConfig.disparity_offset_backcorrect`` (and the offset estimated), every
+        motion is moved to the offset's latest estimate (which has seen every frame so far),
+        to first order: ``T Exp(g (delta_last - delta_k))`` with ``g`` the motion's pose
+        change per px of offset (:attr:`TwoViewResult.offset_gain`); the keyframe poses are
+        chained again from the corrected motions. The offset is a constant of the rig, but its
+        estimate settles over the run: early motions made with an unsettled estimate carry a
+        scale error of about ``-(delta_k - delta) / d`` at disparity ``d``.
+        """
+        motions = list(self._motions)
+        kf_T = list(self._kf_T)
+        c = self.cfg
+        if c.estimate_disparity_offset and c.disparity_offset_backcorrect and motions:
+            motions, kf_T = self._backcorrected(motions, kf_T)
+        T = np.array([self._to_cam(T) for T in kf_T]).reshape(-1, 4, 4)
         return VOResult(
             t_ns=np.array(self._kf_t, np.int64),
             T_world_cam=T,
             segment=np.array(self._kf_seg, int),
             frame_index=np.array(self._kf_idx, int),
-            motions=list(self._motions),
+            motions=motions,
             quality=list(self._quality),
             timing_s=dict(self.timing),
         )
+
+
+    def _backcorrected(
+        self, motions: list[RelativeMotion], kf_T: list[np.ndarray]
+    ) -> tuple[list[RelativeMotion], list[np.ndarray]]:
+        """Motions and keyframe poses (rectified frame) moved to the latest offset estimate."""
+        delta = self._delta
+        by_to: dict[int, np.ndarray] = {}
+        out = []
+        for m, (T, d_k, gain) in zip(motions, self._motion_offset, strict=True):
+            if gain is None or not np.all(np.isfinite(gain)):
+                out.append(m)
+                continue
+            Tc = T @ se3_exp(gain * (delta - d_k))
+            by_to[m.to_keyframe] = Tc
+            out.append(dataclasses.replace(m, T_from_to=self._to_cam(Tc)))
+        new = [kf_T[0]] if kf_T else []
+        for j in range(1, len(kf_T)):
+            rel = by_to.get(j)
+            if rel is None:  # a segment start, or an uncorrected motion: keep its link
+                rel = se3_inverse(kf_T[j - 1]) @ kf_T[j]
+            new.append(new[j - 1] @ rel)
+        return out, new
 
 
 def _model_error_cov(T: np.ndarray, c: VOConfig) -> np.ndarray:

@@ -203,7 +203,10 @@ class TwoViewResult:
     left-image reprojection error; ``sigmas_px`` the estimated noise of the six observation
     groups ``(ref u, ref disparity, ref v, cur u, cur disparity, cur v)``; ``sigma_px`` the
     RMS of the current frame's u and v noise; ``disparity_offset_px`` the disparity offset
-    used (estimated when asked: then ``disparity_offset_sigma_px`` is its standard deviation).
+    used (estimated when asked: then ``disparity_offset_sigma_px`` is its standard deviation
+    and ``offset_gain`` (6,) the pose's change per px of offset at the solution,
+    ``d xi / d delta`` with the points re-solved: the pose for another offset ``delta'`` is
+    ``T_ref_cur Exp(offset_gain (delta' - delta))`` to first order).
     """
 
     T_ref_cur: np.ndarray
@@ -218,6 +221,7 @@ class TwoViewResult:
     sigmas_px: tuple[float, ...] = (float("nan"),) * 6
     disparity_offset_px: float = 0.0
     disparity_offset_sigma_px: float = float("nan")
+    offset_gain: np.ndarray | None = None
 
 
 class _Problem:
@@ -507,6 +511,9 @@ def refine_two_view(
         cov_p = np.full((pb.dim, pb.dim), nan)
     cov = 0.5 * (cov_p[:6, :6] + cov_p[:6, :6].T)
     d_sigma = float(np.sqrt(cov_p[6, 6])) if pb.est and cov_p[6, 6] >= 0 else nan
+    # the pose's conditional mean given the offset moves by cov[xi, delta] / var[delta] per px
+    # (independent of the offset's prior: conditioning on delta removes it)
+    gain = cov_p[:6, 6] / cov_p[6, 6] if pb.est and cov_p[6, 6] > 0 else None
     a = active
     _, r_ref, r_cur = pb.residuals(T, X)
     sq = np.concatenate([(r_ref[a] ** 2).ravel(), (r_cur[a][valid_cur[a]] ** 2).ravel()])
@@ -527,6 +534,7 @@ def refine_two_view(
         sigmas_px=sig,  # type: ignore[arg-type]
         disparity_offset_px=float(pb.delta),
         disparity_offset_sigma_px=d_sigma,
+        offset_gain=gain,
     )
 
 
