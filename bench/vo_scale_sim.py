@@ -27,7 +27,7 @@ share them).
 
 Run: ``.venv/bin/python bench/vo_scale_sim.py [--seeds 1] [--terrains train-dirt-road,...]
 [--resolution 320x240] [--duration S] [--keyframe-m 0.1,0.2,0.4] [--cache DIR]``
-(``--quick``: 6 s of dirt road and ploughed, seed 1, no keyframe variants)
+(``--quick``: 5 s of dirt road and ploughed, seed 1, no keyframe variants)
 """
 
 from __future__ import annotations
@@ -230,7 +230,7 @@ def main() -> None:
     ap.add_argument("--cache", default=str(cache_dir("furrow_calibration_sim")))
     args = parse_args(
         ap,
-        {"terrains": "train-dirt-road,train-ploughed", "duration": 6.0, "keyframe_m": "",
+        {"terrains": "train-dirt-road,train-ploughed", "duration": 5.0, "keyframe_m": "",
          "depth_samples": 8},
     )
     from furrow.jobs.simulate import parse_resolution

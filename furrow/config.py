@@ -325,6 +325,15 @@ class VOConfig(_Model):
     stereo_max_dy_px: float = Field(1.0, gt=0, description="max distance to the epipolar line")
     stereo_lr_check_px: float = Field(0.5, gt=0, description="left-right consistency")
     stereo_gate_px: float = Field(3.0, gt=0, description="max disparity minus prediction")
+    stereo_current: Literal["match", "track"] = Field(
+        "match",
+        description=(
+            "a frame's right positions: matched left-right afresh, or tracked from the "
+            "keyframe's right matches in the right image (the disparity change then shares the "
+            "keyframe match's bias; on 20 s simulated runs with the true offset: ploughed "
+            "-0.26 % vs -0.30 %, dirt road -0.05 % vs -0.00 %: no clear gain)"
+        ),
+    )
     stereo_bias_correction: bool = Field(
         True,
         description=(
@@ -375,10 +384,11 @@ class VOConfig(_Model):
         ),
     )
     disparity_offset_backcorrect: bool = Field(
-        True,
+        False,
         description=(
-            "move every motion to the offset's final estimate, to first order (the estimate "
-            "settles over the run; motions made before carry its error as a scale error)"
+            "move every motion to the offset's final estimate, to first order (off: on 20 s "
+            "simulated runs the final estimate was no better than the running ones, and a "
+            "noisy one moved the whole run; KITTI drift 0.664 % vs 0.641 % without)"
         ),
     )
     disparity_offset_px: float = Field(0.0, description="known offset, or the estimate's start")

@@ -148,6 +148,14 @@ FIGURES: dict[str, tuple[bool, tuple[str, ...]]] = {
         True,
         (rf"translation {NUM} %", rf"throughput {NUM} pairs/s", rf"disparity > 35 px\s+{NUM}"),
     ),
+    "vo_scale_sim.py": (
+        False,
+        (
+            rf"train-ploughed\s+offset true {NUM} px\s+estimated {NUM} px\s+scale error {NUM} %",
+            rf"scale error spread across terrains {NUM} %",
+            rf"fraction of measured disparity, density \(1 = flat\): {NUM}",
+        ),
+    ),
     "vo_sim.py": (
         False,
         (rf"translation {NUM} % \(target", rf"NEES of the relative motions: mean {NUM}"),

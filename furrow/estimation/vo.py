@@ -200,6 +200,7 @@ class StereoVO:
         self._alive: np.ndarray = np.zeros(0, bool)
         self._prev: np.ndarray | None = None
         self._kf_img: np.ndarray | None = None
+        self._kf_img_right: np.ndarray | None = None
         self._prev_t_ns = 0
         self._T_kf_prev = np.eye(4)
         self._step: np.ndarray | None = None  # T_prevprev_prev of the last good step
@@ -327,16 +328,23 @@ class StereoVO:
             left, right, z_keep[:, [0, 2]], z_keep[:, 0] - z_keep[:, 1]
         )
         self._set_keyframe(
-            index, t_ns, left, np.vstack([z_keep, z_new]), np.vstack([X_keep, X_new])
+            index, t_ns, left, np.vstack([z_keep, z_new]), np.vstack([X_keep, X_new]), right
         )
         self._toc("keyframe", t0)
         return self._kf.z.shape[0]
 
     def _set_keyframe(
-        self, index: int, t_ns: int, left: np.ndarray, z: np.ndarray, X: np.ndarray
+        self,
+        index: int,
+        t_ns: int,
+        left: np.ndarray,
+        z: np.ndarray,
+        X: np.ndarray,
+        right: np.ndarray | None = None,
     ) -> None:
         self._kf = _Keyframe(len(self._kf_t), index, int(t_ns), z, X)
         self._kf_img = left
+        self._kf_img_right = right
         self._uv = z[:, [0, 2]].copy()
         self._alive = np.ones(z.shape[0], bool)
         self._T_kf_prev = np.eye(4)
@@ -344,6 +352,36 @@ class StereoVO:
         self._kf_T.append(self._T_world_kf.copy())
         self._kf_seg.append(self._segment)
         self._kf_idx.append(index)
+
+    def _track_right(
+        self, R: np.ndarray, z_kf: np.ndarray, uv: np.ndarray, d_pred: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Right positions in this frame by tracking the keyframe's right matches in the right
+        image (the circle left-kf -> left, right-kf -> right): ``u_right`` (N,) and an ok mask.
+
+        The step's length rests on each point's disparity change between the keyframe and the
+        frame, ~3 px over a 0.2 m step at 2 m, so a stereo matcher's bias that differs between
+        a fresh keyframe match and this frame's match (the window sees the point's texture
+        larger) moves the scale 10x more than the same bias on the depth; tracked from the
+        keyframe's own right match, a point's right position shares its keyframe's bias."""
+        c = self.cfg
+        src = np.ascontiguousarray(z_kf[:, [1, 2]], np.float32)
+        guess = np.column_stack([uv[:, 0] - d_pred, uv[:, 1]]).astype(np.float32)
+        pr, ok = track_klt(
+            self._kf_img_right,
+            R,
+            src,
+            guess,
+            window_px=c.klt_window_px,
+            levels=c.klt_levels,
+            max_error=c.klt_max_error,
+        )
+        if c.track_bias_correction and ok.sum() >= 12:
+            k = np.flatnonzero(ok)
+            pr[k] -= window_bias(self._kf_img_right, src[k], pr[k] - src[k], c.klt_window_px)
+        d = uv[:, 0] - pr[:, 0]
+        ok &= (np.abs(pr[:, 1] - uv[:, 1]) <= c.stereo_max_dy_px) & (d >= c.min_disparity_px)
+        return pr[:, 0].astype(np.float64), ok
 
     # ------------------------------------------------------------------ main step
     def process(self, t_ns: int, left: np.ndarray, right: np.ndarray) -> FrameQuality:
@@ -364,7 +402,7 @@ class StereoVO:
                 return self._fail(
                     index, t_ns, "initialisation: too few stereo features", stereo=int(z.shape[0])
                 )
-            self._set_keyframe(index, t_ns, L, z, X)
+            self._set_keyframe(index, t_ns, L, z, X, R)
             self._prev, self._prev_t_ns, self._lost = L, int(t_ns), 0
             return self._record(
                 index,
@@ -435,18 +473,21 @@ class StereoVO:
         front = P[:, 2] > 0.3
         d_pred = np.where(front, self.K.fx * self.K.baseline_m / np.maximum(P[:, 2], 0.3), 0.0)
         d_pred = d_pred - self._delta  # as measured
-        u_r, ok_s = match_stereo(
-            L,
-            R,
-            uv,
-            d_pred,
-            window_px=c.stereo_window_px,
-            levels=2,
-            max_dy_px=c.stereo_max_dy_px,
-            lr_check_px=c.stereo_lr_check_px,
-            min_disparity_px=c.min_disparity_px,
-            bias_correction=c.stereo_bias_correction,
-        )
+        if c.stereo_current == "track" and self._kf_img_right is not None:
+            u_r, ok_s = self._track_right(R, kf.z[idx], uv, d_pred)
+        else:
+            u_r, ok_s = match_stereo(
+                L,
+                R,
+                uv,
+                d_pred,
+                window_px=c.stereo_window_px,
+                levels=2,
+                max_dy_px=c.stereo_max_dy_px,
+                lr_check_px=c.stereo_lr_check_px,
+                min_disparity_px=c.min_disparity_px,
+                bias_correction=c.stereo_bias_correction,
+            )
         ok_s &= np.abs((uv[:, 0] - u_r) - d_pred) <= c.stereo_gate_px
         t0 = self._toc("stereo", t0)
         n_stereo = int(ok_s.sum())
