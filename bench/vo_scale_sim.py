@@ -124,7 +124,9 @@ def band_ratios(res, caps, Tt, bands, K) -> list[tuple[float, int]]:
             num[b] += np.linalg.norm(rb.T_ref_cur[:3, 3])
             den[b] += np.linalg.norm(T_true[:3, 3])
             npts[b] += int(sel.sum())
-    return [(num[b] / den[b] if den[b] > 0 else float("nan"), int(npts[b])) for b in range(len(num))]
+    return [
+        (num[b] / den[b] if den[b] > 0 else float("nan"), int(npts[b])) for b in range(len(num))
+    ]
 
 
 def _sample(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -181,7 +183,8 @@ def print_matcher(f: dict[str, np.ndarray], bands) -> None:
         return
     good = np.abs(e) <= 1.0
     print(
-        f"    matcher, reference side ({e.size} points): disparity error mean {np.mean(e[good]):+.4f} px, "
+        f"    matcher, reference side ({e.size} points): disparity error mean "
+        f"{np.mean(e[good]):+.4f} px, "
         f"median {np.median(e):+.4f} px, sd {np.std(e[good]):.3f} px; off by > 1 px: "
         f"{100 * np.mean(~good):.2f} % of the matches, {100 * np.mean(~good[inl]):.2f} % "
         "of the refinement's inliers"
@@ -197,7 +200,10 @@ def print_matcher(f: dict[str, np.ndarray], bands) -> None:
     bins = np.linspace(0, 1, 11)
     hist = np.histogram(fr_m[good], bins)[0]
     hist = hist / max(hist.sum(), 1) * 10.0
-    print("    fraction of measured disparity, density (1 = flat): " + " ".join(f"{h:.2f}" for h in hist))
+    print(
+        "    fraction of measured disparity, density (1 = flat): "
+        + " ".join(f"{h:.2f}" for h in hist)
+    )
     lock = []
     for i in range(5):
         s = good & (fr_t >= i / 5) & (fr_t < (i + 1) / 5)
@@ -230,16 +236,22 @@ def main() -> None:
     ap.add_argument("--cache", default=str(cache_dir("furrow_calibration_sim")))
     args = parse_args(
         ap,
-        {"terrains": "train-dirt-road,train-ploughed", "duration": 5.0, "keyframe_m": "",
-         "depth_samples": 8},
+        {
+            "terrains": "train-dirt-road,train-ploughed",
+            "duration": 5.0,
+            "keyframe_m": "",
+            "depth_samples": 8,
+        },
     )
     from furrow.jobs.simulate import parse_resolution
     from furrow.sim.simulate import build_run
 
     res_px = parse_resolution(args.resolution)
     bands = tuple(b * res_px[0] / 320.0 for b in BANDS_PX)
-    seeds = [int(s) for s in args.seeds.replace("-", ",").split(",")] if "-" not in args.seeds else list(
-        range(int(args.seeds.split("-")[0]), int(args.seeds.split("-")[1]) + 1)
+    seeds = (
+        [int(s) for s in args.seeds.replace("-", ",").split(",")]
+        if "-" not in args.seeds
+        else list(range(int(args.seeds.split("-")[0]), int(args.seeds.split("-")[1]) + 1))
     )
     print(f"load average at start: {open('/proc/loadavg').read().split()[0]}")
     summary = []
@@ -259,10 +271,16 @@ def main() -> None:
             err = ratio / base - 1.0
             deltas = np.array([q.disparity_offset_px for q in res.quality if not q.failed])
             d_all = np.concatenate(
-                [c.args[0][c.result.inliers, 0] - c.args[0][c.result.inliers, 1] for c in caps.values()]
+                [
+                    c.args[0][c.result.inliers, 0] - c.args[0][c.result.inliers, 1]
+                    for c in caps.values()
+                ]
             )
-            print(f"\n{route} seed {seed}: {len(res.quality)} pairs, {len(res)} keyframes, "
-                  f"{res.n_failed} failed, truth travelled {np.linalg.norm(Tt[:, :3, 3], axis=1).sum():.2f} m")
+            print(
+                f"\n{route} seed {seed}: {len(res.quality)} pairs, {len(res)} keyframes, "
+                f"{res.n_failed} failed, truth travelled "
+                f"{np.linalg.norm(Tt[:, :3, 3], axis=1).sum():.2f} m"
+            )
             print(
                 f"    scale: VO/truth {ratio:.5f}, baseline alone {base:.5f}: scale error "
                 f"{100 * err:+.3f} %"
@@ -281,17 +299,21 @@ def main() -> None:
             print(
                 "    step ratio by band / baseline alone - 1: "
                 + "  ".join(
-                    f"{bands[b]:.0f}-{min(bands[b + 1], 999):.0f} px {100 * (r / base - 1):+.3f} % ({n})"
+                    f"{bands[b]:.0f}-{min(bands[b + 1], 999):.0f} px "
+                    f"{100 * (r / base - 1):+.3f} % ({n})"
                     for b, (r, n) in enumerate(br)
                 )
             )
             fixed = {}
             for name, dlt in (("fixed-true", -truth.disparity_offset_px), ("fixed-0", 0.0)):
-                c2 = cfg.model_copy(update={"estimate_disparity_offset": False, "disparity_offset_px": dlt})
+                c2 = cfg.model_copy(
+                    update={"estimate_disparity_offset": False, "disparity_offset_px": dlt}
+                )
                 r2, _ = run_vo_captured(stereo, c2)
                 fixed[name] = scale_ratio(r2, truth_steps(sim, r2)) / base - 1.0
             print(
-                f"    scale error with the offset {', '.join(f'{k} {100 * v:+.3f} %' for k, v in fixed.items())}"
+                "    scale error with the offset "
+                + ", ".join(f"{k} {100 * v:+.3f} %" for k, v in fixed.items())
             )
             kf = {}
             for km in [float(x) for x in args.keyframe_m.split(",") if x]:
@@ -300,16 +322,25 @@ def main() -> None:
                 kf[km] = scale_ratio(r3, truth_steps(sim, r3)) / base - 1.0
             if kf:
                 print(
-                    f"    keyframes: scale error at min_keyframe_motion_m {cfg.min_keyframe_motion_m:g} "
+                    "    keyframes: scale error at min_keyframe_motion_m "
+                    f"{cfg.min_keyframe_motion_m:g} "
                     f"{100 * err:+.3f} %, "
                     + ", ".join(f"{k:g} {100 * v:+.3f} %" for k, v in kf.items())
                 )
             f = matcher_figures(sim, res, caps, truth, K, args.depth_samples)
             print_matcher(f, bands)
-            print(f"    ({time.perf_counter() - t0:.0f} s, VO {t_vo:.0f} s incl. rendering when not cached)", flush=True)
-            summary.append((seed, route, -truth.disparity_offset_px, deltas[-1], err, fixed["fixed-true"]))
+            print(
+                f"    ({time.perf_counter() - t0:.0f} s, VO {t_vo:.0f} s incl. rendering when not "
+                "cached)",
+                flush=True,
+            )
+            summary.append(
+                (seed, route, -truth.disparity_offset_px, deltas[-1], err, fixed["fixed-true"])
+            )
     print("\n== per terrain: true and estimated offset, scale error ==")
-    names = sorted({s[1] for s in summary}, key=lambda r: TERRAINS.index(r) if r in TERRAINS else 99)
+    names = sorted(
+        {s[1] for s in summary}, key=lambda r: TERRAINS.index(r) if r in TERRAINS else 99
+    )
     errs = []
     for r in names:
         g = [s for s in summary if s[1] == r]
@@ -320,7 +351,10 @@ def main() -> None:
             f"{np.mean([s[3] for s in g]):+.4f} px  scale error {100 * e:+.3f} %  "
             f"(offset fixed at its truth {100 * np.mean([s[5] for s in g]):+.3f} %)"
         )
-    print(f"  scale error spread across terrains {100 * (max(errs) - min(errs)):.3f} % (target <= 0.1 %)")
+    print(
+        "  scale error spread across terrains "
+        f"{100 * (max(errs) - min(errs)):.3f} % (target <= 0.1 %)"
+    )
     print(f"load average at end: {open('/proc/loadavg').read().split()[0]}")
 
 

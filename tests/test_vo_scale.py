@@ -47,7 +47,9 @@ def test_highpass_keeps_tracks_through_a_change_of_exposure():
     uv = detect_bucketed(A, np.zeros((0, 2)), bucket_px=40, per_bucket=6, fast_threshold=10)
     assert uv.shape[0] > 100
     _, ok_raw = track_klt(A, B, uv, window_px=9, levels=2, back_check_px=0.3)
-    p, ok_hp = track_klt(highpass(A, 5.0), highpass(B, 5.0), uv, window_px=9, levels=2, back_check_px=0.3)
+    p, ok_hp = track_klt(
+        highpass(A, 5.0), highpass(B, 5.0), uv, window_px=9, levels=2, back_check_px=0.3
+    )
     print(f"\ntracked: raw {ok_raw.mean():.2f}, high-passed {ok_hp.mean():.2f}")
     assert ok_hp.mean() > 0.8 and ok_hp.mean() > ok_raw.mean() + 0.3
     err = p[ok_hp] - uv[ok_hp] - np.array([1.3, 0.6])
@@ -95,8 +97,15 @@ def test_offset_gain_moves_the_pose_as_a_solve_at_another_offset():
     X0 = triangulate(z_ref[:, 0], z_ref[:, 1], z_ref[:, 2], K)
     T0 = se3_exp(np.r_[0, 0, 0, 0, 0, 0.2])
     est = refine_two_view(
-        z_ref, z_cur, X0, T0, K, estimate_disparity_offset=True, disparity_offset_prior_sigma_px=0.05,
-        disparity_offset_px=0.0, sigmas_px=(0.1,) * 6,
+        z_ref,
+        z_cur,
+        X0,
+        T0,
+        K,
+        estimate_disparity_offset=True,
+        disparity_offset_prior_sigma_px=0.05,
+        disparity_offset_px=0.0,
+        sigmas_px=(0.1,) * 6,
     )
     assert est.offset_gain is not None and est.offset_gain.shape == (6,)
     for target in (0.15, 0.3):
@@ -106,6 +115,9 @@ def test_offset_gain_moves_the_pose_as_a_solve_at_another_offset():
         moved = est.T_ref_cur @ se3_exp(est.offset_gain * (target - est.disparity_offset_px))
         gap = np.linalg.norm(moved[:3, 3] - fixed.T_ref_cur[:3, 3])
         moved_by = np.linalg.norm(est.T_ref_cur[:3, 3] - fixed.T_ref_cur[:3, 3])
-        print(f"\noffset {target}: solve moved {moved_by * 1e3:.3f} mm, gain's residual {gap * 1e3:.4f} mm")
+        print(
+            f"\noffset {target}: solve moved {moved_by * 1e3:.3f} mm, "
+            f"gain's residual {gap * 1e3:.4f} mm"
+        )
         assert moved_by > 2e-4  # the offset matters to the step
         assert gap < 0.1 * moved_by

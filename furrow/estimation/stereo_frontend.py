@@ -322,7 +322,8 @@ def match_stereo(
     ``[min_disparity_px, max_disparity_px]`` and tracking it back right-to-left lands within
     ``lr_check_px`` of the left point (the consistency check). With ``bias_correction`` the
     matches' disparities are corrected for the window's texture centroid
-    and its local disparity gradient (:func:`window_bias`). Returns ``u_right`` (N,) px and an ok mask.
+    and its local disparity gradient (:func:`window_bias`). Returns ``u_right`` (N,) px and
+    an ok mask.
     """
     n = uv.shape[0]
     if n == 0:
@@ -401,7 +402,10 @@ def window_bias(img: np.ndarray, uv: np.ndarray, flow: np.ndarray, window_px: in
 
     def tensor(j):
         return np.stack(
-            [np.stack([mom[:, 0, j], mom[:, 1, j]], -1), np.stack([mom[:, 1, j], mom[:, 2, j]], -1)],
+            [
+                np.stack([mom[:, 0, j], mom[:, 1, j]], -1),
+                np.stack([mom[:, 1, j], mom[:, 2, j]], -1),
+            ],
             -2,
         )
 

@@ -617,7 +617,6 @@ class StereoVO:
             timing_s=dict(self.timing),
         )
 
-
     def _backcorrected(
         self, motions: list[RelativeMotion], kf_T: list[np.ndarray]
     ) -> tuple[list[RelativeMotion], list[np.ndarray]]:
