@@ -3,20 +3,29 @@
 The pipeline per stereo pair (one pair decoded at a time, so memory does not grow with the
 run's length):
 
-1. rectify when the calibration says the pair is raw (``cv2.stereoRectify``), convert to grey;
+1. rectify when the calibration says the pair is raw (``cv2.stereoRectify``), convert to grey,
+   subtract a blur (``VOConfig.highpass_sigma_px``: Lucas-Kanade is not robust to a change of
+   exposure or a cloud shadow, which on the simulated concrete lost the tracks every few
+   seconds);
 2. track the current keyframe's features into the frame with pyramidal KLT, from the
    keyframe's image (default; ``track_from="previous"`` chains frame to frame), started at
-   their projection under a constant-velocity prediction;
+   their projection under a constant-velocity prediction, each track corrected for its window's
+   texture centroid times the local flow gradient (``track_bias_correction``);
 3. PnP with RANSAC on the keyframe's triangulated points (pycolmap LO-RANSAC or OpenCV's
    classic ``solvePnPRansac``, ``VOConfig.pnp``);
 4. match the inliers left-right along the epipolar line (KLT with a left-right consistency
-   check, gated by the predicted disparity);
+   check, gated by the predicted disparity), the disparities corrected for the window's
+   texture centroid times the local disparity gradient (``stereo_bias_correction``: on the
+   ground that bias, 0.03-0.1 px, passed for a disparity offset and moved the scale with the
+   ground's texture; :func:`furrow.estimation.stereo_frontend.window_bias`);
 5. refine pose and points on the stereo reprojection error of both frames (two-view stereo
    bundle adjustment in ``(u, disparity, v)``, points eliminated by the Schur complement,
    :func:`furrow.estimation.vo_refine.refine_two_view`), by default with a disparity offset
    of the stereo rig estimated jointly and carried from frame to frame (self-calibration: on
    the KITTI excerpt the measured disparities are ~0.2-0.3 px short, which made far points
-   give 1.8 % longer steps than near ones); the pixel noise of each kind of
+   give 1.8 % longer steps than near ones; each frame's prior on it is the estimate at its
+   keyframe, since frames tracked from one keyframe share its observations); the pixel noise
+   of each kind of
    observation is estimated from the frame's residuals (variance components), observations
    beyond ``refine_gate_sigma`` of it are dropped, and the pose covariance is the inverse
    Schur-reduced information of the weighted problem;
