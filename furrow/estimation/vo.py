@@ -25,8 +25,8 @@ run's length):
    the KITTI excerpt the measured disparities are ~0.2-0.3 px short, which made far points
    give 1.8 % longer steps than near ones; each frame's prior on it is the estimate at its
    keyframe, since frames tracked from one keyframe share its observations); the pixel noise
-   of each kind of
-   observation is estimated from the frame's residuals (variance components), observations
+   of each kind of observation is estimated from the frame's residuals (variance components),
+   observations
    beyond ``refine_gate_sigma`` of it are dropped, and the pose covariance is the inverse
    Schur-reduced information of the weighted problem;
 6. decide whether the frame is a new keyframe (travel, rotation, elapsed time or lost tracks,
