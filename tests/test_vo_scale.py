@@ -121,3 +121,45 @@ def test_offset_gain_moves_the_pose_as_a_solve_at_another_offset():
         )
         assert moved_by > 2e-4  # the offset matters to the step
         assert gap < 0.1 * moved_by
+
+
+def test_window_bias_correction_removes_the_ground_disparity_bias():
+    """A ground-like pair: the disparity grows 0.3 px per row and the texture's contrast
+    grows toward the near (lower) rows, as haze and mip-mapping leave it. Lucas-Kanade's
+    window returns the disparity at the texture's centroid, biased high; the window-bias
+    correction takes the bias out."""
+    from furrow.estimation.stereo_frontend import match_stereo
+
+    rng = np.random.default_rng(6)
+    h, w = 240, 320
+    n = cv2.GaussianBlur(rng.standard_normal((h, w + 80)).astype(np.float32), (0, 0), 1.2)
+    contrast = np.exp((np.arange(h) - h / 2) / 30.0)[:, None]  # x1.35 every 9 rows
+    tex = 128 + 25 * contrast * n / n.std()
+    v = np.arange(h, dtype=np.float32)
+    d_row = 8.0 + 0.3 * v  # disparity per row, px
+    xs = np.arange(w, dtype=np.float32)[None, :] + 40
+    left = cv2.remap(
+        tex,
+        np.broadcast_to(xs, (h, w)).astype(np.float32),
+        np.broadcast_to(v[:, None], (h, w)).astype(np.float32),
+        cv2.INTER_CUBIC,
+    )
+    right = cv2.remap(
+        tex,
+        (xs + d_row[:, None]).astype(np.float32),
+        np.broadcast_to(v[:, None], (h, w)).astype(np.float32),
+        cv2.INTER_CUBIC,
+    )
+    L = np.clip(left, 0, 255).astype(np.uint8)
+    R = np.clip(right, 0, 255).astype(np.uint8)
+    uv = detect_bucketed(L, np.zeros((0, 2)), bucket_px=30, per_bucket=8, fast_threshold=8)
+    uv = uv[(uv[:, 1] > 80) & (uv[:, 1] < 160) & (uv[:, 0] > 90)]
+    guess = d_row[np.rint(uv[:, 1]).astype(int)] + 0.5
+    out = {}
+    for corr in (False, True):
+        u_r, ok = match_stereo(L, R, uv, guess, window_px=9, levels=1, bias_correction=corr)
+        d_true = d_row[0] + 0.3 * uv[ok, 1]
+        out[corr] = float(np.median((uv[ok, 0] - u_r[ok]) - d_true))
+    print(f"\nmedian disparity error: raw {out[False]:+.4f} px, corrected {out[True]:+.4f} px")
+    assert out[False] > 0.04  # the window's centroid sits in the near, high-contrast rows
+    assert abs(out[True]) < 0.3 * out[False]
