@@ -3,21 +3,30 @@
 The pipeline per stereo pair (one pair decoded at a time, so memory does not grow with the
 run's length):
 
-1. rectify when the calibration says the pair is raw (``cv2.stereoRectify``), convert to grey;
+1. rectify when the calibration says the pair is raw (``cv2.stereoRectify``), convert to grey,
+   subtract a blur (``VOConfig.highpass_sigma_px``: Lucas-Kanade is not robust to a change of
+   exposure or a cloud shadow, which on the simulated concrete lost the tracks every few
+   seconds);
 2. track the current keyframe's features into the frame with pyramidal KLT, from the
    keyframe's image (default; ``track_from="previous"`` chains frame to frame), started at
-   their projection under a constant-velocity prediction;
+   their projection under a constant-velocity prediction, each track corrected for its window's
+   texture centroid times the local flow gradient (``track_bias_correction``);
 3. PnP with RANSAC on the keyframe's triangulated points (pycolmap LO-RANSAC or OpenCV's
    classic ``solvePnPRansac``, ``VOConfig.pnp``);
 4. match the inliers left-right along the epipolar line (KLT with a left-right consistency
-   check, gated by the predicted disparity);
+   check, gated by the predicted disparity), the disparities corrected for the window's
+   texture centroid times the local disparity gradient (``stereo_bias_correction``: on the
+   ground that bias, 0.03-0.1 px, passed for a disparity offset and moved the scale with the
+   ground's texture; :func:`furrow.estimation.stereo_frontend.window_bias`);
 5. refine pose and points on the stereo reprojection error of both frames (two-view stereo
    bundle adjustment in ``(u, disparity, v)``, points eliminated by the Schur complement,
    :func:`furrow.estimation.vo_refine.refine_two_view`), by default with a disparity offset
    of the stereo rig estimated jointly and carried from frame to frame (self-calibration: on
    the KITTI excerpt the measured disparities are ~0.2-0.3 px short, which made far points
-   give 1.8 % longer steps than near ones); the pixel noise of each kind of
-   observation is estimated from the frame's residuals (variance components), observations
+   give 1.8 % longer steps than near ones; each frame's prior on it is the estimate at its
+   keyframe, since frames tracked from one keyframe share its observations); the pixel noise
+   of each kind of observation is estimated from the frame's residuals (variance components),
+   observations
    beyond ``refine_gate_sigma`` of it are dropped, and the pose covariance is the inverse
    Schur-reduced information of the weighted problem;
 6. decide whether the frame is a new keyframe (travel, rotation, elapsed time or lost tracks,
@@ -38,6 +47,7 @@ directly usable as the noise model of a ``gtsam.BetweenFactorPose3``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -53,8 +63,10 @@ from furrow.errors import DataError
 from furrow.estimation.stereo_frontend import (
     Rectifier,
     detect_bucketed,
+    highpass,
     match_stereo,
     track_klt,
+    window_bias,
 )
 from furrow.estimation.vo_pnp import solve_pnp_ransac
 from furrow.estimation.vo_refine import (
@@ -197,6 +209,7 @@ class StereoVO:
         self._alive: np.ndarray = np.zeros(0, bool)
         self._prev: np.ndarray | None = None
         self._kf_img: np.ndarray | None = None
+        self._kf_img_right: np.ndarray | None = None
         self._prev_t_ns = 0
         self._T_kf_prev = np.eye(4)
         self._step: np.ndarray | None = None  # T_prevprev_prev of the last good step
@@ -207,6 +220,12 @@ class StereoVO:
         # disparity offset (true = measured + offset) and its variance, px
         self._delta = float(self.cfg.disparity_offset_px)
         self._delta_var = float(self.cfg.disparity_offset_prior_sigma_px) ** 2
+        # the offset's estimate at the current keyframe: the prior of every frame tracked from
+        # it (a frame's posterior is not the next frame's prior: both see the keyframe's
+        # observations, and chaining them would count those again at every frame)
+        self._delta_kf, self._delta_var_kf = self._delta, self._delta_var
+        # per keyframe motion: (T_rect, offset used, d xi / d offset) for the back-correction
+        self._motion_offset: list[tuple[np.ndarray, float, np.ndarray | None]] = []
         self._T_world_kf = np.eye(4)  # rectified frame
         self._n = 0
         self._kf_t: list[int] = []
@@ -301,6 +320,7 @@ class StereoVO:
             max_dy_px=c.stereo_max_dy_px,
             lr_check_px=c.stereo_lr_check_px,
             min_disparity_px=c.min_disparity_px,
+            bias_correction=c.stereo_bias_correction,
         )
         z = np.column_stack([uv[ok, 0], u_r[ok], uv[ok, 1]]).astype(float)
         return z, self._triangulate(z)
@@ -317,16 +337,23 @@ class StereoVO:
             left, right, z_keep[:, [0, 2]], z_keep[:, 0] - z_keep[:, 1]
         )
         self._set_keyframe(
-            index, t_ns, left, np.vstack([z_keep, z_new]), np.vstack([X_keep, X_new])
+            index, t_ns, left, np.vstack([z_keep, z_new]), np.vstack([X_keep, X_new]), right
         )
         self._toc("keyframe", t0)
         return self._kf.z.shape[0]
 
     def _set_keyframe(
-        self, index: int, t_ns: int, left: np.ndarray, z: np.ndarray, X: np.ndarray
+        self,
+        index: int,
+        t_ns: int,
+        left: np.ndarray,
+        z: np.ndarray,
+        X: np.ndarray,
+        right: np.ndarray | None = None,
     ) -> None:
         self._kf = _Keyframe(len(self._kf_t), index, int(t_ns), z, X)
         self._kf_img = left
+        self._kf_img_right = right
         self._uv = z[:, [0, 2]].copy()
         self._alive = np.ones(z.shape[0], bool)
         self._T_kf_prev = np.eye(4)
@@ -334,6 +361,36 @@ class StereoVO:
         self._kf_T.append(self._T_world_kf.copy())
         self._kf_seg.append(self._segment)
         self._kf_idx.append(index)
+
+    def _track_right(
+        self, R: np.ndarray, z_kf: np.ndarray, uv: np.ndarray, d_pred: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Right positions in this frame by tracking the keyframe's right matches in the right
+        image (the circle left-kf -> left, right-kf -> right): ``u_right`` (N,) and an ok mask.
+
+        The step's length rests on each point's disparity change between the keyframe and the
+        frame, ~3 px over a 0.2 m step at 2 m, so a stereo matcher's bias that differs between
+        a fresh keyframe match and this frame's match (the window sees the point's texture
+        larger) moves the scale 10x more than the same bias on the depth; tracked from the
+        keyframe's own right match, a point's right position shares its keyframe's bias."""
+        c = self.cfg
+        src = np.ascontiguousarray(z_kf[:, [1, 2]], np.float32)
+        guess = np.column_stack([uv[:, 0] - d_pred, uv[:, 1]]).astype(np.float32)
+        pr, ok = track_klt(
+            self._kf_img_right,
+            R,
+            src,
+            guess,
+            window_px=c.klt_window_px,
+            levels=c.klt_levels,
+            max_error=c.klt_max_error,
+        )
+        if c.track_bias_correction and ok.sum() >= 12:
+            k = np.flatnonzero(ok)
+            pr[k] -= window_bias(self._kf_img_right, src[k], pr[k] - src[k], c.klt_window_px)
+        d = uv[:, 0] - pr[:, 0]
+        ok &= (np.abs(pr[:, 1] - uv[:, 1]) <= c.stereo_max_dy_px) & (d >= c.min_disparity_px)
+        return pr[:, 0].astype(np.float64), ok
 
     # ------------------------------------------------------------------ main step
     def process(self, t_ns: int, left: np.ndarray, right: np.ndarray) -> FrameQuality:
@@ -343,6 +400,8 @@ class StereoVO:
         self._n += 1
         t0 = self._tic()
         L, R = self.rect(left, right)
+        if c.highpass_sigma_px > 0:
+            L, R = highpass(L, c.highpass_sigma_px), highpass(R, c.highpass_sigma_px)
         t0 = self._toc("rectify", t0)
 
         if self._kf is None:  # (re)initialise
@@ -352,7 +411,7 @@ class StereoVO:
                 return self._fail(
                     index, t_ns, "initialisation: too few stereo features", stereo=int(z.shape[0])
                 )
-            self._set_keyframe(index, t_ns, L, z, X)
+            self._set_keyframe(index, t_ns, L, z, X, R)
             self._prev, self._prev_t_ns, self._lost = L, int(t_ns), 0
             return self._record(
                 index,
@@ -391,6 +450,9 @@ class StereoVO:
             levels=c.klt_levels,
             max_error=c.klt_max_error,
         )
+        if c.track_bias_correction and ok.sum() >= 12:
+            k = np.flatnonzero(ok)
+            uv[k] -= window_bias(src_img, src_uv[k], uv[k] - src_uv[k], c.klt_window_px)
         t0 = self._toc("track", t0)
         n_tracked = int(ok.sum())
         if n_tracked < c.min_inliers:
@@ -420,17 +482,21 @@ class StereoVO:
         front = P[:, 2] > 0.3
         d_pred = np.where(front, self.K.fx * self.K.baseline_m / np.maximum(P[:, 2], 0.3), 0.0)
         d_pred = d_pred - self._delta  # as measured
-        u_r, ok_s = match_stereo(
-            L,
-            R,
-            uv,
-            d_pred,
-            window_px=c.stereo_window_px,
-            levels=2,
-            max_dy_px=c.stereo_max_dy_px,
-            lr_check_px=c.stereo_lr_check_px,
-            min_disparity_px=c.min_disparity_px,
-        )
+        if c.stereo_current == "track" and self._kf_img_right is not None:
+            u_r, ok_s = self._track_right(R, kf.z[idx], uv, d_pred)
+        else:
+            u_r, ok_s = match_stereo(
+                L,
+                R,
+                uv,
+                d_pred,
+                window_px=c.stereo_window_px,
+                levels=2,
+                max_dy_px=c.stereo_max_dy_px,
+                lr_check_px=c.stereo_lr_check_px,
+                min_disparity_px=c.min_disparity_px,
+                bias_correction=c.stereo_bias_correction,
+            )
         ok_s &= np.abs((uv[:, 0] - u_r) - d_pred) <= c.stereo_gate_px
         t0 = self._toc("stereo", t0)
         n_stereo = int(ok_s.sum())
@@ -459,10 +525,10 @@ class StereoVO:
             disparity_inflation=c.disparity_sigma_inflation,
             sigmas_init_px=self._sigmas,
             gate_sigma=c.refine_gate_sigma,
-            disparity_offset_px=self._delta,
+            disparity_offset_px=self._delta_kf,
             estimate_disparity_offset=c.estimate_disparity_offset,
             disparity_offset_prior_sigma_px=math.sqrt(
-                self._delta_var + c.disparity_offset_walk_px**2
+                self._delta_var_kf + c.disparity_offset_walk_px**2
             ),
         )
         t0 = self._toc("refine", t0)
@@ -527,6 +593,8 @@ class StereoVO:
                     sigma_px=res.sigma_px,
                 )
             )
+            self._motion_offset.append((T.copy(), res.disparity_offset_px, res.offset_gain))
+            self._delta_kf, self._delta_var_kf = self._delta, self._delta_var
             self._T_world_kf = self._T_world_kf @ T
             z_keep = z_cur[keep]
             z_keep = z_keep[np.isfinite(z_keep[:, 1])]
@@ -534,17 +602,53 @@ class StereoVO:
         return self._record(index, t_ns, keyframe=is_kf, motion_m=dist, **kw)
 
     def result(self) -> VOResult:
-        """The keyframe trajectory, relative motions and quality records so far."""
-        T = np.array([self._to_cam(T) for T in self._kf_T]).reshape(-1, 4, 4)
+        """The keyframe trajectory, relative motions and quality records so far.
+
+        With ``VOConfig.disparity_offset_backcorrect`` (and the offset estimated), every
+        motion is moved to the offset's latest estimate (which has seen every frame so far),
+        to first order: ``T Exp(g (delta_last - delta_k))`` with ``g`` the motion's pose
+        change per px of offset (:attr:`TwoViewResult.offset_gain`); the keyframe poses are
+        chained again from the corrected motions. The offset is a constant of the rig, but its
+        estimate settles over the run: early motions made with an unsettled estimate carry a
+        scale error of about ``-(delta_k - delta) / d`` at disparity ``d``.
+        """
+        motions = list(self._motions)
+        kf_T = list(self._kf_T)
+        c = self.cfg
+        if c.estimate_disparity_offset and c.disparity_offset_backcorrect and motions:
+            motions, kf_T = self._backcorrected(motions, kf_T)
+        T = np.array([self._to_cam(T) for T in kf_T]).reshape(-1, 4, 4)
         return VOResult(
             t_ns=np.array(self._kf_t, np.int64),
             T_world_cam=T,
             segment=np.array(self._kf_seg, int),
             frame_index=np.array(self._kf_idx, int),
-            motions=list(self._motions),
+            motions=motions,
             quality=list(self._quality),
             timing_s=dict(self.timing),
         )
+
+    def _backcorrected(
+        self, motions: list[RelativeMotion], kf_T: list[np.ndarray]
+    ) -> tuple[list[RelativeMotion], list[np.ndarray]]:
+        """Motions and keyframe poses (rectified frame) moved to the latest offset estimate."""
+        delta = self._delta
+        by_to: dict[int, np.ndarray] = {}
+        out = []
+        for m, (T, d_k, gain) in zip(motions, self._motion_offset, strict=True):
+            if gain is None or not np.all(np.isfinite(gain)):
+                out.append(m)
+                continue
+            Tc = T @ se3_exp(gain * (delta - d_k))
+            by_to[m.to_keyframe] = Tc
+            out.append(dataclasses.replace(m, T_from_to=self._to_cam(Tc)))
+        new = [kf_T[0]] if kf_T else []
+        for j in range(1, len(kf_T)):
+            rel = by_to.get(j)
+            if rel is None:  # a segment start, or an uncorrected motion: keep its link
+                rel = se3_inverse(kf_T[j - 1]) @ kf_T[j]
+            new.append(new[j - 1] @ rel)
+        return out, new
 
 
 def _model_error_cov(T: np.ndarray, c: VOConfig) -> np.ndarray:
