@@ -31,8 +31,10 @@ CONTRACT = (
 """The files DESIGN.md's output contract promises in every ``furrow run`` folder (with VO)."""
 
 # realism off: the estimator's latent rolling radius lands with the rest of issue 14
-TEST_DEMO = DemoSettings(train_duration_s=16.0, test_segments_m=(8.0, 7.0), realism=False)
-"""The demo, smaller: about 6 m (9 patches) per training run, 15 m (21 patches) of test route;
+TEST_DEMO = DemoSettings(train_duration_s=10.0, test_segments_m=(8.0, 7.0), realism=False)
+"""The demo, smaller: each training preset out and back (as the demo) but about 3.6 m (5
+patches) per training run, so 10 patches per class under two lights, 15 m (21 patches) of test
+route;
 without the simulator's realism effects (issue 14), for the slip and f_r figures against the
 truth until the estimator calibrates the rolling radius and the drivetrain losses."""
 

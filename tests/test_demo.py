@@ -6,13 +6,28 @@ import html
 import json
 import re
 
+import numpy as np
 import pytest
 import simruns
 from test_cli_errors import run_cli
 
 from furrow.config import FurrowConfig, config_hash
+from furrow.errors import FurrowError
 from furrow.io import input_checksum
-from furrow.jobs.demo import SIM_STAMP, DemoSettings, _sim_cached, demo_route
+from furrow.jobs.demo import (
+    BACK,
+    SIM_STAMP,
+    SUN_BACK_DEG,
+    SUN_OUT_DEG,
+    TRAIN_ROUTES,
+    DemoSettings,
+    _sim_cached,
+    demo_route,
+    training_routes,
+)
+from furrow.sim import Route
+from furrow.sim.render import Lighting
+from furrow.sim.seeding import stream
 
 
 @pytest.fixture(scope="session")
@@ -25,6 +40,23 @@ def test_demo_route_is_the_mixed_preset_shortened():
     assert [(s.terrain, s.length_m) for s in r.segments] == [("dirt_road", 8.0), ("gravel", 7.0)]
     assert [s.turn_deg for s in r.segments] == [15.0, -10.0]  # the preset's turns
     assert [(s.at_m, s.duration_s) for s in r.stops] == [(4.0, 3.0)]
+
+
+def test_training_routes_drive_each_preset_out_and_back_under_a_low_and_a_high_sun():
+    routes = training_routes(2)
+    assert list(routes) == [n + sfx for n in TRAIN_ROUTES for sfx in ("", BACK)]
+    for name in TRAIN_ROUTES:
+        out, back = routes[name], routes[name + BACK]
+        assert out.segments == back.segments and out.name == name
+        assert (out.start_heading_deg, back.start_heading_deg) == (0.0, 180.0)
+        assert out.settings.sun_elevation_deg == SUN_OUT_DEG
+        assert back.settings.sun_elevation_deg == SUN_BACK_DEG
+    # one run per preset, as before issue 25: the presets themselves
+    assert {n: r.start_heading_deg for n, r in training_routes(1).items()} == dict.fromkeys(
+        TRAIN_ROUTES, 0.0
+    )
+    with pytest.raises(FurrowError, match="train_passes"):
+        training_routes(3)
 
 
 @pytest.mark.slow
@@ -85,11 +117,25 @@ def test_demo_reuses_its_simulations_and_training_runs(demo):
     """A second `furrow demo --out` on the same folder would simulate nothing and skip the
     four training runs (same config hash and input checksum, as `furrow batch` resumes)."""
     s = simruns.TEST_DEMO
+    lights = {}
     for name, folder in demo.sims.items():
         key = json.loads((folder / SIM_STAMP).read_text())
         assert _sim_cached(folder, key), name
         assert not _sim_cached(folder, {**key, "resolution": [640, 480]})
         assert key["resolution"] == list(s.resolution)
+        route = Route.model_validate(key["route"])
+        lights[name] = (route, Lighting.random(stream(key["seed"], "light"), route.settings))
+    # every class trained out and back, under two lights (the simulator's draw from each
+    # run's seed): a low and a high sun, other white balances, and not the test route's light
+    assert len(demo.training_runs) == 2 * len(TRAIN_ROUTES)
+    for name in TRAIN_ROUTES:
+        (r_out, l_out), (r_back, l_back) = lights[name], lights[name + BACK]
+        assert r_back.start_heading_deg - r_out.start_heading_deg == 180.0
+        el = [np.degrees(np.arcsin(light.sun_dir[2])) for light in (l_out, l_back)]
+        assert SUN_OUT_DEG[0] <= el[0] <= SUN_OUT_DEG[1] <= el[1] <= SUN_BACK_DEG[1]
+        assert l_out.rgb_gain != l_back.rgb_gain
+    gains = [light.rgb_gain for n, (_, light) in lights.items() if n != "mixed"]
+    assert lights["mixed"][1].rgb_gain not in gains
     for folder in demo.training_runs.values():
         m = json.loads((folder / "metrics.json").read_text())
         # the training runs ran with the demo's calibration overlay

@@ -18,7 +18,17 @@ from furrow.farrange import (
     view_weight,
 )
 from furrow.farrange.fusion import A_REF_RAD, R_HALF_M, accuracy_by_range
-from furrow.farrange.tiles import TILE_FEATURES, tile_features, tile_keyframe, tile_layout
+from furrow.farrange.tiles import (
+    SOURCE_PLANE,
+    SOURCE_STEREO,
+    SOURCE_SURFACE,
+    TILE_FEATURES,
+    GroundSurface,
+    ground_surface,
+    tile_features,
+    tile_keyframe,
+    tile_layout,
+)
 from furrow.features.colour import lbp_histogram
 from furrow.streams import Run
 
@@ -282,11 +292,63 @@ def test_tiles_land_on_the_simulated_ground(sim_frame):
     assert np.median(dxy[near]) < 0.1
     # relative error along the ray stays a small share of the range out to 20 m
     assert np.median(dxy / kt.range_m) < 0.06
-    assert (kt.source == 0).sum() > 0 and (kt.source == 1).sum() > 0
+    assert (kt.source == SOURCE_STEREO).sum() > 0 and (kt.source == SOURCE_SURFACE).sum() > 0
     assert np.all(kt.range_m <= 20.0)
     # every view lies on a kept tile, within range
     # a view is a cell centre inside a tile that reaches 20 m: up to half a cell beyond
     assert kt.view_tile.min() >= 0 and kt.view_range_m.max() <= 20.0 + 0.25
+
+
+@pytest.mark.slow
+def test_far_tiles_on_the_stereo_ground_surface_beat_the_plane(sim_frame):
+    """Issue 25: at 10-20 m a tile put on the keyframe's ground surface (the plane corrected by
+    the far stereo) lands nearer the renderer's ray-ground hit than on the plane alone (the
+    placement before, ``far_stereo=False``), which misses the undulation by ~1 m along the ray."""
+    sim = sim_frame
+    st, cfg = sim.run.stereo, sim.config
+    T_bc = cfg.sensors.T_body_cam()
+    lay = tile_layout(st.calibration, T_bc, 20.0, 16)
+    uc, vc = lay.centres_px()
+    err: dict[bool, list[np.ndarray]] = {True: [], False: []}
+    for i in (20, 60):
+        T = sim.T_world_body(float(sim.camera_t_s[i]))
+        left, right = st.pair(i)
+        rc = sim.renderer.raycast(sim.renderer.T_world_cam(T), T)
+        for far_stereo in (True, False):
+            kt = tile_keyframe(
+                left, right, st.calibration, T, T_bc, lay, far_range_m=20.0,
+                stereo_range_m=8.0, clearance_m=0.13, cell_m=0.25, far_stereo=far_stereo,
+            )  # fmt: skip
+            pix = vc[kt.tile] * st.calibration.width + uc[kt.tile]
+            dxy = np.hypot(rc["x"][pix] - kt.xyz_m[:, 0], rc["y"][pix] - kt.xyz_m[:, 1])
+            far = kt.range_m >= 10
+            err[far_stereo].append(dxy[far])
+            expected = SOURCE_SURFACE if far_stereo else SOURCE_PLANE
+            assert np.all(kt.source[kt.range_m > 8.5] == expected)
+    surface, plane = (np.median(np.concatenate(err[k])) for k in (True, False))
+    assert plane > 0.8  # the plane: about 1.2 m on this route
+    assert surface < 0.5 and surface < 0.5 * plane  # the surface: about 0.35 m
+
+
+def test_ground_surface_follows_a_bump_on_the_plane():
+    """Points on z = 0.1 x (the plane) plus a 0.2 m step beyond x = 10 m: the surface has the
+    plane's height near, the step far, and a ray meets it where the step begins to hold."""
+    x, y = np.meshgrid(np.arange(0.05, 20, 0.1), np.arange(-6, 6, 0.1), indexing="ij")
+    z = 0.1 * x + np.where(x > 10, 0.2, 0.0)
+    surf = ground_surface(np.column_stack([x.ravel(), y.ravel(), z.ravel()]), [0.1, 0, 0], 20.0)
+    assert isinstance(surf, GroundSurface)
+    h, has = surf.height(np.array([3.0, 15.0]), np.array([0.0, 1.0]))
+    assert has.all() and h == pytest.approx([0.3, 1.7], abs=1e-9)
+    # a ray from 2 m up, sinking 0.15 m per m onto the plane (the plane alone: hit at 13.3 m,
+    # the step fully: 12.0 m; the surface ramps the step over a cell or two)
+    t, ok = surf.intersect(np.array([0.0, 0.0, 2.0]), np.array([[1.0, 0.0, 0.1 - 0.15]]), 40.0)
+    assert ok[0] and 12.0 - 0.05 < t[0] < 2.0 / 0.15 - 0.5
+    # without points the surface is the plane, and says it has no correction there
+    bare = ground_surface(np.zeros((0, 3)), [0.1, 0, 0], 20.0)
+    h, has = bare.height(np.array([15.0]), np.array([0.0]))
+    assert not has.any() and h == pytest.approx([1.5])
+    t, ok = bare.intersect(np.array([0.0, 0.0, 2.0]), np.array([[1.0, 0.0, 0.02]]), 400.0)
+    assert not ok[0] and t[0] == pytest.approx(2.0 / 0.08)
 
 
 class _TruthPoses:

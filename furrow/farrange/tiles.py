@@ -17,12 +17,27 @@ Each tile is put on the ground through its centre pixel's ray (the integer pixel
   ``map.far_range_stereo_m``; at least 30 % of the tile's matched pixels valid). A tile whose
   stereo centre lies above the undercarriage in the body frame is not ground (bush, tree,
   obstacle) and is dropped;
-* ``source = plane``: elsewhere, the ray's intersection with the keyframe's ground plane,
-  z = a x + b y + c in the body frame, least-squares fitted (twice, trimming residuals over
-  3 robust sigmas) to the keyframe's stereo ground points (below the undercarriage); the body
-  frame's own ground plane z = 0 when fewer than 100 points. Rays that do not meet the plane
-  in front of the camera (above its horizon) or meet it beyond ``map.far_range_m`` (flat
-  distance) are sky or too far: dropped.
+* ``source = surface`` (issue 25): elsewhere, the ray's first crossing of the keyframe's
+  ground surface: the keyframe's ground plane (below) plus a height correction on a grid of
+  :data:`SURFACE_CELL_M` cells in the body frame, the median height of the keyframe's own stereo
+  ground points over the plane in each cell (the same match, out to ``map.far_range_m``; at
+  least :data:`SURFACE_MIN_POINTS` points, residuals within :data:`SURFACE_MAX_RESID_M`),
+  averaged with its 8 neighbours (normalised convolution; holes filled from their neighbours
+  :data:`SURFACE_FILL_PASSES` times) and bilinear between cell centres. The plane alone follows
+  the ground only to first order, and beyond the 8 m it was fitted on, a 5 cm rise of the
+  undulation moves the ray's hit about 1 m along it (at 15 m, the camera 0.8 m up); the far
+  stereo depths are noisy one by one but their median over a cell's tens of points is not.
+  On the simulated ``parcels`` (bench/far_range.py, true poses) the median error of a 10-20 m
+  tile's ground centre fell from about 1.1 m on the plane to about 0.4 m;
+* ``source = plane``: where the surface has no correction (no stereo cell near the hit), the
+  ray's intersection with the keyframe's ground plane, z = a x + b y + c in the body frame,
+  least-squares fitted (twice, trimming residuals over 3 robust sigmas) to the keyframe's
+  stereo ground points within ``map.far_range_stereo_m`` (below the undercarriage); the body
+  frame's own ground plane z = 0 when fewer than 100 points. Rays that do not meet the
+  ground in front of the camera (above its horizon) or meet it beyond ``map.far_range_m``
+  (flat distance) are sky or too far: dropped.
+
+The views (below) lift a cell's centre onto the same surface.
 
 Per tile: the 18 appearance features :data:`TILE_FEATURES` (the ``colour_ext`` definitions of
 :func:`furrow.features.colour.colour_ext_features`, computed for all tiles of an image at once:
@@ -33,7 +48,7 @@ of the ground centre, range (m, horizontal distance camera -> ground centre), vi
 
 For the fused map each keyframe also lists its *views*: the world-grid cells (``map.cell_m``
 cells, cell (i, j) centred at ((i + 1/2) cell, (j + 1/2) cell)) within ``map.far_range_m``
-whose centre, lifted onto the keyframe's ground plane, projects into a kept tile, with that
+whose centre, lifted onto the keyframe's ground surface, projects into a kept tile, with that
 cell's range, grazing angle and the pixel's colour (the orthophoto). The stereo ground points
 (every second matched pixel) are kept for the DEM.
 """
@@ -58,10 +73,13 @@ from furrow.streams import StereoCalibration, StereoSequence
 __all__ = [
     "SOURCE_PLANE",
     "SOURCE_STEREO",
+    "SOURCE_SURFACE",
+    "GroundSurface",
     "TILE_FEATURES",
     "TileLayout",
     "TileSet",
     "fit_ground_plane",
+    "ground_surface",
     "group_median",
     "tile_features",
     "tile_keyframe",
@@ -78,8 +96,14 @@ TILE_FEATURES: list[str] = (
 )
 """Appearance features of a tile (rad, rad^2, contrast-normalised gradient, LBP shares)."""
 
-SOURCE_STEREO, SOURCE_PLANE = 0, 1
-"""``TileSet.source`` codes: the tile's depth came from stereo, or from the ground plane."""
+SOURCE_STEREO, SOURCE_PLANE, SOURCE_SURFACE = 0, 1, 2
+"""``TileSet.source`` codes: the tile's depth came from its own stereo, from the ground plane,
+or from the ground surface (the plane corrected by the keyframe's far stereo)."""
+
+SURFACE_CELL_M = 2.0
+SURFACE_MIN_POINTS = 8
+SURFACE_MAX_RESID_M = 0.6
+SURFACE_FILL_PASSES = 2
 
 MIN_TILE_PX = 4
 TILE_MIN_M = 0.5
@@ -369,6 +393,121 @@ def fit_ground_plane(p_body: np.ndarray) -> tuple[np.ndarray, int]:
     return coef, int(keep.sum())
 
 
+@dataclass(frozen=True)
+class GroundSurface:
+    """A keyframe's ground in its body frame: the plane z = a x + b y + c (``plane``) plus a
+    height correction ``dz`` on cells of ``cell_m`` (cell (i, j) centred at
+    (x0 + (i + 1/2) cell, y0 + (j + 1/2) cell), NaN where no stereo cell is near)."""
+
+    plane: np.ndarray
+    x0: float = 0.0
+    y0: float = 0.0
+    cell_m: float = SURFACE_CELL_M
+    dz: np.ndarray = field(default_factory=lambda: np.full((1, 1), np.nan))
+
+    def correction(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Bilinear correction (m) at body (x, y); NaN where a corner cell has none."""
+        fi = (np.asarray(x, float) - self.x0) / self.cell_m - 0.5
+        fj = (np.asarray(y, float) - self.y0) / self.cell_m - 0.5
+        ni, nj = self.dz.shape
+        i = np.floor(fi).astype(np.int64)
+        j = np.floor(fj).astype(np.int64)
+        a, b = fi - i, fj - j
+        i0, i1 = np.clip(i, 0, ni - 1), np.clip(i + 1, 0, ni - 1)
+        j0, j1 = np.clip(j, 0, nj - 1), np.clip(j + 1, 0, nj - 1)
+        d = self.dz
+        out = (
+            d[i0, j0] * (1 - a) * (1 - b)
+            + d[i1, j0] * a * (1 - b)
+            + d[i0, j1] * (1 - a) * b
+            + d[i1, j1] * a * b
+        )
+        outside = (fi < -0.5) | (fi > ni - 0.5) | (fj < -0.5) | (fj > nj - 0.5)
+        return np.where(outside, np.nan, out)
+
+    def height(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ground height z (m, body frame) at (x, y), and whether the correction was there
+        (else the plane's)."""
+        a, b, c = self.plane
+        corr = self.correction(x, y)
+        has = np.isfinite(corr)
+        return a * np.asarray(x) + b * np.asarray(y) + c + np.where(has, corr, 0.0), has
+
+    def intersect(
+        self, origin: np.ndarray, d: np.ndarray, t_max: float, step_m: float = 0.1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Parameter t (NaN: no hit) of the first crossing of the rays origin + t d (body
+        frame; d (N, 3), any length) with the surface, marched in steps of ``step_m`` of
+        horizontal travel out to ``t_max`` (in units of d) and refined linearly; and whether
+        the hit's height had the correction."""
+        d = np.asarray(d, float)
+        n = len(d)
+        if n == 0:
+            return np.zeros(0), np.zeros(0, bool)
+        horiz = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+        n_steps = int(np.ceil(t_max * horiz.max() / step_m)) + 1
+        ts = np.arange(n_steps)[None, :] * (step_m / horiz)[:, None]  # (N, S)
+        px = origin[0] + ts * d[:, 0, None]
+        py = origin[1] + ts * d[:, 1, None]
+        pz = origin[2] + ts * d[:, 2, None]
+        zg, _ = self.height(px, py)
+        above = pz - zg
+        below = (above <= 0) & (ts <= t_max)
+        hit = below.any(axis=1)
+        k = np.argmax(below, axis=1)
+        k0 = np.maximum(k - 1, 0)
+        r = np.arange(n)
+        a0, a1 = above[r, k0], above[r, k]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = np.where(a0 > a1, a0 / (a0 - a1), 0.0)
+        t = ts[r, k0] + frac * (ts[r, k] - ts[r, k0])
+        t = np.where(hit & (k > 0), t, np.nan)
+        p = origin + np.nan_to_num(t)[:, None] * d
+        _, has = self.height(p[:, 0], p[:, 1])
+        return t, has & np.isfinite(t)
+
+
+def ground_surface(
+    p_body: np.ndarray, plane: np.ndarray, extent_m: float, cell_m: float = SURFACE_CELL_M
+) -> GroundSurface:
+    """The :class:`GroundSurface` of a keyframe from its stereo points ``p_body`` (N, 3) (body
+    frame, any range) and its ground ``plane`` (a, b, c): per cell of ``cell_m`` over
+    x in [0, ``extent_m``], y in [-``extent_m``, ``extent_m``] the median of the points'
+    heights over the plane (those within :data:`SURFACE_MAX_RESID_M`; a cell of fewer than
+    :data:`SURFACE_MIN_POINTS` has none), then each cell the mean of the medians of itself
+    and its 8 neighbours that have one (NaN if none has)."""
+    n_i = max(1, int(np.ceil(extent_m / cell_m)))
+    n_j = 2 * n_i
+    x0, y0 = 0.0, -n_i * cell_m
+    p = np.asarray(p_body, float).reshape(-1, 3)
+    res = p[:, 2] - (plane[0] * p[:, 0] + plane[1] * p[:, 1] + plane[2])
+    i = np.floor((p[:, 0] - x0) / cell_m).astype(np.int64)
+    j = np.floor((p[:, 1] - y0) / cell_m).astype(np.int64)
+    ok = (np.abs(res) <= SURFACE_MAX_RESID_M) & (i >= 0) & (i < n_i) & (j >= 0) & (j < n_j)
+    med, count = group_median(i[ok] * n_j + j[ok], res[ok], n_i * n_j)
+    med = np.where(count >= SURFACE_MIN_POINTS, med, np.nan).reshape(n_i, n_j)
+    dz = _neighbour_mean(med)
+    for _ in range(SURFACE_FILL_PASSES):  # holes: the mean of the neighbours that have one
+        dz = np.where(np.isfinite(dz), dz, _neighbour_mean(dz))
+    return GroundSurface(np.asarray(plane, float), x0, y0, float(cell_m), dz)
+
+
+def _neighbour_mean(v: np.ndarray) -> np.ndarray:
+    """Each cell's mean over itself and its 8 neighbours of the finite values (NaN if none)."""
+    n_i, n_j = v.shape
+    has = np.isfinite(v)
+    val = np.pad(np.where(has, v, 0.0), 1)
+    wgt = np.pad(has.astype(float), 1)
+    num = np.zeros((n_i, n_j))
+    den = np.zeros((n_i, n_j))
+    for di in (0, 1, 2):
+        for dj in (0, 1, 2):
+            num += val[di : di + n_i, dj : dj + n_j]
+            den += wgt[di : di + n_i, dj : dj + n_j]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, np.nan)
+
+
 def group_median(
     group: np.ndarray, values: np.ndarray, n_groups: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -417,12 +556,14 @@ def tile_keyframe(
     clearance_m: float,
     cell_m: float,
     ids: np.ndarray | None = None,
+    far_stereo: bool = True,
 ) -> KeyframeTiles:
     """Tiles of one keyframe on the ground, with features and views (module docstring).
 
     ``T_world_body`` (4, 4) is the keyframe's pose, ``T_body_cam`` the left optical frame in
     the body, ``clearance_m`` the undercarriage height (ground points lie below it in the
-    body frame), ``cell_m`` the world grid of the views."""
+    body frame), ``cell_m`` the world grid of the views. ``far_stereo`` False puts the tiles
+    beyond ``stereo_range_m`` on the fitted plane alone (the placement before issue 25)."""
     ids = layout.id_image() if ids is None else ids
     n_t = layout.n_tiles
     fx, fy, cx, cy = calib.fx, calib.fy, calib.cx, calib.cy
@@ -431,21 +572,24 @@ def tile_keyframe(
     first_row = int(layout.band_v[0, 0]) if len(layout.band_v) else 0
     _, d_max = ground_view(calib, T_body_cam, stereo_range_m)
     # one SGBM match: 3-D points with their pixels
+    match_m = max(far_range_m, stereo_range_m) if far_stereo else stereo_range_m
     p_cam, _ = disparity_points(
-        left, right, calib, stereo_range_m, stride=1, first_row=first_row, max_disparity_px=d_max
+        left, right, calib, match_m, stride=1, first_row=first_row, max_disparity_px=d_max
     )
     k = max(1, int(calib.width) // 320)
     u_pt = np.rint(p_cam[:, 0] * fx / p_cam[:, 2] + cx).astype(np.int64)
     v_pt = np.rint(p_cam[:, 1] * fy / p_cam[:, 2] + cy).astype(np.int64)
     inside = (u_pt >= 0) & (u_pt < calib.width) & (v_pt >= 0) & (v_pt < calib.height)
     p_body = p_cam @ R_bc.T + c_b
-    ground = inside & (p_body[:, 2] < clearance_m)
+    near_pt = p_cam[:, 2] <= stereo_range_m  # the depth the plane and the stereo tiles use
+    ground = inside & near_pt & (p_body[:, 2] < clearance_m)
     plane, _ = fit_ground_plane(p_body[ground])
+    surface = ground_surface(p_body[inside] if far_stereo else np.zeros((0, 3)), plane, far_range_m)
     n_b = np.array([-plane[0], -plane[1], 1.0])
     n_b /= np.linalg.norm(n_b)
     # stereo depth per tile: median depth of its matched pixels
     tid_pt = np.where(
-        inside, ids[v_pt.clip(0, calib.height - 1), u_pt.clip(0, calib.width - 1)], -1
+        inside & near_pt, ids[v_pt.clip(0, calib.height - 1), u_pt.clip(0, calib.width - 1)], -1
     )
     has_t = tid_pt >= 0
     z_med, n_pts = group_median(tid_pt[has_t], p_cam[has_t, 2], n_t)
@@ -457,11 +601,9 @@ def tile_keyframe(
     use_stereo = (n_pts >= MIN_STEREO_SHARE * matched_px) & np.isfinite(z_med)
     p_st = c_b + d_body * np.nan_to_num(z_med)[:, None]
     obstacle = use_stereo & (p_st[:, 2] >= clearance_m)
-    # plane intersection: n.(c + t d) = plane c / n_z-scaled: z - a x - b y = c0
-    nd = d_body @ np.array([-plane[0], -plane[1], 1.0])
-    nc0 = plane[2] - (c_b[2] - plane[0] * c_b[0] - plane[1] * c_b[1])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_pl = np.where(nd < -1e-6, nc0 / nd, np.nan)
+    # the ray's first crossing of the ground surface (the plane where it has no correction)
+    t_max = 1.5 * far_range_m / max(float(np.hypot(d_body[:, 0], d_body[:, 1]).min()), 1e-3)
+    t_pl, on_surface = surface.intersect(c_b, d_body, t_max)
     p_pl = c_b + d_body * t_pl[:, None]
     p_tile = np.where(use_stereo[:, None], p_st, p_pl)
     rng = np.hypot(p_tile[:, 0] - c_b[0], p_tile[:, 1] - c_b[1])
@@ -484,9 +626,9 @@ def tile_keyframe(
     near = np.hypot(xw - cam_w[0], yw - cam_w[1]) <= far_range_m
     I, J, xw, yw = I[near], J[near], xw[near], yw[near]
     R_wb, t_wb = T_world_body[:3, :3], T_world_body[:3, 3]
-    # body (x, y) of the cell centre at the world height of the body origin, then onto the plane
+    # body (x, y) of the cell centre at the world height of the body origin, then onto the ground
     pb = (np.column_stack([xw, yw, np.full(xw.size, t_wb[2])]) - t_wb) @ R_wb
-    pb[:, 2] = plane[0] * pb[:, 0] + plane[1] * pb[:, 1] + plane[2]
+    pb[:, 2] = surface.height(pb[:, 0], pb[:, 1])[0]
     pc = (pb - c_b) @ R_bc
     front = pc[:, 2] > 0.3
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -511,7 +653,11 @@ def tile_keyframe(
         xyz_m=xyz_w,
         range_m=rng[keep],
         view_angle_rad=angle[keep],
-        source=np.where(use_stereo[keep], SOURCE_STEREO, SOURCE_PLANE).astype(np.uint8),
+        source=np.where(
+            use_stereo[keep],
+            SOURCE_STEREO,
+            np.where(on_surface[keep], SOURCE_SURFACE, SOURCE_PLANE),
+        ).astype(np.uint8),
         rgb=rgb_mean[keep],
         view_tile=vt[sel],
         view_ij=np.column_stack([I[inimg][sel], J[inimg][sel]]),
@@ -529,6 +675,7 @@ def tile_run(
     config: FurrowConfig,
     frame_indices: Sequence[int] | None = None,
     on_frame: Callable[[int, int], None] | None = None,
+    far_stereo: bool = True,
 ) -> TileSet:
     """Tiles of a run's keyframes (one each ``map.far_range_spacing_m`` of travel unless
     ``frame_indices`` are given), on the ground through ``T_world_body_at(t_ns) -> (M, 4, 4)``
@@ -572,6 +719,7 @@ def tile_run(
                 clearance_m=config.vehicle.undercarriage_height_m,
                 cell_m=mc.cell_m,
                 ids=ids,
+                far_stereo=far_stereo,
             )
         )
         spent += time.perf_counter() - t0

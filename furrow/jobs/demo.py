@@ -3,10 +3,14 @@
 0. simulate the ``reference`` preset (concrete, straight legs and U-turns, RTK GNSS; no
    images) and ``furrow calibrate`` the vehicle on it: the zero-condition rolling radii, the
    track and the drivetrain loss, the overlay every later stage uses (``calibration.yaml``);
-1. simulate the four single-terrain training runs (``train-ploughed``, ``train-unploughed``,
-   ``train-dirt-road``, ``train-gravel``, cut to ``train_duration_s``) and a short version of
-   the ``mixed`` test route (dirt road then gravel, the turn, the stop and the undulation of the
-   preset, with shorter segments) with stereo images;
+1. simulate the single-terrain training runs and a short version of the ``mixed`` test route
+   (dirt road then gravel, the turn, the stop and the undulation of the preset, with shorter
+   segments) with stereo images. Each of the four training presets (``train-ploughed``,
+   ``train-unploughed``, ``train-dirt-road``, ``train-gravel``) is driven twice, each run cut to
+   ``train_duration_s`` (:func:`training_routes`): out as the preset (heading east) under a low
+   sun, and back the other way (heading west) under a high one, each with its own seed, so its
+   own sun azimuth, cloud cover, exposure and white balance: the model sees two lights and both
+   directions of travel per class rather than one of each;
 2. ``furrow batch`` the training runs (``furrow run`` on each, on a dask LocalCluster);
 3. ``furrow train`` a colour+proprio terrain model on their ``patches.csv``;
 4. ``furrow run`` the test route with the model, and summarise it against the simulator's
@@ -16,8 +20,9 @@ The simulations are tasks on the same cluster as the batch (the long test route 
 runs beside the training runs). Inside ``out`` the layout is::
 
     calibration.yaml     furrow calibrate on the reference run (+ calibration.html)
-    sims/<route>/        furrow simulate output (run.mcap, ground_truth.csv, ...) + demo_sim.json
-    runs/<route>/        furrow run output of each training run, summary.csv beside them
+    sims/<run>/          furrow simulate output (run.mcap, ground_truth.csv, ...) + demo_sim.json
+                         (<run>: mixed, train-<class> out, train-<class>-back)
+    runs/<run>/          furrow run output of each training run, summary.csv beside them
     model/               the trained terrain model
     test/                furrow run output of the test route: report.html and the rest
 
@@ -45,13 +50,27 @@ from furrow.config import FurrowConfig
 from furrow.errors import FurrowError
 from furrow.jobs.run import PipelineResult
 
-__all__ = ["DemoResult", "DemoSettings", "TerrainSlip", "demo_route", "run_demo", "terrain_slip"]
+__all__ = [
+    "DemoResult",
+    "DemoSettings",
+    "TerrainSlip",
+    "demo_route",
+    "run_demo",
+    "terrain_slip",
+    "training_routes",
+]
 
 log = logging.getLogger(__name__)
 
 TRAIN_ROUTES = ("train-ploughed", "train-unploughed", "train-dirt-road", "train-gravel")
+"""The single-terrain training presets (furrow/sim/routes)."""
 TEST_ROUTE = "mixed"
 SIM_STAMP = "demo_sim.json"
+BACK = "-back"
+"""Suffix of a training preset's run driven the other way (:func:`training_routes`)."""
+SUN_OUT_DEG, SUN_BACK_DEG = (15.0, 42.0), (42.0, 70.0)
+"""Sun elevation spans of the out and back training runs: the two halves of the simulator's
+span (``SimSettings.sun_elevation_deg``, 15-70 deg), so each class has a low and a high sun."""
 
 
 @dataclass(frozen=True)
@@ -59,7 +78,10 @@ class DemoSettings:
     """How big the demo is. The defaults fit ``make demo`` in a few minutes on two cores.
 
     ``train_duration_s``: each training run is cut after this many seconds (2 s at rest, a
-    1.7 s start, then 0.5 m/s: 24 s give about 10 m, 14 patches of 0.7 m); ``test_segments_m``:
+    1.7 s start, then 0.5 m/s: 16 s give about 6.5 m, 9 patches of 0.7 m); ``train_passes``:
+    runs per training preset (2: out and back, under two lights, :func:`training_routes`; 1:
+    the preset alone, heading east under one light, the demo before issue 25, which had 24 s
+    runs: 14 patches per class under one light); ``test_segments_m``:
     lengths of the test route's dirt-road and gravel segments (the preset has 30 and 20 m);
     ``resolution``: stereo image size (the VO and the ground patches work at 320x240 with the
     simulated Bumblebee XB3's 0.24 m baseline; 640x480 has four times the pixels to render;
@@ -71,7 +93,8 @@ class DemoSettings:
     carries the uncalibrated 2 % prior).
     """
 
-    train_duration_s: float = 24.0
+    train_duration_s: float = 16.0
+    train_passes: int = 2
     test_segments_m: tuple[float, float] = (12.0, 10.0)
     resolution: tuple[int, int] = (320, 240)
     image_format: str = "jpeg"
@@ -80,6 +103,40 @@ class DemoSettings:
     features: str = "colour+proprio"
     realism: bool = True
     calibrate: bool = True
+
+
+def training_routes(passes: int = 2) -> dict[str, Any]:
+    """The training runs, name -> :class:`furrow.sim.Route`: each preset of
+    :data:`TRAIN_ROUTES` as it is (heading east, sun elevation in :data:`SUN_OUT_DEG`) and,
+    with ``passes`` = 2, the same preset driven the other way (``<preset>-back``:
+    ``start_heading_deg`` 180, sun in :data:`SUN_BACK_DEG`). The light's azimuth, cloud cover,
+    exposure and white balance are drawn from each run's seed (furrow.sim.render.Lighting).
+    With ``passes`` = 1 the presets are returned unchanged (the simulator's whole sun span).
+
+    Raises:
+        FurrowError: ``passes`` is not 1 or 2.
+    """
+    from furrow.sim import load_route
+
+    if passes not in (1, 2):
+        raise FurrowError(f"demo: train_passes is {passes}; give 1 (out) or 2 (out and back)")
+    out: dict[str, Any] = {}
+    for name in TRAIN_ROUTES:
+        route = load_route(name)
+        if passes == 1:
+            out[name] = route
+            continue
+        for suffix, heading, sun in (("", 0.0, SUN_OUT_DEG), (BACK, 180.0, SUN_BACK_DEG)):
+            out[name + suffix] = route.model_copy(
+                update={
+                    "name": name + suffix,
+                    "start_heading_deg": route.start_heading_deg + heading,
+                    "settings": route.settings.model_copy(update={"sun_elevation_deg": sun}),
+                    "description": route.description
+                    + (" (driven the other way)" if suffix else ""),
+                }
+            )
+    return out
 
 
 def demo_route(settings: DemoSettings | None = None):
@@ -273,7 +330,6 @@ def run_demo(
     from furrow.jobs.batch import run_batch
     from furrow.jobs.run import run_pipeline
     from furrow.jobs.train import train_model
-    from furrow.sim import load_route
 
     cfg = config or FurrowConfig()
     s = settings or DemoSettings()
@@ -284,7 +340,8 @@ def run_demo(
     timing: dict[str, float] = {}
 
     # the test route first: it is the longest simulation and runs beside the training runs
-    routes = {TEST_ROUTE: demo_route(s)} | {name: load_route(name) for name in TRAIN_ROUTES}
+    train = training_routes(s.train_passes)
+    routes = {TEST_ROUTE: demo_route(s)} | train
     if not s.realism:
         routes = {name: r.without_realism() for name, r in routes.items()}
     sims = {name: root / "sims" / name for name in routes}
@@ -328,12 +385,12 @@ def run_demo(
                 f"{1000 * calibration.rolling_radius_left_m:.2f} / "
                 f"{1000 * calibration.rolling_radius_right_m:.2f} mm)"
             )
-        for n in TRAIN_ROUTES:
+        for n in train:
             if n in futures:
                 timing[f"simulate {n}"] = _result(futures[n], f"simulating {n}")
         timing["simulate (training runs, wall)"] = time.perf_counter() - t_start
-        kept = [n for n in TRAIN_ROUTES if n not in futures]
-        fresh = [n for n in TRAIN_ROUTES if n in futures]
+        kept = [n for n in train if n not in futures]
+        fresh = [n for n in train if n in futures]
         say(
             f"training runs in {root / 'sims'}: simulated {', '.join(fresh) or 'none'}"
             + (f"; reused {', '.join(kept)}" if kept else "")
@@ -341,7 +398,7 @@ def run_demo(
 
         t0 = time.perf_counter()
         batch = run_batch(
-            [sims[n] for n in TRAIN_ROUTES],
+            [sims[n] for n in train],
             root / "runs",
             config=cfg,
             workers=s.workers,
@@ -356,7 +413,7 @@ def run_demo(
                 reused.append(f"runs/{it.run}")
             else:
                 timing[f"furrow run {it.run}"] = it.duration_s
-        runs = {n: root / "runs" / n for n in TRAIN_ROUTES}
+        runs = {n: root / "runs" / n for n in train}
         say(f"furrow batch: {len(runs)} training runs in {root / 'runs'}")
 
         t0 = time.perf_counter()
