@@ -48,7 +48,8 @@ def main() -> None:
         resolution=tuple(int(v) for v in args.resolution.split("x")),
     )
     print(
-        f"furrow demo: train {s.train_duration_s} s x 4, test segments {s.test_segments_m} m, "
+        f"furrow demo: train {s.train_duration_s} s x {4 * s.train_passes}, test segments "
+        f"{s.test_segments_m} m, "
         f"{s.resolution[0]}x{s.resolution[1]} {s.image_format}, {s.workers} workers; "
         f"{os.cpu_count()} cores"
     )

@@ -115,7 +115,7 @@ def test_demo_pages_read_as_a_user_would_want(demo):
 @pytest.mark.slow
 def test_demo_reuses_its_simulations_and_training_runs(demo):
     """A second `furrow demo --out` on the same folder would simulate nothing and skip the
-    four training runs (same config hash and input checksum, as `furrow batch` resumes)."""
+    eight training runs (same config hash and input checksum, as `furrow batch` resumes)."""
     s = simruns.TEST_DEMO
     lights = {}
     for name, folder in demo.sims.items():
