@@ -51,6 +51,16 @@ def test_training_routes_drive_each_preset_out_and_back_under_a_low_and_a_high_s
         assert (out.start_heading_deg, back.start_heading_deg) == (0.0, 180.0)
         assert out.settings.sun_elevation_deg == SUN_OUT_DEG
         assert back.settings.sun_elevation_deg == SUN_BACK_DEG
+    # with the simulator's appearance on (the demo's default), the lights the demo's seeds draw:
+    # each class under a low and a high sun and two white balances
+    for k, name in enumerate(TRAIN_ROUTES):
+        out, back = (
+            Lighting.random(stream(DemoSettings().seed + 1 + 2 * k + i, "light"), r.settings)
+            for i, r in enumerate((routes[name], routes[name + BACK]))
+        )
+        el = [np.degrees(np.arcsin(light.sun_dir[2])) for light in (out, back)]
+        assert SUN_OUT_DEG[0] <= el[0] <= SUN_OUT_DEG[1] <= el[1] <= SUN_BACK_DEG[1]
+        assert out.rgb_gain != back.rgb_gain
     # one run per preset, as before issue 25: the presets themselves
     assert {n: r.start_heading_deg for n, r in training_routes(1).items()} == dict.fromkeys(
         TRAIN_ROUTES, 0.0
@@ -126,16 +136,16 @@ def test_demo_reuses_its_simulations_and_training_runs(demo):
         route = Route.model_validate(key["route"])
         lights[name] = (route, Lighting.random(stream(key["seed"], "light"), route.settings))
     # every class trained out and back, under two lights (the simulator's draw from each
-    # run's seed): a low and a high sun, other white balances, and not the test route's light
+    # run's seed; the test-sized demo runs without realism, so without issue 16's appearance:
+    # sun direction and exposure differ, no white balance), none the test route's light
     assert len(demo.training_runs) == 2 * len(TRAIN_ROUTES)
     for name in TRAIN_ROUTES:
         (r_out, l_out), (r_back, l_back) = lights[name], lights[name + BACK]
         assert r_back.start_heading_deg - r_out.start_heading_deg == 180.0
-        el = [np.degrees(np.arcsin(light.sun_dir[2])) for light in (l_out, l_back)]
-        assert SUN_OUT_DEG[0] <= el[0] <= SUN_OUT_DEG[1] <= el[1] <= SUN_BACK_DEG[1]
-        assert l_out.rgb_gain != l_back.rgb_gain
-    gains = [light.rgb_gain for n, (_, light) in lights.items() if n != "mixed"]
-    assert lights["mixed"][1].rgb_gain not in gains
+        assert l_out.exposure != l_back.exposure
+        assert not np.allclose(l_out.sun_dir, l_back.sun_dir, atol=0.05)
+    exposures = [light.exposure for n, (_, light) in lights.items() if n != "mixed"]
+    assert lights["mixed"][1].exposure not in exposures
     for folder in demo.training_runs.values():
         m = json.loads((folder / "metrics.json").read_text())
         # the training runs ran with the demo's calibration overlay
