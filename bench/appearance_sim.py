@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import pickle
 import time
 from pathlib import Path
 
@@ -89,14 +90,31 @@ def patch_crop(sim, t_s: float, frame: int, ahead_m: tuple[float, float], half_w
     mask = np.zeros(img.shape[:2], np.uint8)
     cv2.fillPoly(mask, [np.round(uv).astype(np.int32)], 1)
     sl = (slice(lo[1], hi[1]), slice(lo[0], hi[0]))
-    return img[sl], mask[sl] > 0
+    return img[sl], mask[sl] > 0, img, int(lo[1])
 
 
-def sim_table(
-    appearance: bool, seeds: int, resolution: tuple[int, int], spacing_m: float, ahead_m, half_m
-) -> pd.DataFrame:
-    """Near-range patches of ``seeds`` runs per class, with the appearance effects on or off."""
-    rows = []
+def sim_crops(
+    appearance: bool,
+    seeds: int,
+    resolution: tuple[int, int],
+    spacing_m: float,
+    ahead_m,
+    half_m,
+    cache: Path | None = None,
+) -> list[dict]:
+    """Near-range patch crops of ``seeds`` runs per class, with the appearance effects on or
+    off: per crop its class, run, frame, ``rgb`` and ``mask`` (:func:`patch_crop`) and
+    ``ground``: the frame's rows from the patch's top edge down (the nearer ground the
+    keyframe sees, 2x2-block averaged, uint8) for the per-frame colour constancy. Rendered
+    once per setting and cached in ``cache`` (a pickle keyed by the arguments)."""
+    key = (
+        f"crops_{int(appearance)}_{seeds}_{resolution[0]}x{resolution[1]}_{spacing_m:g}_"
+        f"{ahead_m[0]:g}-{ahead_m[1]:g}_{half_m:g}.pkl"
+    )
+    if cache is not None and (cache / key).is_file():
+        with open(cache / key, "rb") as f:
+            return pickle.load(f)
+    crops = []
     for k, cls in enumerate(CLASSES):
         route = load_route(f"train-{cls.replace('_', '-')}")
         settings = route.settings.model_copy(update={"appearance": appearance})
@@ -113,17 +131,45 @@ def sim_table(
                 got = patch_crop(sim, t_f, frame, ahead_m, half_m)
                 if got is None:
                     continue
-                rgb, mask = got
-                row = {
-                    "patch_id": len(rows),
-                    "run": f"{cls}-{seed}",
-                    "source": f"sim:{cls}:{seed}:{frame}",
-                    "label": cls,
-                    "n_points": int(mask.sum()),
-                }
-                row.update(zip(COLOUR_FEATURES, image_colour_features(rgb, mask), strict=True))
-                row.update(zip(COLOUR_EXT_FEATURES, colour_ext_features(rgb, mask), strict=True))
-                rows.append(row)
+                rgb, mask, img, top = got
+                below = img[top:].astype(np.float64)
+                h, w = (below.shape[0] // 2) * 2, (below.shape[1] // 2) * 2
+                ground = below[:h, :w].reshape(h // 2, 2, w // 2, 2, 3).mean(axis=(1, 3))
+                crops.append(
+                    {
+                        "label": cls,
+                        "run": f"{cls}-{seed}",
+                        "frame": frame,
+                        "rgb": rgb,
+                        "mask": mask,
+                        "ground": ground.round().astype(np.uint8),
+                    }
+                )
+    if cache is not None:
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = cache / f".{key}.{os.getpid()}.tmp"
+        with open(tmp, "wb") as f:
+            pickle.dump(crops, f, protocol=pickle.HIGHEST_PROTOCOL)
+        tmp.replace(cache / key)
+    return crops
+
+
+def sim_table(crops: list[dict]) -> pd.DataFrame:
+    """The FeatureTable of the crops (one row per patch): the ``colour`` and ``colour_ext``
+    columns of the real photographs' features."""
+    rows = []
+    for c in crops:
+        rgb, mask = c["rgb"], c["mask"]
+        row = {
+            "patch_id": len(rows),
+            "run": c["run"],
+            "source": f"sim:{c['run']}:{c['frame']}",
+            "label": c["label"],
+            "n_points": int(mask.sum()),
+        }
+        row.update(zip(COLOUR_FEATURES, image_colour_features(rgb, mask), strict=True))
+        row.update(zip(COLOUR_EXT_FEATURES, colour_ext_features(rgb, mask), strict=True))
+        rows.append(row)
     return finalize_table(pd.DataFrame(rows))
 
 

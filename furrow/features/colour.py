@@ -25,7 +25,13 @@ import numpy as np
 import pandas as pd
 
 from furrow.errors import DataError, ReaderError
-from furrow.features.sets import COLOUR_EXT_FEATURES, COLOUR_FEATURES, LBP_BINS
+from furrow.features.sets import (
+    COLOUR_EXT_FEATURES,
+    COLOUR_FEATURES,
+    COLOUR_INV_FEATURES,
+    INV_LBP_SCALES,
+    LBP_BINS,
+)
 from furrow.features.table import finalize_table
 
 __all__ = [
@@ -45,6 +51,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+_LUMA = np.array([0.299, 0.587, 0.114])  # ITU-R 601 luma weights
 
 
 def c1c2c3(rgb: np.ndarray) -> np.ndarray:
@@ -261,3 +268,110 @@ def image_folder_table(path: str | Path, extended: bool = True) -> pd.DataFrame:
         rows.append(row)
     log.info("%s: colour features of %d images", p, len(rows))
     return finalize_table(pd.DataFrame(rows))
+
+
+# ------------------------------------------------------------------ colour constancy (issue 25)
+def illuminant(pixels: np.ndarray, p: float = 6.0) -> np.ndarray:
+    """Shades-of-grey estimate of the light's colour (Finlayson and Trezzi 2004) from (N, 3)
+    linear RGB pixels: the Minkowski p-mean per channel, (mean x_c^p)^(1/p), normalised to a
+    mean of 1. ``p = 1`` is grey-world (Buchsbaum 1980), ``p = inf`` max-RGB (white patch).
+    (1, 1, 1) when there is no pixel or a channel is black."""
+    x = np.asarray(pixels, dtype=np.float64).reshape(-1, 3)
+    if x.shape[0] == 0:
+        return np.ones(3)
+    if np.isinf(p):
+        e = x.max(axis=0)
+    else:
+        scale = max(float(x.max()), 1e-12)
+        e = ((x / scale) ** p).mean(axis=0) ** (1.0 / p) * scale
+    if not np.all(e > 0):
+        return np.ones(3)
+    return e / e.mean()
+
+
+def colour_constancy(
+    rgb: np.ndarray,
+    mask: np.ndarray | None = None,
+    p: float = 6.0,
+    reference: np.ndarray | None = None,
+) -> np.ndarray:
+    """``rgb`` (..., 3) under a neutral light: each channel divided by the :func:`illuminant`
+    (a von Kries, diagonal correction: what a camera's white balance is) estimated from
+    ``reference`` ((N, 3) or (..., 3) pixels: the frame's ground, the run's ground) or, when
+    None, from the pixels of ``rgb`` where ``mask`` is True. Float64, the same brightness
+    scale as ``rgb`` (the illuminant has mean 1). One function for every colour feature that
+    corrects the light: the near-range patches and the far-range tiles
+    (:mod:`furrow.farrange.tiles`)."""
+    img = np.asarray(rgb, dtype=np.float64)
+    if img.shape[-1] != 3:
+        raise DataError(f"colour_constancy: expected (..., 3) RGB values, got shape {img.shape}")
+    if reference is None:
+        ref = img[_mask_of(img, mask)] if img.ndim == 3 else img.reshape(-1, 3)
+    else:
+        ref = np.asarray(reference, dtype=np.float64).reshape(-1, 3)
+    return img / illuminant(ref, p)
+
+
+def flatten_shading(rgb: np.ndarray, mask: np.ndarray | None = None, sigma_frac: float = 0.25):
+    """``rgb`` (H, W, 3) with the slow brightness field divided out: a patch half in a cloud
+    shadow (or under a brightness drift) becomes evenly lit. The field is the grey level
+    (ITU-R 601 luma) Gaussian-smoothed over ``sigma_frac`` of the patch's shorter side,
+    normalised over ``mask`` (pixels outside it do not bleed in); the result keeps the
+    patch's mean grey level. Texture finer than the smoothing (clods, stones, leaves) and
+    every pixel's chromaticity are left as they were. Float64."""
+    import cv2
+
+    img = np.asarray(rgb, dtype=np.float64)
+    m = _mask_of(img, mask).astype(np.float64)
+    grey = img @ _LUMA
+    sigma = max(1.0, sigma_frac * min(img.shape[:2]))
+    num = cv2.GaussianBlur(grey * m, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.GaussianBlur(m, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        field = num / den
+    mean = grey[m > 0].mean() if (m > 0).any() else 1.0
+    field = np.where(np.isfinite(field) & (field > 1e-6), field, mean)
+    return img * (mean / field)[..., None]
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson correlation, 0 when either has (almost) no spread, NaN when empty."""
+    if a.size == 0:
+        return np.nan
+    da, db = a - a.mean(), b - b.mean()
+    sa, sb = np.sqrt((da**2).mean()), np.sqrt((db**2).mean())
+    return float((da * db).mean() / (sa * sb)) if sa > 1e-9 and sb > 1e-9 else 0.0
+
+
+def _block_mean(a: np.ndarray, m: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """k x k block means of ``a`` and the blocks wholly inside mask ``m``."""
+    if k == 1:
+        return a, m
+    return _downsample(a, k), _downsample(m.astype(np.float64), k) > 0.999
+
+
+def colour_inv_features(
+    rgb: np.ndarray,
+    mask: np.ndarray | None = None,
+    reference: np.ndarray | None = None,
+    flatten: bool = True,
+) -> np.ndarray:
+    """The light-invariant appearance features :data:`COLOUR_INV_FEATURES` of an (H, W, 3)
+    image patch (see :mod:`furrow.features.sets`)."""
+    m = _mask_of(rgb, mask)
+    img = colour_constancy(rgb, m, reference=reference) if reference is not None else None
+    base = np.asarray(rgb, dtype=np.float64)
+    cc = colour_moments(c1c2c3((img if img is not None else base)[m]))
+    flat = flatten_shading(base, m) if flatten else base
+    px = flat[m] + 1.0
+    lr, lb = np.log(px[:, 0] / px[:, 1]), np.log(px[:, 2] / px[:, 1])
+    ll = np.log(px @ _LUMA)
+    q10, q50, q90 = np.percentile(ll, [10, 50, 90]) if ll.size else (np.nan,) * 3
+    chroma = [lr.std(), lb.std(), _corr(lr, ll), _corr(lb, ll)]
+    luma = [ll.std(), q90 - q50, q50 - q10]
+    grey = flat @ _LUMA
+    lbps = []
+    for k in INV_LBP_SCALES:
+        g, gm = _block_mean(grey, m, k)
+        lbps.append(lbp_histogram(g, gm))
+    return np.concatenate([cc, chroma, luma, *lbps])

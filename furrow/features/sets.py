@@ -10,6 +10,8 @@ from __future__ import annotations
 __all__ = [
     "COLOUR_EXT_FEATURES",
     "COLOUR_FEATURES",
+    "COLOUR_INV_FEATURES",
+    "INV_LBP_SCALES",
     "FEATURE_SETS",
     "GEOMETRIC_FEATURES",
     "ID_COLUMNS",
@@ -34,6 +36,16 @@ COLOUR_EXT_FEATURES: list[str] = (
     + [f"lbp_{k}" for k in range(LBP_BINS)]
 )
 """Extra colour/texture features of the ``colour_ext`` set (beyond :data:`COLOUR_FEATURES`)."""
+
+INV_LBP_SCALES: tuple[int, ...] = (2, 4)
+"""Block sizes (px) of the grey image the ``colour_inv`` LBP histograms are taken on."""
+COLOUR_INV_FEATURES: list[str] = (
+    [f"{c}_{m}_cc" for c in _CHANNELS for m in _MOMENTS]
+    + ["lrg_std", "lbg_std", "lrg_luma_corr", "lbg_luma_corr"]
+    + ["luma_log_std", "luma_q90_q50", "luma_q50_q10"]
+    + [f"lbp{k}_{b}" for k in INV_LBP_SCALES for b in range(LBP_BINS)]
+)
+"""Features of the light-invariant ``colour_inv`` set (issue 25)."""
 
 GEOMETRIC_FEATURES: list[str] = ["slope_rad", "plane_fit_m2", "z_var_m2", "z_range_m"]
 """The paper's four geometric features (Eq. 8), in this order."""
@@ -85,6 +97,7 @@ ID_COLUMNS = ("patch_id", "run", "t_start_ns", "t_end_ns")
 FEATURE_SETS: dict[str, list[str]] = {
     "colour": COLOUR_FEATURES,
     "colour_ext": COLOUR_FEATURES + COLOUR_EXT_FEATURES,
+    "colour_inv": COLOUR_INV_FEATURES,
     "geometric": GEOMETRIC_FEATURES,
     "proprio": PROPRIO_FEATURES,
     "proprio_ext": PROPRIO_FEATURES + PROPRIO_EXT_FEATURES,
@@ -94,6 +107,7 @@ FEATURE_SETS: dict[str, list[str]] = {
 MODALITIES: dict[str, str] = {
     "colour": "colour",
     "colour_ext": "colour",
+    "colour_inv": "colour",
     "geometric": "geometric",
     "proprio": "proprio",
     "proprio_ext": "proprio",

@@ -1,0 +1,152 @@
+"""Appearance that does not follow the light (issue 25): colour constancy, shading
+flattening, the ``colour_inv`` features and their crops of the near-range patches."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from furrow.config import FurrowConfig
+from furrow.errors import DataError
+from furrow.features.colour import (
+    c1c2c3,
+    colour_constancy,
+    colour_inv_features,
+    colour_moments,
+    flatten_shading,
+    illuminant,
+)
+from furrow.features.patch_images import patch_image_features
+from furrow.features.sets import COLOUR_INV_FEATURES, FEATURE_SETS, MODALITIES
+from furrow.streams import StereoCalibration, StereoSequence
+
+
+def _ground_patch(seed: int = 0, shape=(48, 64)) -> np.ndarray:
+    """A textured soil-like patch: brown base, brighter grey-beige stones, noise (float RGB)."""
+    rng = np.random.default_rng(seed)
+    img = np.empty((*shape, 3))
+    img[:] = [150.0, 120.0, 90.0]
+    stones = rng.random(shape) < 0.25
+    img[stones] = [190.0, 182.0, 170.0]
+    return img + rng.normal(0, 3.0, img.shape)
+
+
+def _under(img: np.ndarray, gain) -> np.ndarray:
+    """The scene under another light / white balance: a diagonal gain, 8-bit camera."""
+    return np.clip(np.round(img * np.asarray(gain)), 0, 255).astype(np.uint8)
+
+
+WARM, COLD = (1.08, 1.0, 0.92), (0.92, 1.03, 1.08)
+
+
+def test_illuminant_grey_world_and_max_rgb():
+    px = np.array([[100.0, 50.0, 25.0], [50.0, 50.0, 75.0]])
+    e1 = illuminant(px, p=1)
+    assert np.allclose(e1, np.array([75.0, 50.0, 50.0]) / (175 / 3))
+    assert np.isclose(illuminant(px, p=1).mean(), 1.0)
+    einf = illuminant(px, p=np.inf)
+    assert np.allclose(einf, np.array([100.0, 50.0, 75.0]) / 75.0)
+    assert np.allclose(illuminant(np.zeros((0, 3))), 1.0)  # no pixel: neutral
+
+
+def test_colour_constancy_under_two_white_balances():
+    """The paper's c1c2c3 moments move with the white balance; after the correction by the
+    frame's own ground they agree within a tolerance, for the patch and the invariant set."""
+    frame = _ground_patch(1, (96, 128))
+    patch = frame[40:88, 30:94]
+    a, b = _under(frame, WARM), _under(frame, COLD)
+    pa, pb = a[40:88, 30:94], b[40:88, 30:94]
+    raw_a = colour_moments(c1c2c3(pa.reshape(-1, 3)))
+    raw_b = colour_moments(c1c2c3(pb.reshape(-1, 3)))
+    assert abs(raw_a[0] - raw_b[0]) > 0.05  # c1 mean differs by > 0.05 rad before
+    cc_a = colour_moments(c1c2c3(colour_constancy(pa, reference=a).reshape(-1, 3)))
+    cc_b = colour_moments(c1c2c3(colour_constancy(pb, reference=b).reshape(-1, 3)))
+    assert np.allclose(cc_a[[0, 4, 8]], cc_b[[0, 4, 8]], atol=3e-3)  # means, rad
+    assert np.allclose(cc_a[[1, 5, 9]], cc_b[[1, 5, 9]], rtol=0.1, atol=1e-5)  # variances
+    fa = colour_inv_features(pa, reference=a)
+    fb = colour_inv_features(pb, reference=b)
+    assert fa.shape == (len(COLOUR_INV_FEATURES),) and np.isfinite(fa).all()
+    assert np.allclose(fa, fb, rtol=0.05, atol=0.02)
+    # and the corrected patch is near the patch under a neutral light
+    neutral = colour_moments(c1c2c3(colour_constancy(patch, reference=frame).reshape(-1, 3)))
+    assert np.allclose(cc_a[[0, 4, 8]], neutral[[0, 4, 8]], atol=3e-3)
+
+
+def test_colour_constancy_checks_shape():
+    with pytest.raises(DataError, match="RGB"):
+        colour_constancy(np.zeros((4, 4, 2)))
+
+
+def test_flatten_shading_removes_a_cloud_shadow():
+    """A patch half in a soft cloud shadow: the brightness features of the flattened patch are
+    those of the evenly lit one; the texture's chromaticity is untouched."""
+    lit = _ground_patch(2, (60, 80))
+    ramp = np.clip((np.arange(80) - 30) / 20.0, 0, 1)  # shadow edge across the patch
+    shaded = lit * (1.0 - 0.6 * ramp)[None, :, None]
+    f_lit = colour_inv_features(_under(lit, (1, 1, 1)))
+    f_sh = colour_inv_features(_under(shaded, (1, 1, 1)))
+    f_sh_raw = colour_inv_features(_under(shaded, (1, 1, 1)), flatten=False)
+    i = COLOUR_INV_FEATURES.index("luma_log_std")
+    assert abs(f_sh[i] - f_lit[i]) < 0.3 * abs(f_sh_raw[i] - f_lit[i])
+    flat = flatten_shading(shaded)
+    assert np.allclose(c1c2c3(flat), c1c2c3(shaded), atol=1e-9)  # chromaticity kept
+
+
+def test_colour_inv_features_brightness_free_and_masked():
+    img = _under(_ground_patch(3), (1, 1, 1))
+    dim = _under(_ground_patch(3) * 0.6, (1, 1, 1))
+    f, g = colour_inv_features(img), colour_inv_features(dim)
+    assert np.allclose(f, g, rtol=0.1, atol=0.03)
+    mask = np.zeros(img.shape[:2], bool)
+    mask[8:40, 8:56] = True
+    other = img.copy()
+    other[~mask] = 0  # what lies outside the mask does not count
+    assert np.allclose(colour_inv_features(img, mask), colour_inv_features(other, mask))
+
+
+def test_colour_inv_is_a_colour_set():
+    assert FEATURE_SETS["colour_inv"][: len(COLOUR_INV_FEATURES)] == COLOUR_INV_FEATURES
+    assert MODALITIES["colour_inv"] == "colour"
+
+
+def _flat_ground_stereo(cfg: FurrowConfig, colour_at) -> StereoSequence:
+    """One frame of a camera over the flat ground z = 0 (body at the origin, facing +x)
+    whose colour at world (x, y) is ``colour_at(x, y)``."""
+    cal = StereoCalibration(fx=160.0, fy=160.0, cx=160.0, cy=120.0, baseline_m=0.1, width=320, height=240)
+    T = cfg.sensors.T_body_cam()
+    v, u = np.mgrid[0:240, 0:320].astype(float)
+    d_cam = np.stack([(u - cal.cx) / cal.fx, (v - cal.cy) / cal.fy, np.ones_like(u)], axis=-1)
+    d = d_cam @ T[:3, :3].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = -T[2, 3] / d[..., 2]
+    x, y = T[0, 3] + s * d[..., 0], T[1, 3] + s * d[..., 1]
+    img = np.where((s > 0)[..., None], colour_at(x, y), 200).clip(0, 255).astype(np.uint8)
+    return StereoSequence(np.array([0]), cal, lambda i: (img, img[..., 1]))
+
+
+def test_patch_image_features_cut_the_footprint():
+    cfg = FurrowConfig()
+
+    def colour_at(x, y):
+        red = (x > 1.3) & (x < 2.0) & (np.abs(y) < 0.35)
+        return np.where(red[..., None], [200.0, 80.0, 60.0], [120.0, 120.0, 120.0])
+
+    stereo = _flat_ground_stereo(cfg, colour_at)
+    fp = pd.DataFrame(
+        {
+            "centre_x_m": [1.65, 2.4, 40.0],
+            "centre_y_m": [0.0, 0.0, 0.0],
+            "centre_z_m": [0.0, 0.0, 0.0],
+            "yaw_rad": [0.0, 0.0, 0.0],
+            "length_m": [0.6, 0.6, 0.6],
+            "width_m": [0.6, 0.6, 0.6],
+            "t_start_ns": [10, 10, 10],
+        }
+    )
+    T_at = lambda t: np.repeat(np.eye(4)[None], len(np.atleast_1d(t)), axis=0)  # noqa: E731
+    got = patch_image_features(stereo, [0], T_at, cfg.sensors.T_body_cam(), fp)
+    c1 = COLOUR_INV_FEATURES.index("c1_mean_cc")
+    assert np.isfinite(got[:2]).all()
+    assert got[0, c1] > got[1, c1] + 0.2  # the red footprint is redder than the grey one
+    assert np.isnan(got[2]).all()  # 40 m ahead: not seen whole at this resolution
