@@ -2,9 +2,11 @@
 x 60 RGBA crops, alpha = surface mask). Stratified 5-fold cross-validation (every image is
 independent, so grouped CV is the same protocol here).
 
-Prints the paper's 12 c1c2c3 moments alone and the ``colour_ext`` set (moments on a 4x4-block
-coarser scale, contrast-normalised gradient statistics, LBP^riu2 texture histogram), each with
-the per-class tables, then an ablation of the ``colour_ext`` groups and three fold seeds.
+Prints the paper's 12 c1c2c3 moments alone, the ``colour_ext`` set (moments on a 4x4-block
+coarser scale, contrast-normalised gradient statistics, LBP^riu2 texture histogram) and the
+light-invariant ``colour_inv`` set of issue 25 (alone and beside colour_ext), each grouped by
+run and 5-fold with the per-class tables, then an ablation of the ``colour_ext`` groups and
+three fold seeds.
 
 Usage: .venv/bin/python bench/classify_images.py [--data DIR] [--out DIR] [--quiet]
 [--per-class N] [--groups lbp,...] [--seeds 1,2] [--folds 5]
@@ -18,6 +20,7 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 from _common import cache_dir, data_default, parse_args, real_data
 
@@ -31,6 +34,9 @@ GROUPS = {
     "gradient statistics": ["grad_mean", "grad_std"],
     "LBP texture histogram": [c for c in COLOUR_EXT_FEATURES if c.startswith("lbp_")],
 }
+SETS = ("colour", "colour_ext", "colour_inv", "colour_ext+colour_inv")
+"""The paper's 12 moments, its extension of before issue 25 and the light-invariant set of
+issue 25, alone and beside colour_ext."""
 GROUP_KEYS = dict(zip(("s4", "gradients", "lbp"), GROUPS, strict=True))
 
 
@@ -69,19 +75,17 @@ def main() -> None:
     print(f"terrain photographs: {len(table)} images, {table['label'].nunique()} classes")
     print(f"features {t_feat:.2f} s ({1e3 * t_feat / len(table):.1f} ms/image)\n")
     summary = []
-    for features in ("colour", "colour_ext"):
-        rep = evaluate_classifier(table, features, "kfold", folds)
-        if not args.quiet:
-            print(rep.to_text())
-        if args.out is not None:
-            write_report(rep, args.out, stem=f"images_{features}_kfold")
-        summary.append(
-            [
-                f"{features} ({len(ft.set_columns(table, features))} features)",
-                100 * rep.overall_accuracy,
-                100 * rep.macro_f1,
-            ]
-        )
+    for features in SETS:
+        accs = []
+        for protocol in ("grouped", "kfold"):
+            rep = evaluate_classifier(table, features, protocol, folds)
+            accs.append(100 * rep.overall_accuracy)
+            if protocol == "kfold" and not args.quiet:
+                print(rep.to_text())
+            if args.out is not None:
+                write_report(rep, args.out, stem=f"images_{features}_{protocol}")
+        n_feat = sum(len(ft.set_columns(table, s)) for s in features.split("+"))
+        summary.append([f"{features} ({n_feat} features)", *accs, 100 * rep.macro_f1])
     for name in (GROUP_KEYS[k] for k in args.groups.split(",") if k):
         cols = GROUPS[name]
         ft.MODALITIES["ablation"] = "colour"
@@ -91,18 +95,30 @@ def main() -> None:
             c for c in COLOUR_EXT_FEATURES if c not in cols
         ]
         minus = evaluate_classifier(table, "ablation", "kfold", folds)
-        summary.append([f"colour + {name}", 100 * plus.overall_accuracy, 100 * plus.macro_f1])
-        summary.append([f"colour_ext - {name}", 100 * minus.overall_accuracy, 100 * minus.macro_f1])
+        summary.append(
+            [f"colour + {name}", np.nan, 100 * plus.overall_accuracy, 100 * plus.macro_f1]
+        )
+        summary.append(
+            [f"colour_ext - {name}", np.nan, 100 * minus.overall_accuracy, 100 * minus.macro_f1]
+        )
     for seed in (int(x) for x in args.seeds.split(",") if x):
         cfg = ClassifierConfig(random_state=seed, n_splits=args.folds)
-        for features in ("colour", "colour_ext"):
+        for features in SETS:
             rep = evaluate_classifier(table, features, "kfold", cfg)
             summary.append(
-                [f"{features}, fold seed {seed}", 100 * rep.overall_accuracy, 100 * rep.macro_f1]
+                [
+                    f"{features}, fold seed {seed}",
+                    np.nan,
+                    100 * rep.overall_accuracy,
+                    100 * rep.macro_f1,
+                ]
             )
-    print(f"=== summary: {args.folds}-fold (%) ===")
-    s = pd.DataFrame(summary, columns=["features", "accuracy", "macro F1"])
-    print(s.round(1).to_string(index=False))
+    print(
+        f"=== summary (%): grouped by run (each photograph its own run) and stratified "
+        f"{args.folds}-fold; macro F1 of the {args.folds}-fold ==="
+    )
+    s = pd.DataFrame(summary, columns=["features", "grouped", "kfold", "macro F1"])
+    print(s.round(1).astype(object).where(s.notna(), "-").to_string(index=False))
     la = os.getloadavg()
     print(
         f"load average (1/5/15 min): {la[0]:.2f} {la[1]:.2f} {la[2]:.2f} on {os.cpu_count()} cores"

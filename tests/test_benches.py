@@ -60,8 +60,9 @@ FIGURES: dict[str, tuple[bool, tuple[str, ...]]] = {
     "classify_images.py": (
         True,
         (
-            rf"colour_ext \(30 features\)\s+{NUM}\s+{NUM}",
-            rf"colour_ext - LBP texture histogram\s+{NUM}",
+            rf"colour_ext \(30 features\)\s+{NUM}\s+{NUM}\s+{NUM}",
+            rf"colour_inv \(\d+ features\)\s+{NUM}\s+{NUM}\s+{NUM}",
+            rf"colour_ext - LBP texture histogram\s+-\s+{NUM}",
         ),
     ),
     "classify_sim.py": (

@@ -16,6 +16,7 @@ from furrow.features.colour import (
     colour_moments,
     flatten_shading,
     illuminant,
+    lit_mask,
 )
 from furrow.features.patch_images import patch_image_features
 from furrow.features.sets import COLOUR_INV_FEATURES, FEATURE_SETS, MODALITIES
@@ -67,7 +68,9 @@ def test_colour_constancy_under_two_white_balances():
     fa = colour_inv_features(pa, reference=a)
     fb = colour_inv_features(pb, reference=b)
     assert fa.shape == (len(COLOUR_INV_FEATURES),) and np.isfinite(fa).all()
-    assert np.allclose(fa, fb, rtol=0.05, atol=0.02)
+    n_lbp = sum(c.startswith("lbp") for c in COLOUR_INV_FEATURES)
+    assert np.allclose(fa[:-n_lbp], fb[:-n_lbp], rtol=0.05, atol=0.01)
+    assert np.allclose(fa[-n_lbp:] ** 2, fb[-n_lbp:] ** 2, atol=0.02)  # the LBP histograms
     # and the corrected patch is near the patch under a neutral light
     neutral = colour_moments(c1c2c3(colour_constancy(patch, reference=frame).reshape(-1, 3)))
     assert np.allclose(cc_a[[0, 4, 8]], neutral[[0, 4, 8]], atol=3e-3)
@@ -78,19 +81,24 @@ def test_colour_constancy_checks_shape():
         colour_constancy(np.zeros((4, 4, 2)))
 
 
-def test_flatten_shading_removes_a_cloud_shadow():
-    """A patch half in a soft cloud shadow: the brightness features of the flattened patch are
-    those of the evenly lit one; the texture's chromaticity is untouched."""
+def test_shadow_aware_sampling_of_a_patch_half_in_a_cloud_shadow():
+    """A patch half in a cloud shadow (its right 40 % at 40 % of the light, a soft edge):
+    the shaded part is dropped, and the brightness spread is that of the evenly lit patch;
+    sampled whole, the shadow's edge would dominate it."""
     lit = _ground_patch(2, (60, 80))
-    ramp = np.clip((np.arange(80) - 30) / 20.0, 0, 1)  # shadow edge across the patch
-    shaded = lit * (1.0 - 0.6 * ramp)[None, :, None]
-    f_lit = colour_inv_features(_under(lit, (1, 1, 1)))
-    f_sh = colour_inv_features(_under(shaded, (1, 1, 1)))
-    f_sh_raw = colour_inv_features(_under(shaded, (1, 1, 1)), flatten=False)
+    ramp = np.clip((np.arange(80) - 44) / 8.0, 0, 1)
+    shaded = _under(lit * (1.0 - 0.6 * ramp)[None, :, None], (1, 1, 1))
+    keep = lit_mask(shaded)
+    assert keep[:, :30].all() and not keep[:, 56:].any()
     i = COLOUR_INV_FEATURES.index("luma_log_std")
-    assert abs(f_sh[i] - f_lit[i]) < 0.3 * abs(f_sh_raw[i] - f_lit[i])
-    flat = flatten_shading(shaded)
-    assert np.allclose(c1c2c3(flat), c1c2c3(shaded), atol=1e-9)  # chromaticity kept
+    f_lit = colour_inv_features(_under(lit, (1, 1, 1)))
+    f_aware = colour_inv_features(shaded)
+    f_whole = colour_inv_features(shaded, shadow_aware=False)
+    assert abs(f_aware[i] - f_lit[i]) < 0.02
+    assert abs(f_aware[i] - f_lit[i]) < 0.5 * abs(f_whole[i] - f_lit[i])
+    # an evenly lit patch is sampled whole; flattening keeps every pixel's chromaticity
+    assert lit_mask(_under(lit, (1, 1, 1))).all()
+    assert np.allclose(c1c2c3(flatten_shading(shaded)), c1c2c3(shaded), atol=1e-9)
 
 
 def test_colour_inv_features_brightness_free_and_masked():
@@ -106,14 +114,17 @@ def test_colour_inv_features_brightness_free_and_masked():
 
 
 def test_colour_inv_is_a_colour_set():
-    assert FEATURE_SETS["colour_inv"][: len(COLOUR_INV_FEATURES)] == COLOUR_INV_FEATURES
+    assert FEATURE_SETS["colour_inv"] == COLOUR_INV_FEATURES
+    assert len(COLOUR_INV_FEATURES) == len(set(COLOUR_INV_FEATURES)) == 44
     assert MODALITIES["colour_inv"] == "colour"
 
 
 def _flat_ground_stereo(cfg: FurrowConfig, colour_at) -> StereoSequence:
     """One frame of a camera over the flat ground z = 0 (body at the origin, facing +x)
     whose colour at world (x, y) is ``colour_at(x, y)``."""
-    cal = StereoCalibration(fx=160.0, fy=160.0, cx=160.0, cy=120.0, baseline_m=0.1, width=320, height=240)
+    cal = StereoCalibration(
+        fx=160.0, fy=160.0, cx=160.0, cy=120.0, baseline_m=0.1, width=320, height=240
+    )
     T = cfg.sensors.T_body_cam()
     v, u = np.mgrid[0:240, 0:320].astype(float)
     d_cam = np.stack([(u - cal.cx) / cal.fx, (v - cal.cy) / cal.fy, np.ones_like(u)], axis=-1)

@@ -14,6 +14,14 @@ The ``colour_ext`` extension (:data:`COLOUR_EXT_FEATURES`, used on photographs) 
 bench in ``bench/classify_images.py`` found to earn its place: the same moments on a coarser
 scale, contrast-normalised gradient statistics and a rotation-invariant local-binary-pattern
 texture histogram (18 values).
+
+Issue 25 (appearance that does not follow the light) adds colour constancy
+(:func:`colour_constancy`, shades of grey over a reference: the keyframe's ground),
+shadow-aware sampling (:func:`lit_mask`: a patch half in a cloud shadow is sampled on its lit
+part), shading flattening (:func:`flatten_shading`) and the light-invariant ``colour_inv``
+set (:func:`colour_inv_features`: mean c1c2c3 after colour constancy, log-chromaticity and
+log-luma spread, LBP at three scales).
+The paper's ``colour`` set is left as it was, for comparison with the paper.
 """
 
 from __future__ import annotations
@@ -31,21 +39,31 @@ from furrow.features.sets import (
     COLOUR_INV_FEATURES,
     INV_LBP_SCALES,
     LBP_BINS,
+    LIT_KEEP_ABOVE,
+    LIT_MIN_SHARE,
+    SHADING_SIGMA_FRAC,
 )
 from furrow.features.table import finalize_table
 
 __all__ = [
     "COLOUR_EXT_FEATURES",
     "COLOUR_FEATURES",
+    "COLOUR_INV_FEATURES",
     "IMAGE_SUFFIXES",
     "c1c2c3",
+    "colour_cc_features",
+    "colour_constancy",
     "colour_ext_features",
+    "colour_inv_features",
     "colour_moments",
+    "flatten_shading",
     "grouped_colour_moments",
+    "illuminant",
     "image_colour_features",
     "image_folder_table",
     "is_image_folder",
     "lbp_histogram",
+    "lit_mask",
 ]
 
 log = logging.getLogger(__name__)
@@ -232,8 +250,9 @@ def image_folder_table(path: str | Path, extended: bool = True) -> pd.DataFrame:
     are independent), so grouped cross-validation equals plain cross-validation here.
 
     Columns: ``patch_id``, ``run``, ``source``, ``label``, ``n_points`` (surface pixels), the 12
-    :data:`COLOUR_FEATURES`, the :data:`COLOUR_EXT_FEATURES` when ``extended``, and
-    ``valid_colour``.
+    :data:`COLOUR_FEATURES`, the :data:`COLOUR_EXT_FEATURES` and :data:`COLOUR_INV_FEATURES`
+    when ``extended`` (a photograph is its own colour-constancy
+    reference: no wider view of the ground comes with it), and ``valid_colour``.
 
     Raises:
         ReaderError: no such folder, no image in it, or an unreadable image.
@@ -265,6 +284,7 @@ def image_folder_table(path: str | Path, extended: bool = True) -> pd.DataFrame:
         row.update(zip(COLOUR_FEATURES, feats, strict=True))
         if extended:
             row.update(zip(COLOUR_EXT_FEATURES, colour_ext_features(rgb, mask), strict=True))
+            row.update(zip(COLOUR_INV_FEATURES, colour_inv_features(rgb, mask), strict=True))
         rows.append(row)
     log.info("%s: colour features of %d images", p, len(rows))
     return finalize_table(pd.DataFrame(rows))
@@ -312,26 +332,57 @@ def colour_constancy(
     return img / illuminant(ref, p)
 
 
-def flatten_shading(rgb: np.ndarray, mask: np.ndarray | None = None, sigma_frac: float = 0.25):
-    """``rgb`` (H, W, 3) with the slow brightness field divided out: a patch half in a cloud
-    shadow (or under a brightness drift) becomes evenly lit. The field is the grey level
-    (ITU-R 601 luma) Gaussian-smoothed over ``sigma_frac`` of the patch's shorter side,
-    normalised over ``mask`` (pixels outside it do not bleed in); the result keeps the
-    patch's mean grey level. Texture finer than the smoothing (clods, stones, leaves) and
-    every pixel's chromaticity are left as they were. Float64."""
+def _brightness_field(img: np.ndarray, m: np.ndarray, sigma_frac: float) -> np.ndarray:
+    """The slow brightness of an (H, W, 3) float image over mask ``m``: its grey level (ITU-R
+    601 luma) Gaussian-smoothed over ``sigma_frac`` of the shorter side, normalised over the
+    mask (pixels outside it do not bleed in); the mask's mean grey level where undefined."""
     import cv2
 
-    img = np.asarray(rgb, dtype=np.float64)
-    m = _mask_of(img, mask).astype(np.float64)
+    mf = m.astype(np.float64)
     grey = img @ _LUMA
     sigma = max(1.0, sigma_frac * min(img.shape[:2]))
-    num = cv2.GaussianBlur(grey * m, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-    den = cv2.GaussianBlur(m, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+    num = cv2.GaussianBlur(grey * mf, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.GaussianBlur(mf, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
     with np.errstate(invalid="ignore", divide="ignore"):
         field = num / den
-    mean = grey[m > 0].mean() if (m > 0).any() else 1.0
-    field = np.where(np.isfinite(field) & (field > 1e-6), field, mean)
+    mean = grey[m].mean() if m.any() else 1.0
+    return np.where(np.isfinite(field) & (field > 1e-6), field, mean)
+
+
+def flatten_shading(
+    rgb: np.ndarray, mask: np.ndarray | None = None, sigma_frac: float = SHADING_SIGMA_FRAC
+) -> np.ndarray:
+    """``rgb`` (H, W, 3) with the slow brightness field divided out (:func:`_brightness_field`
+    over ``mask``, ``sigma_frac`` of the patch's shorter side): a patch under a soft cloud
+    shadow's edge or a brightness drift becomes evenly lit; the result keeps the mask's mean
+    grey level. Texture finer than the smoothing (clods, stones, leaves) and every pixel's
+    chromaticity are left as they were. Float64."""
+    img = np.asarray(rgb, dtype=np.float64)
+    m = _mask_of(img, mask)
+    field = _brightness_field(img, m, sigma_frac)
+    mean = (img @ _LUMA)[m].mean() if m.any() else 1.0
     return img * (mean / field)[..., None]
+
+
+def lit_mask(
+    rgb: np.ndarray,
+    mask: np.ndarray | None = None,
+    keep_above: float = LIT_KEEP_ABOVE,
+    min_share: float = LIT_MIN_SHARE,
+    sigma_frac: float = SHADING_SIGMA_FRAC,
+) -> np.ndarray:
+    """Shadow-aware sampling: the pixels of ``mask`` outside the patch's darker mode. A patch
+    half in a cloud shadow (or half on a wet, darker blotch) is sampled on its lit part only:
+    the pixels whose slow brightness (:func:`_brightness_field`) is below ``keep_above`` times
+    its 75th percentile over the patch are dropped, unless fewer than ``min_share`` of the
+    pixels would be left (then the patch is sampled whole: it is evenly lit, or mostly dark)."""
+    img = np.asarray(rgb, dtype=np.float64)
+    m = _mask_of(img, mask)
+    if not m.any():
+        return m
+    field = _brightness_field(img, m, sigma_frac)
+    keep = m & (field > keep_above * np.percentile(field[m], 75))
+    return keep if keep.sum() >= min_share * m.sum() else m
 
 
 def _corr(a: np.ndarray, b: np.ndarray) -> float:
@@ -350,28 +401,58 @@ def _block_mean(a: np.ndarray, m: np.ndarray, k: int) -> tuple[np.ndarray, np.nd
     return _downsample(a, k), _downsample(m.astype(np.float64), k) > 0.999
 
 
+def colour_cc_features(
+    rgb: np.ndarray, mask: np.ndarray | None = None, reference: np.ndarray | None = None
+) -> np.ndarray:
+    """The paper's 12 c1c2c3 moments (:data:`COLOUR_FEATURES` order) of the pixels of ``rgb``
+    where ``mask`` is True after :func:`colour_constancy` with the light estimated from
+    ``reference`` (the keyframe's ground; the patch itself when None)."""
+    m = _mask_of(rgb, mask)
+    return colour_moments(c1c2c3(colour_constancy(rgb, m, reference=reference)[m]))
+
+
 def colour_inv_features(
     rgb: np.ndarray,
     mask: np.ndarray | None = None,
     reference: np.ndarray | None = None,
-    flatten: bool = True,
+    shadow_aware: bool = True,
 ) -> np.ndarray:
-    """The light-invariant appearance features :data:`COLOUR_INV_FEATURES` of an (H, W, 3)
-    image patch (see :mod:`furrow.features.sets`)."""
+    """The light-invariant ``colour_inv`` set (:data:`COLOUR_INV_FEATURES`, 44 values) of the
+    pixels of an (H, W, 3) image patch where ``mask`` is True.
+
+    The patch is sampled on its lit part (:func:`lit_mask`, unless ``shadow_aware`` is
+    False); its mean c1c2c3 is taken after :func:`colour_constancy` by ``reference`` (the
+    keyframe's ground below the patch; the patch itself when None, which leaves the means
+    nearly constant), and the rest after :func:`flatten_shading`: the spread of log(R/G)
+    and log(B/G) and their correlation with log luma, the spread of log luma, the
+    chromaticity of the darkest and brightest fifth of the pixels against the middle fifth,
+    and the square roots (Hellinger) of LBP^riu2 histograms at :data:`INV_LBP_SCALES`.
+    A diagonal change of the light (white balance) or of its brightness moves none of
+    them but the means, which the reference corrects.
+    """
     m = _mask_of(rgb, mask)
-    img = colour_constancy(rgb, m, reference=reference) if reference is not None else None
     base = np.asarray(rgb, dtype=np.float64)
-    cc = colour_moments(c1c2c3((img if img is not None else base)[m]))
-    flat = flatten_shading(base, m) if flatten else base
-    px = flat[m] + 1.0
+    keep = lit_mask(base, m) if shadow_aware else m
+    if not keep.any():
+        return np.full(len(COLOUR_INV_FEATURES), np.nan)
+    means = c1c2c3(colour_constancy(base, keep, reference=reference)[keep]).mean(axis=0)
+    flat = flatten_shading(base, keep)
+    px = flat[keep] + 1.0
     lr, lb = np.log(px[:, 0] / px[:, 1]), np.log(px[:, 2] / px[:, 1])
     ll = np.log(px @ _LUMA)
-    q10, q50, q90 = np.percentile(ll, [10, 50, 90]) if ll.size else (np.nan,) * 3
+    q10, q20, q40, q50, q60, q80, q90 = np.percentile(ll, [10, 20, 40, 50, 60, 80, 90])
     chroma = [lr.std(), lb.std(), _corr(lr, ll), _corr(lb, ll)]
     luma = [ll.std(), q90 - q50, q50 - q10]
+    dark, mid, bright = ll <= q20, (ll >= q40) & (ll <= q60), ll >= q80
+    bands = [
+        lr[dark].mean() - lr[mid].mean(),
+        lb[dark].mean() - lb[mid].mean(),
+        lr[bright].mean() - lr[mid].mean(),
+        lb[bright].mean() - lb[mid].mean(),
+    ]
     grey = flat @ _LUMA
     lbps = []
     for k in INV_LBP_SCALES:
-        g, gm = _block_mean(grey, m, k)
-        lbps.append(lbp_histogram(g, gm))
-    return np.concatenate([cc, chroma, luma, *lbps])
+        g, gm = _block_mean(grey, keep, k)
+        lbps.append(np.sqrt(lbp_histogram(g, gm)))
+    return np.concatenate([means, chroma, luma, bands, *lbps])

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from furrow.config import FurrowConfig
-from furrow.features.patch_images import patch_image_features
+from furrow.features.patch_images import PATCH_IMAGE_FEATURES, patch_image_features
 from furrow.features.patches import (
     GroundPointCloud,
     assign_points_to_patches,
@@ -21,7 +21,6 @@ from furrow.features.patches import (
     stereo_ground_points,
 )
 from furrow.features.proprio import VehicleStates, proprio_feature_table
-from furrow.features.sets import COLOUR_INV_FEATURES
 from furrow.features.table import finalize_table
 from furrow.graph.result import SmoothedRun
 from furrow.streams import Run
@@ -83,11 +82,12 @@ def with_stereo_features(
     ``features.ground_range_m``), and the points themselves: all that needs only stereo and
     the smoothed poses. A run without stereo gets no points and invalid colour/geometry.
     The light-invariant ``colour_inv`` features come from each footprint cut out of the
-    nearest keyframe image that saw it whole (:mod:`furrow.features.patch_images`)."""
+    nearest keyframe image that saw it whole
+    (:mod:`furrow.features.patch_images`)."""
     cfg = config or FurrowConfig()
     T_at = lambda t: smoothed.interpolate(t)["T_world_body"]  # noqa: E731
     points = GroundPointCloud.empty()
-    inv = np.full((len(table), len(COLOUR_INV_FEATURES)), np.nan)
+    inv = np.full((len(table), len(PATCH_IMAGE_FEATURES)), np.nan)
     if run.stereo is not None:
         inside = (run.stereo.t_ns >= smoothed.t_ns[0]) & (run.stereo.t_ns <= smoothed.t_ns[-1])
         candidates = inside.nonzero()[0]
@@ -111,7 +111,7 @@ def with_stereo_features(
         )
     group = assign_points_to_patches(points, table)
     ext = exteroceptive_features(points, group, len(table), cfg.patches.min_points)
-    ext[COLOUR_INV_FEATURES] = inv
+    ext[PATCH_IMAGE_FEATURES] = inv
     table = table.drop(columns=[c for c in ext.columns if c in table.columns])
     table = pd.concat([table.reset_index(drop=True), ext], axis=1)
     if run.stereo is None:

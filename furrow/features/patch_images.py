@@ -8,8 +8,8 @@ So each footprint is also projected into the left image of one keyframe that saw
 before the vehicle entered it, from the nearest such keyframe (the finest view), and cut
 out along its outline, as ``bench/appearance_sim.py`` cuts its simulated patches:
 :func:`furrow.features.colour.colour_inv_features` of that crop, the keyframe's ground below
-the patch (the rows from the crop's top edge down) as the colour-constancy reference. A
-patch no keyframe saw whole keeps NaN ``colour_inv`` features.
+the patch (the rows from the crop's top edge down) the colour-constancy reference. A patch
+no keyframe saw whole keeps NaN ``colour_inv`` features.
 """
 
 from __future__ import annotations
@@ -23,7 +23,10 @@ from furrow.features.colour import colour_inv_features
 from furrow.features.sets import COLOUR_INV_FEATURES
 from furrow.streams import StereoCalibration, StereoSequence
 
-__all__ = ["footprint_outline", "patch_crop", "patch_image_features"]
+__all__ = ["PATCH_IMAGE_FEATURES", "footprint_outline", "patch_crop", "patch_image_features"]
+
+PATCH_IMAGE_FEATURES = COLOUR_INV_FEATURES
+"""The columns :func:`patch_image_features` gives: the ``colour_inv`` set."""
 
 MIN_CROP_PX = 64
 """Fewest pixels of a footprint's crop for its texture features to count."""
@@ -45,7 +48,10 @@ def footprint_outline(row: pd.Series | dict, n: int = 6) -> np.ndarray:
         ]
     )
     xy = np.column_stack(
-        [row["centre_x_m"] + c * edge[:, 0] - s * edge[:, 1], row["centre_y_m"] + s * edge[:, 0] + c * edge[:, 1]]
+        [
+            row["centre_x_m"] + c * edge[:, 0] - s * edge[:, 1],
+            row["centre_y_m"] + s * edge[:, 0] + c * edge[:, 1],
+        ]
     )
     return np.column_stack([xy, np.full(len(xy), row["centre_z_m"])])
 
@@ -53,7 +59,9 @@ def footprint_outline(row: pd.Series | dict, n: int = 6) -> np.ndarray:
 def _project(p_world: np.ndarray, T_world_cam: np.ndarray, cal: StereoCalibration):
     pc = (p_world - T_world_cam[:3, 3]) @ T_world_cam[:3, :3]
     with np.errstate(invalid="ignore", divide="ignore"):
-        uv = np.column_stack([cal.fx * pc[:, 0] / pc[:, 2] + cal.cx, cal.fy * pc[:, 1] / pc[:, 2] + cal.cy])
+        uv = np.column_stack(
+            [cal.fx * pc[:, 0] / pc[:, 2] + cal.cx, cal.fy * pc[:, 1] / pc[:, 2] + cal.cy]
+        )
     inside = bool(
         np.all(pc[:, 2] > 0.1)
         and uv.min() >= 0
@@ -62,9 +70,7 @@ def _project(p_world: np.ndarray, T_world_cam: np.ndarray, cal: StereoCalibratio
     return uv, inside, float(np.median(pc[:, 2]))
 
 
-def patch_crop(
-    image: np.ndarray, uv: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, int]:
+def patch_crop(image: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """The image cut to the polygon ``uv`` (px): (rgb, mask, top row of the crop)."""
     import cv2
 
@@ -83,13 +89,13 @@ def patch_image_features(
     T_body_cam: np.ndarray,
     footprints: pd.DataFrame,
 ) -> np.ndarray:
-    """(n_patches, len(COLOUR_INV_FEATURES)) ``colour_inv`` features of the footprints (rows
+    """(n_patches, len(PATCH_IMAGE_FEATURES)) ``colour_inv`` features of the footprints (rows
     with ``centre_*_m``, ``yaw_rad``, ``length_m``, ``width_m``, ``t_start_ns``), each from
     the nearest of the keyframes ``frames`` (indices into ``stereo``) that saw it whole
     before it was entered; NaN where none did. Each chosen keyframe's left image is decoded
     once."""
     n = len(footprints)
-    out = np.full((n, len(COLOUR_INV_FEATURES)), np.nan)
+    out = np.full((n, len(PATCH_IMAGE_FEATURES)), np.nan)
     frames = np.asarray(list(frames), dtype=np.int64)
     if n == 0 or frames.size == 0:
         return out

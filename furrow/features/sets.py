@@ -12,6 +12,9 @@ __all__ = [
     "COLOUR_FEATURES",
     "COLOUR_INV_FEATURES",
     "INV_LBP_SCALES",
+    "LIT_KEEP_ABOVE",
+    "LIT_MIN_SHARE",
+    "SHADING_SIGMA_FRAC",
     "FEATURE_SETS",
     "GEOMETRIC_FEATURES",
     "ID_COLUMNS",
@@ -37,15 +40,39 @@ COLOUR_EXT_FEATURES: list[str] = (
 )
 """Extra colour/texture features of the ``colour_ext`` set (beyond :data:`COLOUR_FEATURES`)."""
 
-INV_LBP_SCALES: tuple[int, ...] = (2, 4)
+INV_LBP_SCALES: tuple[int, ...] = (1, 2, 4)
 """Block sizes (px) of the grey image the ``colour_inv`` LBP histograms are taken on."""
+SHADING_SIGMA_FRAC = 0.25
+"""Smoothing of a patch's slow brightness field, as a share of its shorter side."""
+LIT_KEEP_ABOVE = 0.9
+"""Shadow-aware sampling: pixels whose slow brightness is below this share of its 75th
+percentile over the patch are in the darker mode and dropped ..."""
+LIT_MIN_SHARE = 0.4
+"""... unless fewer than this share of the patch would be left."""
 COLOUR_INV_FEATURES: list[str] = (
-    [f"{c}_{m}_cc" for c in _CHANNELS for m in _MOMENTS]
+    [f"{c}_mean_cc" for c in _CHANNELS]
     + ["lrg_std", "lbg_std", "lrg_luma_corr", "lbg_luma_corr"]
     + ["luma_log_std", "luma_q90_q50", "luma_q50_q10"]
-    + [f"lbp{k}_{b}" for k in INV_LBP_SCALES for b in range(LBP_BINS)]
+    + ["lrg_dark", "lbg_dark", "lrg_bright", "lbg_bright"]
+    + [f"lbp{k}_{b}_sqrt" for k in INV_LBP_SCALES for b in range(LBP_BINS)]
 )
-"""Features of the light-invariant ``colour_inv`` set (issue 25)."""
+"""The light-invariant ``colour_inv`` set (issue 25), 44 values of a patch's lit part
+(shadow-aware sampling, :func:`furrow.features.colour.lit_mask`), brightness flattened
+(:func:`~furrow.features.colour.flatten_shading`); see
+:func:`~furrow.features.colour.colour_inv_features`:
+
+- ``c{1,2,3}_mean_cc``: mean c1c2c3 (rad) after colour constancy, the light's colour
+  estimated by shades of grey (p = 6) over the keyframe's ground below the patch
+  (:func:`~furrow.features.colour.colour_constancy`);
+- ``lrg_std``, ``lbg_std``: std of log(R/G) and log(B/G) (a white balance only shifts
+  them); ``lrg_luma_corr``, ``lbg_luma_corr``: their correlation with log luma;
+- ``luma_log_std``, ``luma_q90_q50``, ``luma_q50_q10``: spread of log luma and its asymmetry;
+- ``lrg_dark``, ``lbg_dark``, ``lrg_bright``, ``lbg_bright``: mean log(R/G), log(B/G) of the
+  darkest and brightest fifth of the pixels minus that of the middle fifth (stubble, leaves
+  and stones against the soil they lie on);
+- ``lbp{k}_{b}_sqrt``: square root of the 10-bin LBP^riu2 histogram of the grey image
+  block-averaged over k x k pixels, k in :data:`INV_LBP_SCALES`.
+"""
 
 GEOMETRIC_FEATURES: list[str] = ["slope_rad", "plane_fit_m2", "z_var_m2", "z_range_m"]
 """The paper's four geometric features (Eq. 8), in this order."""
