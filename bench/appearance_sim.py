@@ -1,17 +1,24 @@
-"""Is the simulated ground's appearance no easier than the real world's? colour_ext on
-simulated near-range ground patches against its 5-fold accuracy on the real photographs.
+"""Is the simulated ground's appearance no easier than the real world's, and which colour
+features hold on runs never seen? Colour sets on simulated near-range ground patches, grouped
+by run (the headline) and 5-fold, against the real photographs.
 
 No VO or graph: each run of the four training classes (presets ``train-<class>``: ploughed,
 unploughed, dirt road, gravel; ``--seeds`` runs each, a different seed per run, so a
-different sun, cloud cover and ground) is simulated with its truth poses, and at a keyframe
-every ``--spacing`` m of travel the left camera's image is rendered and the patch
-``--ahead`` m in front of the body (``--half-width`` m to each side) is cut out along its
-projected outline: the near-range patch the classifier sees. Its colour_ext features are
-those of the real photographs (:func:`furrow.features.colour.image_colour_features` and
-:func:`~furrow.features.colour.colour_ext_features`), and the protocol is theirs: the same
-classifier and folds code (:func:`furrow.eval.classifier.evaluate_classifier`, ``kfold``,
-stratified 5-fold). ``grouped`` (no run on both sides) is printed too. The real photographs
-(``FURROW_DATA``/terrain_images, 5 classes x 60) are classified in the same run when present.
+different sun, cloud cover, white balance and ground) is simulated with its truth poses, and
+at a keyframe every ``--spacing`` m of travel the left camera's image is rendered and the
+patch ``--ahead`` m in front of the body (``--half-width`` m to each side) is cut out along
+its projected outline: the near-range patch the classifier sees. The crops are rendered once
+and cached (``--cache``). Their features are those of the real photographs
+(:func:`furrow.features.colour.image_colour_features`,
+:func:`~furrow.features.colour.colour_ext_features`) and of issue 25's light-invariant set
+(:func:`~furrow.features.colour.colour_inv_features`, the keyframe's ground below the patch
+as the colour-constancy reference, as the pipeline's :mod:`furrow.features.patch_images`),
+and the protocol is theirs: the same classifier and folds code
+(:func:`furrow.eval.classifier.evaluate_classifier`). ``grouped`` (no run on both sides of a
+fold: what a user with a new run has) is the headline, stratified ``kfold`` over patches
+beside it, for each set in :data:`SETS`, the paper's ``colour`` first. The real photographs
+(``FURROW_DATA``/terrain_images, 5 classes x 60) are classified in the same run when present
+(each is its own run: kfold only).
 
 Prints the simulated accuracy with the appearance effects of issue 16 off (``before``: the
 look of before) and on (``after``, the defaults), and the real figure beside them.
@@ -19,8 +26,8 @@ look of before) and on (``after``, the defaults), and the real figure beside the
 photographs, from which the colour-drift defaults in furrow/sim/settings.py come.
 
 Usage: .venv/bin/python bench/appearance_sim.py [--seeds 4] [--data DIR] [--real-stats]
-[--photos-per-class N] [--folds 5] (``--quick``: the appearance of issue 16 only, 2 runs per
-class at 160x120, a keyframe every 2 m, 15 photographs per class, 2 folds)
+[--photos-per-class N] [--folds 5] [--cache DIR] (``--quick``: the appearance of issue 16
+only, 2 runs per class at 160x120, a keyframe every 2 m, 15 photographs per class, 2 folds)
 """
 
 from __future__ import annotations
@@ -34,16 +41,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pandas as pd
-from _common import data_default, parse_args
+from _common import cache_dir, data_default, parse_args
 from classify_images import first_per_class
 
 from furrow.config import ClassifierConfig
 from furrow.eval.classifier import evaluate_classifier
+from furrow.features import table as ft
 from furrow.features.colour import (
     COLOUR_EXT_FEATURES,
     COLOUR_FEATURES,
+    COLOUR_INV_FEATURES,
     c1c2c3,
+    colour_cc_features,
     colour_ext_features,
+    colour_inv_features,
     image_colour_features,
     image_folder_table,
 )
@@ -52,12 +63,22 @@ from furrow.sim import build_run, load_route
 
 CLASSES = ("ploughed", "unploughed", "dirt_road", "gravel")
 LUMA = np.array([0.299, 0.587, 0.114])
+CC_SET = "colour after constancy"
+CC_COLUMNS = [f"{c}_cc12" for c in COLOUR_FEATURES]
+"""The paper's 12 moments after the per-frame colour constancy (a bench-only set)."""
+SETS = (
+    ("colour", "the paper's 12 c1c2c3 moments, as the paper"),
+    (CC_SET, "the same 12 after per-frame colour constancy (shades of grey, p = 6)"),
+    ("colour_ext", "colour + coarse-scale moments, gradients, LBP (the set before issue 25)"),
+    ("colour_inv", "the light-invariant set of issue 25 (44 values)"),
+    ("colour_ext+colour_inv", "both"),
+)
 
 
 def patch_crop(sim, t_s: float, frame: int, ahead_m: tuple[float, float], half_width_m: float):
     """The left image at time ``t_s`` (frame ``frame``) cropped to the projected outline of
-    the ground patch ``ahead_m`` in front of the body, +-``half_width_m`` aside: (rgb, mask),
-    or None when the patch is not wholly in view."""
+    the ground patch ``ahead_m`` in front of the body, +-``half_width_m`` aside: (rgb, mask,
+    the whole image, the crop's top row), or None when the patch is not wholly in view."""
     r = sim.renderer
     T = sim.T_world_body(t_s)
     img = r.camera_image(T, 0, frame)
@@ -155,8 +176,10 @@ def sim_crops(
 
 
 def sim_table(crops: list[dict]) -> pd.DataFrame:
-    """The FeatureTable of the crops (one row per patch): the ``colour`` and ``colour_ext``
-    columns of the real photographs' features."""
+    """The FeatureTable of the crops (one row per patch): the ``colour``, ``colour_ext`` and
+    ``colour_inv`` columns (the latter with the crop's keyframe ground as the colour-constancy
+    reference, as the pipeline's :mod:`furrow.features.patch_images`), and the paper's 12
+    moments after that per-frame colour constancy (:data:`CC_COLUMNS`)."""
     rows = []
     for c in crops:
         rgb, mask = c["rgb"], c["mask"]
@@ -169,6 +192,10 @@ def sim_table(crops: list[dict]) -> pd.DataFrame:
         }
         row.update(zip(COLOUR_FEATURES, image_colour_features(rgb, mask), strict=True))
         row.update(zip(COLOUR_EXT_FEATURES, colour_ext_features(rgb, mask), strict=True))
+        ref = c["ground"]
+        inv = colour_inv_features(rgb, mask, reference=ref)
+        row.update(zip(COLOUR_INV_FEATURES, inv, strict=True))
+        row.update(zip(CC_COLUMNS, colour_cc_features(rgb, mask, reference=ref), strict=True))
         rows.append(row)
     return finalize_table(pd.DataFrame(rows))
 
@@ -200,6 +227,18 @@ def real_stats(folder: Path) -> None:
         )
 
 
+def accuracy_rows(table: pd.DataFrame, data: str, folds: ClassifierConfig, protocols, sets) -> list:
+    """[data, set, patches, grouped, kfold] per set in ``sets`` (NaN: not run)."""
+    rows = []
+    for name in sets:
+        acc = {}
+        for protocol in protocols:
+            rep = evaluate_classifier(table, name, protocol, folds)
+            acc[protocol] = 100 * rep.overall_accuracy
+        rows.append([data, name, len(table), acc.get("grouped", np.nan), acc.get("kfold", np.nan)])
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=data_default(), help="default: FURROW_DATA")
@@ -217,6 +256,12 @@ def main() -> None:
     ap.add_argument("--real-stats", action="store_true")
     ap.add_argument("--photos-per-class", type=int, default=0, help="real photographs (0: all)")
     ap.add_argument("--folds", type=int, default=5, help="folds of the cross-validations")
+    ap.add_argument(
+        "--cache",
+        type=Path,
+        default=cache_dir("furrow_appearance_sim"),
+        help="folder of the rendered crops (default: in the temporary folder)",
+    )
     quick = {
         "seeds": 2,
         "resolution": "160x120",
@@ -230,6 +275,8 @@ def main() -> None:
 
     res = parse_resolution(args.resolution)
     folds = ClassifierConfig(n_splits=args.folds)
+    ft.MODALITIES[CC_SET] = "colour"
+    ft.FEATURE_SETS[CC_SET] = CC_COLUMNS
     summary = []
     photos = (args.data or Path("FURROW_DATA-not-set")) / "terrain_images"
     if photos.is_dir():
@@ -238,10 +285,10 @@ def main() -> None:
         if args.photos_per_class > 0:
             photos = first_per_class(photos, args.photos_per_class)
         real = image_folder_table(photos)
-        rep = evaluate_classifier(real, "colour_ext", "kfold", folds)
-        summary.append(
-            ["real photographs (5 classes)", len(real), "kfold", 100 * rep.overall_accuracy]
-        )
+        # every photograph is its own run: grouped is the same protocol, not repeated; and
+        # it has no wider view of the ground to take a colour-constancy reference from
+        sets = [n for n, _ in SETS if n != CC_SET]
+        summary += accuracy_rows(real, "real photographs (5 classes)", folds, ("kfold",), sets)
     else:
         print(f"{photos}: not found (set FURROW_DATA); the real figure is left out")
     modes = {"before": False, "after": True}
@@ -249,29 +296,31 @@ def main() -> None:
         if args.only and args.only != name:
             continue
         t0 = time.perf_counter()
-        table = sim_table(on, args.seeds, res, args.spacing, args.ahead, args.half_width)
-        dt = time.perf_counter() - t0
+        crops = sim_crops(
+            on, args.seeds, res, args.spacing, args.ahead, args.half_width, args.cache
+        )
+        t1 = time.perf_counter()
+        table = sim_table(crops)
+        t2 = time.perf_counter()
         print(
-            f"simulated, appearance {name}: {len(table)} patches in {dt:.0f} s; "
-            "spread of the patches' mean c1c2c3 per class (rad):"
+            f"simulated, appearance {name}: {len(table)} patches (crops {t1 - t0:.0f} s, "
+            f"features {t2 - t1:.0f} s); spread of the patches' mean c1c2c3 per class (rad):"
         )
         print(spread(table).to_string())
-        for protocol in ("kfold", "grouped"):
-            rep = evaluate_classifier(table, "colour_ext", protocol, folds)
-            summary.append(
-                [
-                    f"simulated, appearance {name} (4 classes)",
-                    len(table),
-                    protocol,
-                    100 * rep.overall_accuracy,
-                ]
-            )
-            if protocol == "kfold":
-                conf = pd.DataFrame(rep.confusion, index=rep.classes, columns=rep.classes)
-                print(f"confusion (rows true, columns predicted), kfold:\n{conf.to_string()}")
-    print("=== colour_ext accuracy (%) ===")
-    s = pd.DataFrame(summary, columns=["data", "patches", "protocol", "accuracy"])
-    print(s.round(1).to_string(index=False))
+        data = f"simulated, appearance {name} (4 classes)"
+        summary += accuracy_rows(table, data, folds, ("grouped", "kfold"), [n for n, _ in SETS])
+        for set_name in ("colour_ext", "colour_inv"):
+            rep = evaluate_classifier(table, set_name, "grouped", folds)
+            conf = pd.DataFrame(rep.confusion, index=rep.classes, columns=rep.classes)
+            print(f"confusion of {set_name} (rows true, columns predicted), grouped:")
+            print(conf.to_string())
+    print(
+        f"=== accuracy (%): grouped by run (no run on both sides; the headline) and stratified "
+        f"{args.folds}-fold over patches ==="
+    )
+    print("\n".join(f"  {n}: {d}" for n, d in SETS))
+    s = pd.DataFrame(summary, columns=["data", "set", "patches", "grouped", "kfold"])
+    print(s.round(1).astype(object).where(s.notna(), "-").to_string(index=False))
     la = os.getloadavg()
     print(
         f"load average (1/5/15 min): {la[0]:.2f} {la[1]:.2f} {la[2]:.2f} on {os.cpu_count()} cores"

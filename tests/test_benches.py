@@ -36,8 +36,8 @@ FIGURES: dict[str, tuple[bool, tuple[str, ...]]] = {
     "appearance_sim.py": (
         False,
         (
-            rf"simulated, appearance after \(4 classes\)\s+\d+\s+kfold\s+{NUM}",
-            rf"simulated, appearance after \(4 classes\)\s+\d+\s+grouped\s+{NUM}",
+            rf"simulated, appearance after \(4 classes\)\s+colour\s+\d+\s+{NUM}\s+{NUM}",
+            rf"simulated, appearance after \(4 classes\)\s+colour_inv\s+\d+\s+{NUM}\s+{NUM}",
         ),
     ),
     "batch_scaling.py": (
