@@ -161,3 +161,43 @@ def test_patch_image_features_cut_the_footprint():
     assert np.isfinite(got[:2]).all()
     assert got[0, c1] > got[1, c1] + 0.2  # the red footprint is redder than the grey one
     assert np.isnan(got[2]).all()  # 40 m ahead: not seen whole at this resolution
+
+
+def test_far_range_tiles_share_the_colour_constancy():
+    """The far-range tiles' c1c2c3 statistics under two white balances: apart as they are,
+    equal within a tolerance through the same colour_constancy (``constancy=True``)."""
+    from furrow.farrange.tiles import TILE_FEATURES, tile_features
+
+    frame = _ground_patch(4, (40, 64))
+    ids = np.full(frame.shape[:2], -1)
+    ids[8:24, :32], ids[8:24, 32:], ids[24:, :] = 0, 1, 2
+    a, b = _under(frame, WARM), _under(frame, COLD)
+    c1 = TILE_FEATURES.index(next(c for c in TILE_FEATURES if c.startswith("c1")))
+    raw_a, _ = tile_features(a, ids, 3, constancy=False)
+    raw_b, _ = tile_features(b, ids, 3, constancy=False)
+    assert np.all(np.abs(raw_a[:, c1] - raw_b[:, c1]) > 0.05)
+    fa, _ = tile_features(a, ids, 3, constancy=True)
+    fb, _ = tile_features(b, ids, 3, constancy=True)
+    assert np.allclose(fa[:, c1], fb[:, c1], atol=3e-3)
+    assert np.allclose(fa[:, c1 + 6 :], fb[:, c1 + 6 :], atol=0.05)  # texture: as it was
+
+
+def test_run_features_give_the_near_range_patches_colour_inv():
+    """On a short simulated run, the pipeline's patches get the colour_inv set from their
+    keyframe crops (all but those no keyframe saw whole before they were entered)."""
+    import simruns
+
+    from furrow.features.extract import run_features
+    from furrow.graph import smooth_run
+    from furrow.sim import build_run
+
+    sim = build_run(
+        simruns.appearance_off("train-ploughed"), seed=2, duration_s=16.0, resolution=(320, 240)
+    )
+    feats = run_features(sim.run, smooth_run(sim.run, sim.config), sim.config)
+    t = feats.table
+    ok = np.isfinite(t[COLOUR_INV_FEATURES].to_numpy(float)).all(axis=1)
+    assert ok.sum() >= 0.75 * t["valid_colour"].sum() >= 6
+    # after the per-frame colour constancy the means moved, and by one shift for all
+    d = (t.loc[ok, "c1_mean"] - t.loc[ok, "c1_mean_cc"]).to_numpy()
+    assert np.all(np.abs(d) > 0.01) and d.std() < 0.02

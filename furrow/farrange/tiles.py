@@ -50,7 +50,7 @@ import numpy as np
 
 from furrow.config import FurrowConfig
 from furrow.errors import DataError, ReaderError
-from furrow.features.colour import c1c2c3
+from furrow.features.colour import c1c2c3, colour_constancy
 from furrow.features.patches import disparity_points, ground_view, select_frames
 from furrow.features.sets import LBP_BINS
 from furrow.streams import StereoCalibration, StereoSequence
@@ -87,6 +87,8 @@ TILE_REL = 0.15
 MIN_STEREO_SHARE = 0.3
 MIN_PLANE_POINTS = 100
 _LUMA = np.array([0.299, 0.587, 0.114])
+TILE_COLOUR_CONSTANCY = False
+"""Whether :func:`tile_features` corrects the light's colour per keyframe (issue 25)."""
 _FORMAT = "furrow-tiles-1"
 
 
@@ -293,10 +295,15 @@ def _lbp_codes(grey: np.ndarray) -> np.ndarray:
     return np.where(transitions <= 2, ones, LBP_BINS - 1)
 
 
-def tile_features(rgb: np.ndarray, ids: np.ndarray, n_tiles: int) -> tuple[np.ndarray, np.ndarray]:
+def tile_features(
+    rgb: np.ndarray, ids: np.ndarray, n_tiles: int, constancy: bool | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """:data:`TILE_FEATURES` (n_tiles, 18) and mean RGB (n_tiles, 3) of every tile of an
     (H, W, 3) uint8 image whose pixels carry tile ``ids`` (-1: none); one pass of
-    ``np.bincount`` per statistic. Empty tiles are NaN."""
+    ``np.bincount`` per statistic. Empty tiles are NaN. With ``constancy`` (default
+    :data:`TILE_COLOUR_CONSTANCY`) the c1c2c3 statistics are taken after the near-range
+    patches' colour constancy (:func:`furrow.features.colour.colour_constancy`), the light
+    estimated over all the keyframe's tiled ground."""
     rows = np.flatnonzero((ids >= 0).any(axis=1))
     if rows.size == 0:
         return np.full((n_tiles, len(TILE_FEATURES)), np.nan), np.zeros((n_tiles, 3), np.uint8)
@@ -308,7 +315,8 @@ def tile_features(rgb: np.ndarray, ids: np.ndarray, n_tiles: int) -> tuple[np.nd
     m = tid >= 0
     g = tid[m]
     n = np.bincount(g, minlength=n_tiles).astype(float)
-    c = c1c2c3(img)[m]
+    on = TILE_COLOUR_CONSTANCY if constancy is None else constancy
+    c = c1c2c3(colour_constancy(img, m) if on else img)[m]
     grey = img @ _LUMA / 255.0
     gy, gx = np.gradient(grey)
     grad = np.hypot(gx, gy)[m]
