@@ -70,6 +70,8 @@ log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 _LUMA = np.array([0.299, 0.587, 0.114])  # ITU-R 601 luma weights
+ILLUMINANT_MAX_PX = 20000
+"""Most pixels :func:`illuminant` averages over (a strided subset of a larger reference)."""
 
 
 def c1c2c3(rgb: np.ndarray) -> np.ndarray:
@@ -295,8 +297,12 @@ def illuminant(pixels: np.ndarray, p: float = 6.0) -> np.ndarray:
     """Shades-of-grey estimate of the light's colour (Finlayson and Trezzi 2004) from (N, 3)
     linear RGB pixels: the Minkowski p-mean per channel, (mean x_c^p)^(1/p), normalised to a
     mean of 1. ``p = 1`` is grey-world (Buchsbaum 1980), ``p = inf`` max-RGB (white patch).
-    (1, 1, 1) when there is no pixel or a channel is black."""
-    x = np.asarray(pixels, dtype=np.float64).reshape(-1, 3)
+    (1, 1, 1) when there is no pixel or a channel is black. Of more than
+    :data:`ILLUMINANT_MAX_PX` pixels, an evenly strided subset is used."""
+    x = np.asarray(pixels).reshape(-1, 3)
+    if x.shape[0] > ILLUMINANT_MAX_PX:
+        x = x[:: -(-x.shape[0] // ILLUMINANT_MAX_PX)]
+    x = x.astype(np.float64)
     if x.shape[0] == 0:
         return np.ones(3)
     if np.isinf(p):
@@ -335,14 +341,27 @@ def colour_constancy(
 def _brightness_field(img: np.ndarray, m: np.ndarray, sigma_frac: float) -> np.ndarray:
     """The slow brightness of an (H, W, 3) float image over mask ``m``: its grey level (ITU-R
     601 luma) Gaussian-smoothed over ``sigma_frac`` of the shorter side, normalised over the
-    mask (pixels outside it do not bleed in); the mask's mean grey level where undefined."""
+    mask (pixels outside it do not bleed in); the mask's mean grey level where undefined.
+    Smoothed on the image area-downscaled to about 8 samples per sigma when larger (the
+    field is slow by construction; this keeps a 640x480 patch's cost to milliseconds)."""
     import cv2
 
     mf = m.astype(np.float64)
     grey = img @ _LUMA
-    sigma = max(1.0, sigma_frac * min(img.shape[:2]))
-    num = cv2.GaussianBlur(grey * mf, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-    den = cv2.GaussianBlur(mf, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+    h, w = grey.shape
+    sigma = max(1.0, sigma_frac * min(h, w))
+    k = max(1, int(sigma // 8))
+    num, den = grey * mf, mf
+    if k > 1:
+        size = (max(1, w // k), max(1, h // k))
+        num = cv2.resize(num, size, interpolation=cv2.INTER_AREA)
+        den = cv2.resize(den, size, interpolation=cv2.INTER_AREA)
+    s_k = max(1.0, sigma / k)
+    num = cv2.GaussianBlur(num, (0, 0), s_k, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.GaussianBlur(den, (0, 0), s_k, borderType=cv2.BORDER_CONSTANT)
+    if k > 1:
+        num = cv2.resize(num, (w, h), interpolation=cv2.INTER_LINEAR)
+        den = cv2.resize(den, (w, h), interpolation=cv2.INTER_LINEAR)
     with np.errstate(invalid="ignore", divide="ignore"):
         field = num / den
     mean = grey[m].mean() if m.any() else 1.0
