@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from furrow.config import FurrowConfig
-from furrow.features.patch_images import PATCH_IMAGE_FEATURES, patch_image_features
+from furrow.features.patch_images import PATCH_IMAGE_FEATURES, crop_features, plan_patch_crops
 from furrow.features.patches import (
     GroundPointCloud,
     assign_points_to_patches,
@@ -98,6 +98,15 @@ def with_stereo_features(
         log.info(
             "stitching ground points from %d of %d stereo frames", len(frames), len(run.stereo)
         )
+        T_body_cam = cfg.sensors.T_body_cam()
+        plan = plan_patch_crops(
+            run.stereo.t_ns[frames], T_at, T_body_cam, run.stereo.calibration, table
+        )
+
+        def on_left(k: int, left: np.ndarray) -> None:
+            if k in plan:
+                crop_features(left, plan[k], inv)
+
         points = stereo_ground_points(
             run.stereo,
             frames,
@@ -105,9 +114,7 @@ def with_stereo_features(
             cfg,
             max_range_m=cfg.features.ground_range_m,
             on_frame=on_frame,
-        )
-        inv = patch_image_features(
-            run.stereo, frames, T_at, cfg.sensors.T_body_cam(), table.reset_index(drop=True)
+            on_left=on_left,
         )
     group = assign_points_to_patches(points, table)
     ext = exteroceptive_features(points, group, len(table), cfg.patches.min_points)

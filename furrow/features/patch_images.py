@@ -23,7 +23,14 @@ from furrow.features.colour import colour_inv_features
 from furrow.features.sets import COLOUR_INV_FEATURES
 from furrow.streams import StereoCalibration, StereoSequence
 
-__all__ = ["PATCH_IMAGE_FEATURES", "footprint_outline", "patch_crop", "patch_image_features"]
+__all__ = [
+    "PATCH_IMAGE_FEATURES",
+    "crop_features",
+    "footprint_outline",
+    "patch_crop",
+    "patch_image_features",
+    "plan_patch_crops",
+]
 
 PATCH_IMAGE_FEATURES = COLOUR_INV_FEATURES
 """The columns :func:`patch_image_features` gives: the ``colour_inv`` set."""
@@ -82,6 +89,47 @@ def patch_crop(image: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return image[sl], mask[sl] > 0, int(lo[1])
 
 
+def plan_patch_crops(
+    t_frames_ns: np.ndarray,
+    T_world_body_at: Callable[[np.ndarray], np.ndarray],
+    T_body_cam: np.ndarray,
+    calibration: StereoCalibration,
+    footprints: pd.DataFrame,
+) -> dict[int, list[tuple[int, np.ndarray]]]:
+    """Which keyframe each footprint is cut from: keyframe position k (in ``t_frames_ns``)
+    -> [(footprint row, its outline in that image, px)], the nearest keyframe before the
+    footprint was entered that saw it whole."""
+    best: dict[int, list[tuple[int, np.ndarray]]] = {}
+    if len(footprints) == 0 or len(t_frames_ns) == 0:
+        return best
+    t_f = np.asarray(t_frames_ns, dtype=np.int64)
+    T_wc = T_world_body_at(t_f) @ T_body_cam
+    t_start = footprints["t_start_ns"].to_numpy(np.int64)
+    for i, row in enumerate(footprints.to_dict("records")):
+        outline = footprint_outline(row)
+        last = int(np.searchsorted(t_f, t_start[i], side="left"))
+        for k in range(last - 1, -1, -1):  # nearest first
+            uv, inside, _ = _project(outline, T_wc[k], calibration)
+            if inside:
+                best.setdefault(k, []).append((i, uv))
+                break
+            if k < last - 6:  # the patch is farther than any view would show it whole
+                break
+    return best
+
+
+def crop_features(left: np.ndarray, items: list[tuple[int, np.ndarray]], out: np.ndarray) -> None:
+    """Fill ``out[i]`` with the ``colour_inv`` features of each (i, outline) cut from the left
+    image ``left`` (its ground below the crop the colour-constancy reference)."""
+    if left.ndim == 2:
+        left = np.repeat(left[..., None], 3, axis=2)
+    for i, uv in items:
+        rgb, mask, top = patch_crop(left, uv)
+        if mask.sum() < MIN_CROP_PX:
+            continue
+        out[i] = colour_inv_features(rgb, mask, reference=left[top:])
+
+
 def patch_image_features(
     stereo: StereoSequence,
     frames: Sequence[int],
@@ -92,35 +140,16 @@ def patch_image_features(
     """(n_patches, len(PATCH_IMAGE_FEATURES)) ``colour_inv`` features of the footprints (rows
     with ``centre_*_m``, ``yaw_rad``, ``length_m``, ``width_m``, ``t_start_ns``), each from
     the nearest of the keyframes ``frames`` (indices into ``stereo``) that saw it whole
-    before it was entered; NaN where none did. Each chosen keyframe's left image is decoded
-    once."""
-    n = len(footprints)
-    out = np.full((n, len(PATCH_IMAGE_FEATURES)), np.nan)
+    before it was entered (:func:`plan_patch_crops`); NaN where none did. Each chosen
+    keyframe's left image is decoded once (the pipeline instead hands over the images the
+    stereo matching decoded: :func:`furrow.features.extract.with_stereo_features`)."""
+    out = np.full((len(footprints), len(PATCH_IMAGE_FEATURES)), np.nan)
     frames = np.asarray(list(frames), dtype=np.int64)
-    if n == 0 or frames.size == 0:
+    if frames.size == 0:
         return out
-    cal = stereo.calibration
-    t_f = stereo.t_ns[frames]
-    T_wc = T_world_body_at(t_f) @ T_body_cam
-    t_start = footprints["t_start_ns"].to_numpy(np.int64)
-    best: dict[int, list[tuple[int, np.ndarray]]] = {}
-    for i, row in enumerate(footprints.to_dict("records")):
-        outline = footprint_outline(row)
-        last = int(np.searchsorted(t_f, t_start[i], side="left"))
-        for k in range(last - 1, -1, -1):  # nearest first
-            uv, inside, _ = _project(outline, T_wc[k], cal)
-            if inside:
-                best.setdefault(k, []).append((i, uv))
-                break
-            if k < last - 6:  # the patch is farther than any view would show it whole
-                break
-    for k, items in best.items():
-        left, _ = stereo.pair(int(frames[k]))
-        if left.ndim == 2:
-            left = np.repeat(left[..., None], 3, axis=2)
-        for i, uv in items:
-            rgb, mask, top = patch_crop(left, uv)
-            if mask.sum() < MIN_CROP_PX:
-                continue
-            out[i] = colour_inv_features(rgb, mask, reference=left[top:])
+    plan = plan_patch_crops(
+        stereo.t_ns[frames], T_world_body_at, T_body_cam, stereo.calibration, footprints
+    )
+    for k, items in plan.items():
+        crop_features(stereo.pair(int(frames[k]))[0], items, out)
     return out

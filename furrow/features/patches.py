@@ -218,6 +218,7 @@ def stereo_ground_points(
     max_range_m: float = 6.0,
     on_frame: Callable[[int, int], None] | None = None,
     stride: int = 4,
+    on_left: Callable[[int, np.ndarray], None] | None = None,
 ) -> GroundPointCloud:
     """Stitch the ground points of the chosen stereo frames into the world frame.
 
@@ -225,7 +226,9 @@ def stereo_ground_points(
     in the body frame of the keyframe that saw it (body origin on the ground plane), which
     discards bushes, trees and obstacles as the paper does. Block matching is limited to the
     rows and disparities where ground within ``max_range_m`` can be (:func:`ground_view`);
-    a point is taken every ``stride`` pixels (:func:`disparity_points`).
+    a point is taken every ``stride`` pixels (:func:`disparity_points`). ``on_left(k, left)``
+    is given each decoded left image (k: its position in ``frame_indices``), so that what
+    else needs the keyframe images does not decode them again.
     """
     T_body_cam = config.sensors.T_body_cam()
     frames = list(frame_indices)
@@ -238,6 +241,8 @@ def stereo_ground_points(
     clearance = config.vehicle.undercarriage_height_m
     for k, i in enumerate(frames):
         left, right = stereo.pair(int(i))
+        if on_left is not None:
+            on_left(k, left)
         p_cam, rgb = disparity_points(
             left, right, stereo.calibration, max_range_m, stride, first_row, d_max
         )
