@@ -36,8 +36,8 @@ FIGURES: dict[str, tuple[bool, tuple[str, ...]]] = {
     "appearance_sim.py": (
         False,
         (
-            rf"simulated, appearance after \(4 classes\)\s+\d+\s+kfold\s+{NUM}",
-            rf"simulated, appearance after \(4 classes\)\s+\d+\s+grouped\s+{NUM}",
+            rf"simulated, appearance after \(4 classes\)\s+colour\s+\d+\s+{NUM}\s+{NUM}",
+            rf"simulated, appearance after \(4 classes\)\s+colour_inv\s+\d+\s+{NUM}\s+{NUM}",
         ),
     ),
     "batch_scaling.py": (
@@ -60,8 +60,9 @@ FIGURES: dict[str, tuple[bool, tuple[str, ...]]] = {
     "classify_images.py": (
         True,
         (
-            rf"colour_ext \(30 features\)\s+{NUM}\s+{NUM}",
-            rf"colour_ext - LBP texture histogram\s+{NUM}",
+            rf"colour_ext \(30 features\)\s+{NUM}\s+{NUM}\s+{NUM}",
+            rf"colour_inv \(\d+ features\)\s+{NUM}\s+{NUM}\s+{NUM}",
+            rf"colour_ext - LBP texture histogram\s+-\s+{NUM}",
         ),
     ),
     "classify_sim.py": (

@@ -7,9 +7,11 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import pandas as pd
 
 from furrow.config import FurrowConfig
+from furrow.features.patch_images import PATCH_IMAGE_FEATURES, crop_features, plan_patch_crops
 from furrow.features.patches import (
     GroundPointCloud,
     assign_points_to_patches,
@@ -78,10 +80,14 @@ def with_stereo_features(
     """The patches of ``table`` (footprints on the smoothed path) with the exteroceptive set E
     from the stitched stereo ground points (see :func:`run_features`; matched out to
     ``features.ground_range_m``), and the points themselves: all that needs only stereo and
-    the smoothed poses. A run without stereo gets no points and invalid colour/geometry."""
+    the smoothed poses. A run without stereo gets no points and invalid colour/geometry.
+    The light-invariant ``colour_inv`` features come from each footprint cut out of the
+    nearest keyframe image that saw it whole
+    (:mod:`furrow.features.patch_images`)."""
     cfg = config or FurrowConfig()
     T_at = lambda t: smoothed.interpolate(t)["T_world_body"]  # noqa: E731
     points = GroundPointCloud.empty()
+    inv = np.full((len(table), len(PATCH_IMAGE_FEATURES)), np.nan)
     if run.stereo is not None:
         inside = (run.stereo.t_ns >= smoothed.t_ns[0]) & (run.stereo.t_ns <= smoothed.t_ns[-1])
         candidates = inside.nonzero()[0]
@@ -92,6 +98,15 @@ def with_stereo_features(
         log.info(
             "stitching ground points from %d of %d stereo frames", len(frames), len(run.stereo)
         )
+        T_body_cam = cfg.sensors.T_body_cam()
+        plan = plan_patch_crops(
+            run.stereo.t_ns[frames], T_at, T_body_cam, run.stereo.calibration, table
+        )
+
+        def on_left(k: int, left: np.ndarray) -> None:
+            if k in plan:
+                crop_features(left, plan[k], inv)
+
         points = stereo_ground_points(
             run.stereo,
             frames,
@@ -99,9 +114,11 @@ def with_stereo_features(
             cfg,
             max_range_m=cfg.features.ground_range_m,
             on_frame=on_frame,
+            on_left=on_left,
         )
     group = assign_points_to_patches(points, table)
     ext = exteroceptive_features(points, group, len(table), cfg.patches.min_points)
+    ext[PATCH_IMAGE_FEATURES] = inv
     table = table.drop(columns=[c for c in ext.columns if c in table.columns])
     table = pd.concat([table.reset_index(drop=True), ext], axis=1)
     if run.stereo is None:
