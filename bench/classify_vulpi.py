@@ -7,7 +7,8 @@ accelerometer; no slip in these logs). Prints, each with the paper's per-class t
   filter), a linear SVM;
 - the paper's set (f_r, RMS a_z, std a_z) with furrow's defaults, and the ablation over the
   load compensation (none / paper / extended) and the a_z low-pass (none / 2 Hz);
-- the extended set ``proprio_ext`` and its ablation;
+- the extended set ``proprio_ext`` and its ablation; ``proprio_dist`` (the vibration per metre
+  of travel, speed-normalised); each without the run balancing of ``classifier.balance_runs``;
 - ``proprio_ext`` under ``patches.mode: auto`` and ``time`` (2-s windows, none and half
   overlap);
 - protocols: stratified 5-fold (the paper's), 5-fold grouped by run (DIRT_ROAD has one run
@@ -159,6 +160,8 @@ def main() -> None:
     record("paper set [f_r, RMS a_z, std a_z]", evaluate_all(table, "proprio", cfg, show, args.out))
     print("\n=== proprio_ext (default C = 1) ===")
     record("proprio_ext", evaluate_all(table, "proprio_ext", cfg, show, args.out))
+    print("\n=== proprio_dist (vibration per metre of travel, not per second) ===")
+    record("proprio_dist", evaluate_all(table, "proprio_dist", cfg, show, args.out))
 
     print("\n=== ablations (summary lines) ===")
     for comp, lp in variants_of((c, f) for c in ("none", "paper", "extended") for f in (0.0, 2.0)):
@@ -193,6 +196,11 @@ def main() -> None:
         kinds = tm["patch_kind"].value_counts().to_dict()
         reps = evaluate_all(tm, "proprio_ext", cm, False, None)
         record(f"proprio_ext, patches.mode {mode}, overlap {overlap:g} ({kinds})", reps)
+    cb = base()
+    cb.classifier.balance_runs = False
+    for name in ("proprio", "proprio_ext", "proprio_dist"):
+        reps = evaluate_all(table, name, cb, False, None)
+        record(f"{name}, runs not balanced (classifier.balance_runs false)", reps)
     c01 = base()
     c01.classifier.C = 0.1
     record("proprio_ext, C = 0.1", evaluate_all(table, "proprio_ext", c01, False, None))

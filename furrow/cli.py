@@ -330,6 +330,8 @@ def train_cmd(
         f"trained {result.features} on {result.n_patches} patches of {result.n_runs} runs "
         f"({counts}); {len(result.submodels)} sub-model(s): {', '.join(result.submodels)}"
     )
+    if result.cv_accuracy:
+        typer.echo(f"cross-validated {result.headline()}")
     typer.echo(f"model: {result.model_dir}")
 
 

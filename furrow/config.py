@@ -666,7 +666,10 @@ class ClassifierConfig(_Model):
 
     features: str = Field(
         "colour+proprio",
-        description="feature sets: colour, colour_ext, geometric, proprio, proprio_ext, all, a+b",
+        description=(
+            "feature sets: colour, colour_ext, geometric, proprio, proprio_ext, proprio_dist, "
+            "all, a+b"
+        ),
     )
     C: float = Field(1.0, gt=0, description="linear SVM regularisation")
     class_weight: Literal["balanced"] | None = None
@@ -679,6 +682,31 @@ class ClassifierConfig(_Model):
     )
     n_splits: int = Field(5, ge=2, description="folds of the cross-validation protocols")
     random_state: int = Field(0, description="seed of the fold shuffling and score calibration")
+    balance_runs: bool = Field(
+        True,
+        description=(
+            "weight each training patch so that every run of a class weighs the same (a long "
+            "run no longer outvotes the others of its class); class totals are kept"
+        ),
+    )
+    fusion: Literal["stack", "concat"] = Field(
+        "stack",
+        description=(
+            "several feature sets: stack = the per-set sub-models and the joint one pooled by a "
+            "logistic regression fitted on their grouped-by-run out-of-fold scores, or the best "
+            "of them alone when that scores higher out of fold (the fusion never falls below its "
+            "best member there); concat = one SVM on all the columns (the paper's)"
+        ),
+    )
+    reject_below: float | None = Field(
+        None,
+        gt=0,
+        lt=1,
+        description=(
+            "label a patch 'unknown' when the calibrated probability of its predicted class is "
+            "below this (None: off, every classified patch keeps its label)"
+        ),
+    )
 
 
 class MapConfig(_Model):

@@ -72,6 +72,7 @@ FIGURES: dict[str, tuple[bool, tuple[str, ...]]] = {
         True,
         (
             rf"\n\s+proprio_ext\s+{NUM}\s+{NUM}\s+{NUM}",
+            rf"\n\s+proprio_dist\s+{NUM}\s+{NUM}\s+{NUM}",
             rf"paper set, compensation none, a_z low-pass 0 Hz\s+{NUM}",
         ),
     ),

@@ -157,6 +157,41 @@ def test_vibration_rms_std_and_bands():
     assert set(PROPRIO_EXT_FEATURES) <= set(raw.columns)
 
 
+def profile_run(speed, distance_m=24.0):
+    """A Husky at constant ``speed`` over the same ground: the profile
+    h(x) = sum_i A_i sin(2 pi f_i x) (f in cycles/m) felt by a rigid wheel as the vertical
+    acceleration v^2 h''(x(t)) and the pitch rate v h'(x(t)) / 0.5 m."""
+    comps = ((0.004, 1.0), (0.001, 6.0), (0.0003, 11.0))  # (amplitude m, cycles/m)
+    run = synthetic_run(duration_s=distance_m / speed, speed=speed)
+    t = (run.imu.t_ns - run.imu.t_ns[0]) * 1e-9
+    x = speed * t
+    h2 = sum(-a * (2 * np.pi * f) ** 2 * np.sin(2 * np.pi * f * x) for a, f in comps)
+    h1 = sum(a * 2 * np.pi * f * np.cos(2 * np.pi * f * x) for a, f in comps)
+    run.imu.accel_m_s2[:, 2] += speed**2 * h2
+    run.imu.gyro_rad_s[:, 1] = speed * h1 / 0.5
+    return run
+
+
+def test_vibration_per_metre_is_the_same_at_two_speeds():
+    from furrow.features.sets import PROPRIO_DIST_FEATURES
+
+    slow, fast = (proprio_feature_table(profile_run(v), CFG) for v in (0.4, 1.0))
+    inner = slice(6, -8)  # the band-pass transients at the run's ends (a few metres)
+    cols = [c for c in PROPRIO_DIST_FEATURES if c.startswith(("az_dband", "gy_dband"))]
+    a = slow[cols].to_numpy()[inner]
+    b = fast[cols].to_numpy()[: len(slow)][inner]
+    assert np.isfinite(a).all() and np.isfinite(b).all()
+    # per metre: equal (log10 within 0.05, i.e. 12 % in energy); per second: far apart
+    assert np.abs(a - b).max() < 0.05
+    per_s = [f"az_band{k}_log" for k in range(6)]
+    assert np.abs(slow[per_s].to_numpy()[inner] - fast[per_s].to_numpy()[inner]).max() > 0.5
+    # the 1 cycle/m undulation lands in the 0.5-1.5 cycles/m band: (v^2 h'')^2 / 2 over v^4
+    # on average (a 0.7 m patch holds 0.7 of its cycles)
+    e0 = 10 ** a[:, cols.index("az_dband0_log")]
+    assert np.isclose(e0.mean(), (0.004 * (2 * np.pi) ** 2) ** 2 / 2, rtol=0.1)
+    assert set_columns(slow, "proprio_dist")
+
+
 def test_flagged_patch_with_few_samples():
     cfg = FurrowConfig()
     cfg.patches.min_samples = 20

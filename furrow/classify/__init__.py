@@ -2,12 +2,13 @@
 evaluation protocols, the paper's per-class metrics, persistence, labels on poses."""
 
 from furrow.classify.cv import PROTOCOLS, Predictions, cross_validate, holdout
-from furrow.classify.model import TerrainClassifier, make_svm_pipeline
+from furrow.classify.model import TerrainClassifier, make_svm_pipeline, run_weights
 from furrow.classify.persist import load_model, read_sidecar, save_model
 from furrow.classify.poses import labels_at_poses
 from furrow.classify.sets import parse_feature_sets
 from furrow.metrics.classifier import (
     METRIC_COLUMNS,
+    UNKNOWN,
     confusion_matrix,
     macro_f1,
     overall_accuracy,
@@ -19,6 +20,7 @@ __all__ = [
     "PROTOCOLS",
     "Predictions",
     "TerrainClassifier",
+    "UNKNOWN",
     "confusion_matrix",
     "cross_validate",
     "holdout",
@@ -30,5 +32,6 @@ __all__ = [
     "parse_feature_sets",
     "per_class_metrics",
     "read_sidecar",
+    "run_weights",
     "save_model",
 ]

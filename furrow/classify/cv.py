@@ -20,8 +20,17 @@ from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 from furrow.classify.model import TerrainClassifier
 from furrow.config import ClassifierConfig
 from furrow.errors import ClassifierError
+from furrow.metrics.classifier import UNKNOWN
 
-__all__ = ["PROTOCOLS", "Predictions", "cross_validate", "holdout"]
+__all__ = [
+    "PROTOCOLS",
+    "Predictions",
+    "accepted_accuracy",
+    "cross_validate",
+    "cv_accuracies",
+    "headline_line",
+    "holdout",
+]
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +54,10 @@ class Predictions:
     n_unclassified: int = 0
 
     def fold_accuracies(self) -> list[float]:
-        t = self.table[self.table["predicted_label"].notna()]
+        """Accuracy per fold over the accepted patches (neither unclassified nor
+        :data:`~furrow.metrics.classifier.UNKNOWN`)."""
+        p = self.table["predicted_label"]
+        t = self.table[p.notna() & p.ne(UNKNOWN)]
         return [float((g["predicted_label"] == g["label"]).mean()) for _, g in t.groupby("fold")]
 
 
@@ -171,3 +183,38 @@ def holdout(
     out = out[cols + [f"score_{c}" for c in classes]]
     n_un = int(out["predicted_label"].isna().sum())
     return Predictions("holdout", features, classes, out.reset_index(drop=True), [], n_un)
+
+
+def accepted_accuracy(pred: Predictions) -> float:
+    """Share of the accepted patches (classified, not :data:`UNKNOWN`) labelled right."""
+    p = pred.table["predicted_label"]
+    ok = p.notna() & p.ne(UNKNOWN)
+    if not ok.any():
+        raise ClassifierError(f"{pred.features}: no patch was classified; nothing to score")
+    return float((p[ok] == pred.table.loc[ok, "label"]).mean())
+
+
+def cv_accuracies(
+    table: pd.DataFrame, features: str, config: ClassifierConfig | None = None
+) -> tuple[dict[str, float | None], list[str]]:
+    """Overall accuracy of ``features`` on ``table`` under grouped-by-run CV (the headline:
+    a new run is what a user has) and stratified k-fold (the paper's, beside it), and why a
+    protocol could not run (None for it)."""
+    out: dict[str, float | None] = {}
+    notes: list[str] = []
+    for protocol in ("grouped", "kfold"):
+        try:
+            out[protocol] = accepted_accuracy(cross_validate(table, features, protocol, config))
+        except ClassifierError as err:
+            out[protocol] = None
+            notes.append(f"{protocol}: {err}")
+    return out, notes
+
+
+def headline_line(cv: dict[str, float | None], kfold_name: str = "5-fold") -> str:
+    """``accuracy grouped by run 91.2 % (5-fold 95.0 %)`` from :func:`cv_accuracies`."""
+
+    def pct(v: float | None) -> str:
+        return "n/a" if v is None else f"{100 * v:.1f} %"
+
+    return f"accuracy grouped by run {pct(cv.get('grouped'))} ({kfold_name} {pct(cv.get('kfold'))})"

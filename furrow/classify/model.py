@@ -18,6 +18,24 @@ re-route rows:
   the missing values. Training uses, for each sub-model, every patch that has its sets.
 - ``"drop"``: only the full combination is trained and only patches with every set are
   classified; the others get no label.
+
+Fusion of several sets (``fusion="stack"``, the default): a sub-model of two or more sets is
+not trusted to beat its members. Its members (the sub-model of each of its sets alone, and the
+joint SVM on all their columns) are cross-validated grouped by run (``StratifiedGroupKFold``;
+stratified k-fold when some class has a single run); a multinomial logistic regression on
+their out-of-fold per-class decision values (the stacker) gives the combination's
+probabilities. Its own out-of-fold accuracy (the same folds, nested) is set against each
+member's: when a member alone scores higher, that member classifies the combination's
+patches. So the fusion does not fall below its best member on runs it was not trained on, as
+far as the training runs can tell: a modality that transfers badly between them gets a small
+weight or none. ``fusion="concat"`` is the paper's joint SVM alone.
+
+Training balance (``balance_runs``): each patch weighs n_c / (R_c n_cr) (n_c patches and R_c
+runs of its class c, n_cr of them in its run), so every run of a class weighs the same and the
+class keeps its total; the SVMs, the calibration and the stacker take these sample weights.
+
+Rejection (``reject_below``): a patch whose predicted class has a calibrated probability below
+the threshold is labelled :data:`UNKNOWN` (its scores are kept).
 """
 
 from __future__ import annotations
@@ -28,8 +46,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+import sklearn
 from sklearn.calibration import CalibratedClassifierCV
-from sklearn.model_selection import StratifiedKFold
+from sklearn.linear_model import LogisticRegression
+from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 from sklearn.multiclass import OneVsOneClassifier
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
@@ -39,8 +59,9 @@ from furrow.classify.sets import parse_feature_sets, set_combinations, spec_name
 from furrow.config import ClassifierConfig
 from furrow.errors import ClassifierError, DataError
 from furrow.features.table import set_available, set_columns
+from furrow.metrics.classifier import UNKNOWN
 
-__all__ = ["SubModel", "TerrainClassifier", "make_svm_pipeline"]
+__all__ = ["UNKNOWN", "Stack", "SubModel", "TerrainClassifier", "make_svm_pipeline", "run_weights"]
 
 log = logging.getLogger(__name__)
 
@@ -50,19 +71,43 @@ MIN_PER_CLASS_FOR_SCORES = 5  # Platt scaling runs an internal 5-fold CV
 def make_svm_pipeline(
     C: float = 1.0,  # noqa: N803 (the SVM's name for it)
     class_weight: str | None = None,
+    weighted: bool = False,
 ) -> Pipeline:
     """StandardScaler -> linear SVMs in one-vs-one coding: ``OneVsOneClassifier`` trains one
     binary ``SVC(kernel="linear")`` per class pair on that pair's patches only and predicts by
-    their votes; ``class_weight="balanced"`` reweights each pair for unbalanced data."""
-    return Pipeline(
-        [
-            ("scale", StandardScaler()),
-            (
-                "svm",
-                OneVsOneClassifier(SVC(kernel="linear", C=C, class_weight=class_weight)),
-            ),
-        ]
-    )
+    their votes; ``class_weight="balanced"`` reweights each pair for unbalanced data.
+    ``weighted``: the SVMs take ``sample_weight`` through scikit-learn's metadata routing
+    (build and fit it inside ``sklearn.config_context(enable_metadata_routing=True)``)."""
+    svc = SVC(kernel="linear", C=C, class_weight=class_weight)
+    scale = StandardScaler()
+    if weighted:
+        svc = svc.set_fit_request(sample_weight=True)
+        scale = scale.set_fit_request(sample_weight=False)
+    return Pipeline([("scale", scale), ("svm", OneVsOneClassifier(svc))])
+
+
+def run_weights(labels: np.ndarray, runs: np.ndarray) -> np.ndarray:
+    """(N,) sample weights n_c / (R_c n_cr) that give every run of a class the same weight
+    and keep each class's total (n_c patches and R_c runs of class c, n_cr in the run)."""
+    df = pd.DataFrame({"c": np.asarray(labels, object), "r": np.asarray(runs, object)})
+    n_cr = df.groupby(["c", "r"])["c"].transform("size").to_numpy(np.float64)
+    n_c = df.groupby("c")["c"].transform("size").to_numpy(np.float64)
+    r_c = df.groupby("c")["r"].transform("nunique").to_numpy(np.float64)
+    return n_c / (r_c * n_cr)
+
+
+def _decision(pipe: Pipeline, X: np.ndarray, classes: list[str]) -> np.ndarray:
+    """(N, len(classes)) the OvO per-class decision values of ``pipe`` in ``classes`` order;
+    a class the pipeline was not trained on gets the row's lowest value minus one."""
+    d = np.asarray(pipe.decision_function(X), np.float64)
+    own = [str(c) for c in pipe.classes_]
+    if d.ndim == 1:  # two classes: the second's signed distance
+        d = np.column_stack([-d, d])
+    out = np.empty((len(X), len(classes)))
+    fill = d.min(axis=1) - 1.0
+    for k, c in enumerate(classes):
+        out[:, k] = d[:, own.index(c)] if c in own else fill
+    return out
 
 
 def _calibrator(pipeline: Pipeline, random_state: int) -> CalibratedClassifierCV:
@@ -70,6 +115,23 @@ def _calibrator(pipeline: Pipeline, random_state: int) -> CalibratedClassifierCV
     5-fold predictions; ``ensemble=False`` keeps one pipeline fitted on all the data."""
     folds = StratifiedKFold(MIN_PER_CLASS_FOR_SCORES, shuffle=True, random_state=random_state)
     return CalibratedClassifierCV(pipeline, method="sigmoid", cv=folds, ensemble=False)
+
+
+@dataclass
+class Stack:
+    """The pooled model of a combination of two or more feature sets (module docstring).
+
+    ``members``: the combinations pooled (each set alone, then the joint one);
+    ``stacker``: the logistic regression on their concatenated decision values (None when
+    ``chosen`` is a member); ``chosen``: ``"stack"`` or the name of the member that classifies
+    alone; ``cv_accuracy``: the grouped out-of-fold accuracy of each candidate;
+    ``protocol``: ``"grouped"`` or ``"kfold"`` (some class had one run)."""
+
+    members: list[tuple[str, ...]]
+    stacker: LogisticRegression | None
+    chosen: str
+    cv_accuracy: dict[str, float]
+    protocol: str
 
 
 @dataclass
@@ -88,6 +150,12 @@ class SubModel:
         return spec_name(self.sets)
 
 
+def _sw(w: np.ndarray | None, rows: np.ndarray | None) -> dict:
+    if w is None:
+        return {}
+    return {"sample_weight": w if rows is None else w[rows]}
+
+
 class TerrainClassifier:
     """Terrain classifier over the named feature sets of FeatureTables.
 
@@ -97,7 +165,11 @@ class TerrainClassifier:
         class_weight: None, or ``"balanced"`` for unbalanced training data.
         flagged: ``"route"`` or ``"drop"``, the policy for patches missing a set (see the
             module docstring).
-        random_state: seed of the score calibration's internal folds.
+        random_state: seed of the score calibration's and the stacking's folds.
+        balance_runs: weigh every run of a class the same (module docstring).
+        fusion: ``"stack"`` or ``"concat"`` for two or more sets (module docstring).
+        reject_below: label :data:`UNKNOWN` under this probability of the predicted class.
+        n_splits: folds of the stacking's grouped cross-validation.
     """
 
     def __init__(
@@ -107,18 +179,33 @@ class TerrainClassifier:
         class_weight: str | None = None,
         flagged: str = "route",
         random_state: int = 0,
+        balance_runs: bool = True,
+        fusion: str = "stack",
+        reject_below: float | None = None,
+        n_splits: int = 5,
     ) -> None:
         if flagged not in ("route", "drop"):
             raise ClassifierError(f"flagged policy must be 'route' or 'drop', got {flagged!r}")
+        if fusion not in ("stack", "concat"):
+            raise ClassifierError(f"fusion must be 'stack' or 'concat', got {fusion!r}")
+        if reject_below is not None and not 0 < reject_below < 1:
+            raise ClassifierError(f"reject_below must lie in (0, 1), got {reject_below}")
         self.features = features
         self.sets = parse_feature_sets(features)
         self.C = C
         self.class_weight = class_weight
         self.flagged = flagged
         self.random_state = random_state
+        self.balance_runs = balance_runs
+        self.fusion = fusion
+        self.reject_below = reject_below
+        self.n_splits = n_splits
         self.columns_: dict[str, list[str]] = {}
         self.classes_: list[str] = []
         self.submodels_: dict[tuple[str, ...], SubModel] = {}
+        self.stacks_: dict[tuple[str, ...], Stack] = {}
+        self.members_: dict[tuple[str, ...], SubModel] = {}
+        """Sub-models only stacks use (a set alone under the ``drop`` policy)."""
 
     @classmethod
     def from_config(cls, cfg: ClassifierConfig, features: str | None = None) -> TerrainClassifier:
@@ -129,13 +216,17 @@ class TerrainClassifier:
             class_weight=cfg.class_weight,
             flagged=cfg.flagged,
             random_state=cfg.random_state,
+            balance_runs=cfg.balance_runs,
+            fusion=cfg.fusion,
+            reject_below=cfg.reject_below,
+            n_splits=cfg.n_splits,
         )
 
     # ------------------------------------------------------------------ training
     @property
     def feature_names(self) -> list[str]:
-        """Every feature column of the full model, in order."""
-        return [c for s in self.sets for c in self.columns_.get(s, [])]
+        """Every feature column of the full model, in order (each once)."""
+        return list(dict.fromkeys(c for s in self.sets for c in self.columns_.get(s, [])))
 
     @property
     def is_fitted(self) -> bool:
@@ -163,14 +254,29 @@ class TerrainClassifier:
                 f"training needs at least two terrain classes, the labelled patches have "
                 f"{len(classes)} ({', '.join(classes) or 'none'})"
             )
+        if UNKNOWN in classes:
+            raise ClassifierError(
+                f"a terrain class is named {UNKNOWN!r}, the label of rejected patches; rename it"
+            )
         self.classes_ = classes
+        runs_all = (
+            table["run"].astype(str).to_numpy() if "run" in table else np.zeros(len(table), str)
+        )
         combos = set_combinations(self.sets) if self.flagged == "route" else [self.sets]
-        self.submodels_ = {}
-        for combo in combos:
+        extra = [(s,) for s in self.sets if (s,) not in combos] * (self.fusion == "stack")
+        self.submodels_, self.stacks_, self.members_ = {}, {}, {}
+        for combo in [*combos, *extra]:  # extra: members of a stack that route to no patch
             rows = labelled & np.logical_and.reduce([avail[s] for s in combo])
-            sub = self._fit_one(combo, table.loc[rows], y_all[rows])
+            w = self._weights(y_all[rows], runs_all[rows])
+            sub = self._fit_one(combo, table.loc[rows], y_all[rows], w)
             if sub is not None:
-                self.submodels_[combo] = sub
+                (self.submodels_ if combo in combos else self.members_)[combo] = sub
+        if self.fusion == "stack":
+            for combo in [c for c in combos if len(c) > 1 and c in self.submodels_]:
+                rows = labelled & np.logical_and.reduce([avail[s] for s in combo])
+                stack = self._fit_stack(combo, table.loc[rows], y_all[rows], runs_all[rows])
+                if stack is not None:
+                    self.stacks_[combo] = stack
         if self.sets not in self.submodels_:
             n_full = int((labelled & np.logical_and.reduce([avail[s] for s in self.sets])).sum())
             raise ClassifierError(
@@ -186,25 +292,111 @@ class TerrainClassifier:
         )
         return self
 
+    def _weights(self, y: np.ndarray, runs: np.ndarray) -> np.ndarray | None:
+        if not self.balance_runs or len(set(runs)) < 2:
+            return None
+        return run_weights(y, runs)
+
     def _fit_one(
-        self, combo: tuple[str, ...], rows: pd.DataFrame, y: np.ndarray
+        self,
+        combo: tuple[str, ...],
+        rows: pd.DataFrame,
+        y: np.ndarray,
+        weights: np.ndarray | None = None,
     ) -> SubModel | None:
-        cols = [c for s in combo for c in self.columns_[s]]
+        cols = list(dict.fromkeys(c for s in combo for c in self.columns_[s]))
         counts = pd.Series(y).value_counts()
         if len(counts) < 2:
             log.debug("sub-model %s skipped: %d class(es) in its patches", combo, len(counts))
             return None
         X = rows[cols].to_numpy(dtype=np.float64)
-        pipe = make_svm_pipeline(self.C, self.class_weight)
+        kw = {} if weights is None else {"sample_weight": weights}
         calib = None
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), sklearn.config_context(enable_metadata_routing=True):
             warnings.simplefilter("ignore", category=UserWarning)
+            pipe = make_svm_pipeline(self.C, self.class_weight, weighted=weights is not None)
             if int(counts.min()) >= MIN_PER_CLASS_FOR_SCORES:
-                calib = _calibrator(pipe, self.random_state).fit(X, y)
+                calib = _calibrator(pipe, self.random_state).fit(X, y, **kw)
                 pipe = calib.calibrated_classifiers_[0].estimator
             else:
-                pipe.fit(X, y)
+                pipe.fit(X, y, **kw)
         return SubModel(combo, cols, pipe, calib, [str(c) for c in pipe.classes_], len(y))
+
+    def _folds(self, y: np.ndarray, runs: np.ndarray) -> tuple[list, str]:
+        """The stacking's folds: grouped by run when every class has two runs or more and
+        there are at least two folds' worth of runs, else stratified k-fold."""
+        per_class = pd.Series(runs).groupby(pd.Series(y)).nunique()
+        n_runs = len(set(runs))
+        if int(per_class.min()) >= 2 and n_runs >= 2:
+            cv = StratifiedGroupKFold(
+                min(self.n_splits, n_runs), shuffle=True, random_state=self.random_state
+            )
+            return list(cv.split(np.zeros(len(y)), y, groups=runs)), "grouped"
+        k = max(2, min(self.n_splits, int(pd.Series(y).value_counts().min())))
+        cv = StratifiedKFold(k, shuffle=True, random_state=self.random_state)
+        return list(cv.split(np.zeros(len(y)), y)), "kfold"
+
+    def _fit_stack(
+        self, combo: tuple[str, ...], rows: pd.DataFrame, y: np.ndarray, runs: np.ndarray
+    ) -> Stack | None:
+        """The stack of ``combo`` (module docstring) on its patches ``rows``, or None when
+        they are too few to cross-validate (the joint sub-model then classifies alone)."""
+        members = [(s,) for s in combo if self._sub((s,)) is not None] + [combo]
+        if len(members) < 2 or int(pd.Series(y).value_counts().min()) < 2:
+            return None
+        folds, protocol = self._folds(y, runs)
+        classes = self.classes_
+        w_all = self._weights(y, runs)
+        Z = np.zeros((len(y), len(members) * len(classes)))
+        for tr, te in folds:
+            if len(set(y[tr])) < 2:
+                continue
+            for m, combo_m in enumerate(members):
+                cols = self._sub(combo_m).columns
+                X = rows[cols].to_numpy(np.float64)
+                w = self._weights(y[tr], runs[tr])
+                kw = {} if w is None else {"sample_weight": w}
+                with (
+                    warnings.catch_warnings(),
+                    sklearn.config_context(enable_metadata_routing=True),
+                ):
+                    warnings.simplefilter("ignore", category=UserWarning)
+                    pipe = make_svm_pipeline(self.C, self.class_weight, weighted=w is not None)
+                    pipe.fit(X[tr], y[tr], **kw)
+                Z[te, m * len(classes) : (m + 1) * len(classes)] = _decision(pipe, X[te], classes)
+        acc = {}
+        k = len(classes)
+        for m, combo_m in enumerate(members):
+            pred = np.asarray(classes, object)[Z[:, m * k : (m + 1) * k].argmax(axis=1)]
+            acc[spec_name(combo_m)] = float(np.average(pred == y, weights=w_all))
+        # the stacker's own out-of-fold accuracy, on the same folds (nested)
+        pred = np.empty(len(y), object)
+        for tr, te in folds:
+            if len(set(y[tr])) < 2:
+                pred[te] = None
+                continue
+            lr = self._stacker().fit(Z[tr], y[tr], **_sw(w_all, tr))
+            pred[te] = lr.predict(Z[te])
+        acc["stack"] = float(np.average(pred == y, weights=w_all))
+        best_member = max((a, n) for n, a in acc.items() if n != "stack")
+        if acc["stack"] >= best_member[0]:
+            chosen, stacker = "stack", self._stacker().fit(Z, y, **_sw(w_all, None))
+        else:
+            chosen, stacker = best_member[1], None
+        log.info(
+            "%s: %s out-of-fold accuracy %s; classified by %s",
+            spec_name(combo),
+            protocol,
+            ", ".join(f"{n} {100 * a:.1f} %" for n, a in acc.items()),
+            "the stack" if chosen == "stack" else f"{chosen} alone",
+        )
+        return Stack(members, stacker, chosen, acc, protocol)
+
+    def _sub(self, combo: tuple[str, ...]) -> SubModel | None:
+        return self.submodels_.get(combo) or getattr(self, "members_", {}).get(combo)
+
+    def _stacker(self) -> LogisticRegression:
+        return LogisticRegression(C=1.0, solver="newton-cholesky", max_iter=200)
 
     # ---------------------------------------------------------------- prediction
     def check_table(self, table: pd.DataFrame) -> list[tuple[str, ...]]:
@@ -246,7 +438,8 @@ class TerrainClassifier:
         ``predicted_label`` (None when no sub-model applies), ``predicted_by`` (the feature
         sets of the sub-model used, e.g. ``"proprio"``; ``""`` when none) and one
         ``score_<class>`` column per class (calibrated probabilities summing to 1; NaN when
-        unclassified).
+        unclassified). With ``reject_below``, a patch whose predicted class scores under it
+        is labelled :data:`UNKNOWN` (its scores are kept).
 
         Raises:
             ClassifierError: see :meth:`check_table`.
@@ -264,11 +457,15 @@ class TerrainClassifier:
             rows = todo & np.logical_and.reduce([avail[s] for s in combo])
             if not rows.any():
                 continue
-            X = table.loc[rows, sub.columns].to_numpy(dtype=np.float64)
-            label[rows] = sub.pipeline.predict(X).astype(str)
+            label[rows], scores[rows] = self._predict_combo(combo, table.loc[rows])
             used[rows] = sub.name
-            scores[rows] = self._scores(sub, X, label[rows])
             todo &= ~rows
+        thr = getattr(self, "reject_below", None)
+        if thr is not None:
+            done = np.flatnonzero(label != None)  # noqa: E711 (an object array)
+            idx = np.array([self.classes_.index(c) for c in label[done]], dtype=np.int64)
+            p = scores[done, idx] if done.size else np.zeros(0)
+            label[done[p < thr]] = UNKNOWN
         out = pd.DataFrame(
             {
                 "predicted_label": pd.Series(label, dtype=object, index=table.index),
@@ -278,6 +475,32 @@ class TerrainClassifier:
         for k, c in enumerate(self.classes_):
             out[f"score_{c}"] = scores[:, k]
         return out
+
+    def _predict_combo(
+        self, combo: tuple[str, ...], rows: pd.DataFrame
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Labels (object) and class scores (n, C) of ``rows`` (which have every set of
+        ``combo``) by the combination's stack when it has one, else its sub-model."""
+        stack = getattr(self, "stacks_", {}).get(combo)
+        if stack is not None and stack.chosen != "stack":
+            combo = next(m for m in stack.members if spec_name(m) == stack.chosen)
+        elif stack is not None:
+            subs = [self._sub(m) for m in stack.members]
+            Z = np.concatenate(
+                [
+                    _decision(m.pipeline, rows[m.columns].to_numpy(np.float64), self.classes_)
+                    for m in subs
+                ],
+                axis=1,
+            )
+            p = np.zeros((len(rows), len(self.classes_)))
+            own = [str(c) for c in stack.stacker.classes_]
+            p[:, [self.classes_.index(c) for c in own]] = stack.stacker.predict_proba(Z)
+            return np.asarray(self.classes_, object)[p.argmax(axis=1)], p
+        sub = self._sub(combo)
+        X = rows[sub.columns].to_numpy(dtype=np.float64)
+        label = sub.pipeline.predict(X).astype(str).astype(object)
+        return label, self._scores(sub, X, label)
 
     def _scores(self, sub: SubModel, X: np.ndarray, pred: np.ndarray) -> np.ndarray:
         out = np.zeros((len(X), len(self.classes_)))

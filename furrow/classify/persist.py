@@ -1,6 +1,8 @@
-"""Saving and loading trained terrain models: ``model.joblib`` plus a JSON sidecar
-``model.json`` (feature sets and names, classes, sub-models, config hash, versions) that can
-be read without unpickling anything."""
+"""Saving and loading trained terrain models: ``model.joblib`` (the pipelines with their
+score calibration and stacks) plus a JSON sidecar ``model.json`` (feature sets and names,
+classes, sub-models and how their scores are calibrated, the stacks' out-of-fold accuracies,
+the training's cross-validated accuracy, config hash, versions) that can be read without
+unpickling anything."""
 
 from __future__ import annotations
 
@@ -43,8 +45,28 @@ def _sidecar(model: TerrainClassifier, config_hash: str | None, extra: dict[str,
         "C": model.C,
         "class_weight": model.class_weight,
         "submodels": [
-            {"sets": list(s.sets), "features": s.columns, "n_train": s.n_train}
+            {
+                "sets": list(s.sets),
+                "features": s.columns,
+                "n_train": s.n_train,
+                "scores": "calibrated (sigmoid, internal 5-fold)"
+                if s.calibrator is not None
+                else "one-hot vote (too few patches to calibrate)",
+            }
             for s in model.submodels_.values()
+        ],
+        "balance_runs": getattr(model, "balance_runs", False),
+        "fusion": getattr(model, "fusion", "concat"),
+        "reject_below": getattr(model, "reject_below", None),
+        "stacks": [
+            {
+                "sets": list(combo),
+                "members": ["+".join(m) for m in st.members],
+                "chosen": st.chosen,
+                "cv_protocol": st.protocol,
+                "cv_accuracy": st.cv_accuracy,
+            }
+            for combo, st in getattr(model, "stacks_", {}).items()
         ],
         **extra,
     }

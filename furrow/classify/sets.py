@@ -1,5 +1,6 @@
 """Feature-set selection by name: ``colour``, ``geometric``, ``proprio``, their ``*_ext``
-extensions, ``all`` and any ``+`` combination (``colour+proprio``, ``geometric+proprio_ext``)."""
+extensions, ``proprio_dist`` (vibration per metre), ``all`` and any ``+`` combination
+(``colour+proprio``, ``geometric+proprio_ext``)."""
 
 from __future__ import annotations
 
@@ -16,8 +17,9 @@ ALL_SETS = ("colour", "geometric", "proprio")
 
 def parse_feature_sets(spec: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
     """The feature sets named by ``spec`` (``"colour+proprio"``, ``"all"``, or a list), in
-    canonical order, deduplicated; a base set is dropped when its ``*_ext`` set is there too
-    (``proprio+proprio_ext`` is ``proprio_ext``).
+    canonical order, deduplicated; a set is dropped when another named set holds all its
+    columns (``proprio+proprio_ext`` is ``proprio_ext``, ``proprio+proprio_dist`` is
+    ``proprio_dist``).
 
     Raises:
         ClassifierError: an unknown name, or an empty spec.
@@ -43,8 +45,9 @@ def parse_feature_sets(spec: str | list[str] | tuple[str, ...]) -> tuple[str, ..
         raise ClassifierError(f"no feature set in {spec!r}; name one of {', '.join(FEATURE_SETS)}")
     chosen = set(names)
     for n in list(chosen):
-        if n.endswith("_ext") and n[: -len("_ext")] in chosen:
-            chosen.discard(n[: -len("_ext")])
+        cols = set(FEATURE_SETS[n])
+        if any(m != n and cols < set(FEATURE_SETS[m]) for m in chosen):
+            chosen.discard(n)
     return tuple(n for n in FEATURE_SETS if n in chosen)
 
 

@@ -17,12 +17,20 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from furrow.classify.cv import PROTOCOLS, Predictions, cross_validate, holdout
+from furrow.classify.cv import (
+    PROTOCOLS,
+    Predictions,
+    cross_validate,
+    cv_accuracies,
+    headline_line,
+    holdout,
+)
 from furrow.config import ClassifierConfig, FurrowConfig
 from furrow.errors import ClassifierError, WriterError
 from furrow.io.usable import RunUsage
 from furrow.metrics.classifier import (
     METRIC_COLUMNS,
+    UNKNOWN,
     confusion_matrix,
     macro_f1,
     overall_accuracy,
@@ -32,7 +40,9 @@ from furrow.metrics.classifier import (
 __all__ = [
     "PROTOCOLS",
     "ClassifierReport",
+    "cv_accuracies",
     "evaluate_classifier",
+    "headline_line",
     "evaluate_paths",
     "plot_confusion",
     "report_from_predictions",
@@ -72,6 +82,24 @@ class ClassifierReport:
     n_unclassified: int = 0
     predictions: pd.DataFrame | None = field(default=None, repr=False)
     usage: RunUsage | None = field(default=None, repr=False)
+    n_rejected: int = 0
+    """Patches labelled :data:`UNKNOWN` (``classifier.reject_below``): outside the confusion
+    matrix and the metrics, which are those of the accepted patches."""
+    cv: dict[str, float | None] = field(default_factory=dict)
+    """Accuracy under both cross-validations (``grouped``, ``kfold``; None where the runs do
+    not allow it), the headline beside this report's own protocol."""
+
+    @property
+    def coverage(self) -> float:
+        """Share of the classified patches that were accepted (1 without rejection)."""
+        n = self.n_patches + self.n_rejected
+        return self.n_patches / n if n else float("nan")
+
+    cv_splits: int = 5
+
+    def headline(self) -> str:
+        """``accuracy grouped by run X % (5-fold Y %)``: the figure for new runs first."""
+        return headline_line(self.cv, f"{self.cv_splits}-fold")
 
     def per_class_table(self) -> pd.DataFrame:
         """The paper's table: one row per class, the five metrics in %, and the support."""
@@ -103,10 +131,14 @@ class ClassifierReport:
         dropped = f"; left out (one run): {', '.join(self.dropped_classes)}" * bool(
             self.dropped_classes
         )
+        rejected = (
+            f"; {self.n_rejected} rejected as {UNKNOWN} (coverage {100 * self.coverage:.1f} %, "
+            "accuracy of the accepted)"
+        ) * bool(self.n_rejected)
         return (
             f"{self.features} / {self.protocol}: {self.n_patches} patches, {self.n_runs} runs, "
             f"accuracy {100 * self.overall_accuracy:.1f} %, macro F1 "
-            f"{100 * self.macro_f1:.1f} %{folds}{dropped}"
+            f"{100 * self.macro_f1:.1f} %{folds}{dropped}{rejected}"
         )
 
     def to_markdown(self) -> str:
@@ -124,6 +156,7 @@ class ClassifierReport:
         parts = [
             f"### {self.features} ({self.protocol})",
             "",
+            *([self.headline(), ""] if self.cv else []),
             self.summary_line(),
             *(["", self.usage.to_markdown().rstrip()] if self.usage is not None else []),
             "",
@@ -143,8 +176,10 @@ class ClassifierReport:
             pc = self.per_class_table().to_string(na_rep="-")
             cm = self.confusion_table().to_string()
         runs = f"runs: {self.usage.summary_line()}\n" if self.usage is not None else ""
+        head = f"{self.headline()}\n" if self.cv else ""
         return (
-            f"{self.summary_line()}\n{runs}\n{pc}\n\nconfusion (rows predicted, columns target):\n"
+            f"{head}{self.summary_line()}\n{runs}\n{pc}\n\n"
+            "confusion (rows predicted, columns target):\n"
             f"{cm}\n\noverall accuracy: {self.overall_accuracy:.3f}\n"
             f"macro F1: {self.macro_f1:.3f}\n"
         )
@@ -157,10 +192,17 @@ def _cell(v: object) -> str:
 
 
 def report_from_predictions(pred: Predictions) -> ClassifierReport:
-    """Metrics of out-of-sample predictions (unclassified patches are left out and counted)."""
-    t = pred.table[pred.table["predicted_label"].notna()]
+    """Metrics of out-of-sample predictions (unclassified patches are left out and counted;
+    patches rejected as :data:`UNKNOWN` are left out of the metrics and counted apart)."""
+    done = pred.table[pred.table["predicted_label"].notna()]
+    rejected = done["predicted_label"].eq(UNKNOWN)
+    t = done[~rejected]
     if t.empty:
-        raise ClassifierError(f"{pred.features}: no patch was classified; nothing to report")
+        raise ClassifierError(
+            f"{pred.features}: no patch was classified"
+            + (f" ({int(rejected.sum())} rejected as {UNKNOWN})" if rejected.any() else "")
+            + "; nothing to report"
+        )
     classes = list(pred.classes)
     cm = confusion_matrix(t["label"], t["predicted_label"], classes)
     return ClassifierReport(
@@ -177,6 +219,7 @@ def report_from_predictions(pred: Predictions) -> ClassifierReport:
         dropped_classes=list(pred.dropped_classes),
         n_unclassified=pred.n_unclassified,
         predictions=pred.table,
+        n_rejected=int(rejected.sum()),
     )
 
 
@@ -186,9 +229,12 @@ def evaluate_classifier(
     protocol: str = "kfold",
     config: ClassifierConfig | None = None,
     test_table: pd.DataFrame | None = None,
+    with_cv: bool = False,
 ) -> ClassifierReport:
     """Evaluate a classifier on ``features`` with ``protocol`` (``kfold``, ``grouped``, or
-    ``holdout`` with ``test_table``) and compute the paper's metrics.
+    ``holdout`` with ``test_table``) and compute the paper's metrics. ``with_cv`` (kfold or
+    grouped): also run the other cross-validation, so that the report heads with the grouped
+    figure and the k-fold one beside it (``report.cv``).
 
     Raises:
         ClassifierError: see :func:`furrow.classify.cross_validate` and
@@ -198,7 +244,18 @@ def evaluate_classifier(
         if test_table is None:
             raise ClassifierError("the holdout protocol needs test runs (--test RUNS)")
         return report_from_predictions(holdout(table, test_table, features, config))
-    return report_from_predictions(cross_validate(table, features, protocol, config))
+    report = report_from_predictions(cross_validate(table, features, protocol, config))
+    if with_cv:
+        other = "kfold" if protocol == "grouped" else "grouped"
+        report.cv = {protocol: report.overall_accuracy}
+        report.cv_splits = (config or ClassifierConfig()).n_splits
+        try:
+            rep2 = report_from_predictions(cross_validate(table, features, other, config))
+            report.cv[other] = rep2.overall_accuracy
+        except ClassifierError as err:
+            log.info("%s CV beside the %s one: not possible (%s)", other, protocol, err)
+            report.cv[other] = None
+    return report
 
 
 def evaluate_paths(
@@ -234,7 +291,7 @@ def evaluate_paths(
             test_paths, cfg, spec, strict=strict, what=f"{what} (--test)"
         )
         usage.merge(test_usage)
-    report = evaluate_classifier(table, spec, protocol, cfg.classifier, test)
+    report = evaluate_classifier(table, spec, protocol, cfg.classifier, test, with_cv=True)
     report.usage = usage
     if out_dir is not None:
         write_report(report, out_dir)

@@ -14,6 +14,7 @@ import pandas as pd
 from furrow.errors import DataError
 from furrow.farrange.tiles import TileSet
 from furrow.features.patches import GroundPointCloud, assign_points_to_patches
+from furrow.metrics.classifier import UNKNOWN
 
 __all__ = ["UNLABELLED", "label_tiles", "label_column"]
 
@@ -39,7 +40,7 @@ def label_tiles(
 ) -> np.ndarray:
     """(N,) object array: each tile's label from ``patches[column]`` under the seen-before-felt
     rule (module docstring), :data:`UNLABELLED` for tiles in no footprint, seen too late, or
-    in a patch without a label.
+    in a patch without a label or labelled ``"unknown"`` (rejected by the classifier).
 
     Raises:
         DataError: ``patches`` lacks a footprint column or ``column``.
@@ -56,6 +57,7 @@ def label_tiles(
     pts = GroundPointCloud(tiles.xyz_m, np.zeros((len(tiles), 3), np.uint8), tiles.t_ns)
     group = assign_points_to_patches(pts, patches.reset_index(drop=True))
     lab = patches[column].fillna("").astype(str).to_numpy(object)
+    lab[lab == UNKNOWN] = UNLABELLED  # a patch the classifier rejected teaches nothing
     hit = group >= 0
     out[hit] = lab[group[hit]]
     return out

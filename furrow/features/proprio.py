@@ -67,7 +67,10 @@ drivetrain loss current (``calibration.loss_current_a``), ``fr_net`` is f_r with
 current taken off the motor current first (the paper's ``fr`` keeps it).
 
 The ``proprio_ext`` set (:data:`PROPRIO_EXT_FEATURES`) adds what earned its place in the
-classifier bench: see its docstring.
+classifier bench: see its docstring. The ``proprio_dist`` set (:data:`PROPRIO_DIST_FEATURES`)
+holds its vibration per metre of travel instead of per second (:func:`spatial_band_energies`),
+so that the same ground gives the same values at any speed; the heading relative to furrows
+is not among them (no map or texture gives it on the proprio path).
 """
 
 from __future__ import annotations
@@ -85,8 +88,11 @@ from furrow.errors import DataError, NoPatchError
 from furrow.estimation.attitude import tilt_from_accel
 from furrow.estimation.load import motion_resistance, wheel_loads
 from furrow.features.sets import (
+    PROPRIO_DIST_FEATURES,
     PROPRIO_EXT_FEATURES,
     PROPRIO_FEATURES,
+    SPATIAL_BANDS_CYC_M,
+    SPATIAL_STEP_M,
     VIBRATION_BANDS_HZ,
     VIBRATION_CHANNELS,
 )
@@ -94,6 +100,7 @@ from furrow.features.table import finalize_table
 from furrow.streams import Run
 
 __all__ = [
+    "PROPRIO_DIST_FEATURES",
     "PROPRIO_EXT_FEATURES",
     "PROPRIO_FEATURES",
     "VIBRATION_BANDS_HZ",
@@ -233,12 +240,69 @@ def _lowpass(x: np.ndarray, fs_hz: float, cutoff_hz: float) -> np.ndarray:
     return signal.sosfiltfilt(sos, x, axis=0, padlen=min(len(x) - 1, 3 * 6))
 
 
-def _bandpass(x: np.ndarray, fs_hz: float, band: tuple[float, float]) -> np.ndarray:
+def _bandpass(
+    x: np.ndarray, fs_hz: float, band: tuple[float, float], padlen: int | None = None
+) -> np.ndarray:
     lo, hi = band[0], min(band[1], 0.49 * fs_hz)
     if lo >= hi or len(x) < 32:
         return np.full_like(x, np.nan)
     sos = signal.butter(4, [lo, hi], btype="band", fs=fs_hz, output="sos")
-    return signal.sosfiltfilt(sos, x, padlen=min(len(x) - 1, 3 * 18))
+    pad = min(len(x) - 1, 3 * 18) if padlen is None else padlen
+    return signal.sosfiltfilt(sos, x, padlen=pad)
+
+
+MIN_SPEED_M_S = 0.05
+"""Slowest travel speed the per-metre features normalise by (below it, a sample is not used)."""
+
+
+def spatial_band_energies(
+    x: np.ndarray,
+    distance_m: np.ndarray,
+    speed_m_s: np.ndarray,
+    power: int,
+    start_m: np.ndarray,
+    end_m: np.ndarray,
+    bands_cyc_m: tuple[tuple[float, float], ...] = SPATIAL_BANDS_CYC_M,
+    step_m: float = SPATIAL_STEP_M,
+) -> np.ndarray:
+    """(P, B) log10 mean square over each patch of ``x`` per metre of travel, over the
+    patch's mean speed to the ``power``.
+
+    ``x`` (N,) a signal sampled where the travelled distance is ``distance_m`` (non-decreasing,
+    m) at the speed ``speed_m_s`` (m/s); samples slower than :data:`MIN_SPEED_M_S` are dropped.
+    The rest is resampled every ``step_m`` of travel, band-passed to each band of
+    ``bands_cyc_m`` (cycles/m, 4th-order Butterworth, zero phase) and squared; row p is the
+    mean over the grid points in [``start_m[p]``, ``end_m[p]``) divided by v_p^(2 power), v_p
+    the patch's mean speed. With ``power`` 2 for an acceleration (a rigid wheel at speed v
+    turns the profile h(x) into v^2 h''(x): the value is that of h'', in 1/m^2 squared) and 1
+    for an angular rate (rad/m), the same ground gives the same values at any speed that the
+    IMU rate resolves (``step_m`` and the bands below v / (2 f_IMU)). The speed divides the
+    patch's energy, not each sample, so that starting and stopping cannot blow a sample up.
+    NaN for a patch with no grid point.
+    """
+    d = np.asarray(distance_m, np.float64)
+    v = np.abs(np.asarray(speed_m_s, np.float64))
+    xs = np.asarray(x, np.float64)
+    keep = np.isfinite(xs) & (v >= MIN_SPEED_M_S)
+    keep[1:] &= np.diff(d) > 0
+    a, b = np.asarray(start_m, np.float64), np.asarray(end_m, np.float64)
+    out = np.full((a.size, len(bands_cyc_m)), np.nan)
+    if keep.sum() < 32 or a.size == 0:
+        return out
+    grid = np.arange(d[keep][0], d[keep][-1], step_m)
+    if grid.size < 32:
+        return out
+    xg = np.interp(grid, d[keep], xs[keep])
+    g = interval_index(grid, a, b)
+    v_patch = grouped_stats(np.interp(grid, d[keep], v[keep]), g, a.size)["mean"]
+    scale = np.maximum(v_patch, MIN_SPEED_M_S) ** (2 * power)
+    for k, band in enumerate(bands_cyc_m):
+        # padded over two of the band's longest wavelengths: a shorter pad leaves a filter
+        # transient at the run's ends that leaks the strong short waves into the long bands
+        pad = min(xg.size - 1, int(2.0 / (band[0] * step_m)))
+        e = _bandpass(xg, 1.0 / step_m, band, pad) ** 2
+        out[:, k] = np.log10(np.maximum(grouped_stats(e, g, a.size)["mean"] / scale, 1e-15))
+    return out
 
 
 def _rate_hz(t_ns: np.ndarray) -> float:
@@ -453,6 +517,7 @@ def proprio_feature_table(
         for ch in VIBRATION_CHANNELS
         for k, band in enumerate(VIBRATION_BANDS_HZ)
     }
+    dbands = _distance_bands(channels, imu.t_ns, dist_t, dist, spans)
     loss = drivetrain_loss_current(run, cfg)
     series = {
         kind: _motion_resistance_series(run, veh, fcfg, tilt_wheel, accel_lp, kind == "time", loss)
@@ -490,6 +555,7 @@ def proprio_feature_table(
         n_imu[rows] = np.bincount(gi[gi >= 0], minlength=m)
         n_wheel[rows] = np.bincount(gw[gw >= 0], minlength=m)
 
+    feats.update(dbands)
     table = pd.DataFrame(
         {
             "patch_id": np.arange(n_p),
@@ -514,6 +580,38 @@ def proprio_feature_table(
     table["label"] = span_labels(run, spans)
     log.debug("run %r: %d proprio patches, %d flagged", run.name, n_p, int((~enough).sum()))
     return finalize_table(table)
+
+
+def _distance_bands(
+    channels: dict[str, np.ndarray],
+    t_imu_ns: np.ndarray,
+    dist_t_ns: np.ndarray,
+    dist_m: np.ndarray,
+    spans: PatchSpans,
+) -> dict[str, np.ndarray]:
+    """The ``{ch}_dband{k}_log`` columns (:data:`PROPRIO_DIST_FEATURES`) of the travel rows of
+    ``spans`` from the IMU ``channels``; NaN in time windows."""
+    d = _interp(t_imu_ns, dist_t_ns, np.asarray(dist_m, np.float64))
+    t_s = (t_imu_ns - t_imu_ns[0]) * 1e-9
+    fs = _rate_hz(t_imu_ns)
+    v = _lowpass(np.gradient(d, t_s), fs, 1.0)  # the speed, smooth against sampling jitter
+    rows = np.flatnonzero(spans.kind == "travel")
+    n = len(spans)
+    out = {
+        f"{ch}_dband{k}_log": np.full(n, np.nan)
+        for ch in VIBRATION_CHANNELS
+        for k in range(len(SPATIAL_BANDS_CYC_M))
+    }
+    if rows.size == 0:
+        return out
+    a, b = spans.distance_start_m[rows], spans.distance_end_m[rows]
+    order = np.argsort(a, kind="stable")
+    for ch in VIBRATION_CHANNELS:
+        power = 1 if ch.startswith("g") else 2
+        e = spatial_band_energies(channels[ch], d, v, power, a[order], b[order])
+        for k in range(e.shape[1]):
+            out[f"{ch}_dband{k}_log"][rows[order]] = e[:, k]
+    return out
 
 
 _FR_VEHICLE = ("fr", "fr_std", "fr_uncomp", "fr_paper", "fr_extended", "fr_net")

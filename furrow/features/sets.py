@@ -16,8 +16,11 @@ __all__ = [
     "LBP_BINS",
     "MODALITIES",
     "OPTIONAL_FEATURES",
+    "PROPRIO_DIST_FEATURES",
     "PROPRIO_EXT_FEATURES",
     "PROPRIO_FEATURES",
+    "SPATIAL_BANDS_CYC_M",
+    "SPATIAL_STEP_M",
     "VIBRATION_BANDS_HZ",
     "VIBRATION_CHANNELS",
 ]
@@ -80,6 +83,41 @@ PROPRIO_EXT_FEATURES: list[str] = [
   below 4 Hz in pitch rate (``bench/classify_vulpi.py``, ablation lines).
 """
 
+SPATIAL_STEP_M = 0.02
+"""Distance step (m) the IMU channels are resampled to for the per-metre bands (Nyquist
+25 cycles/m)."""
+
+SPATIAL_BANDS_CYC_M: tuple[tuple[float, float], ...] = (
+    (0.5, 1.5),
+    (1.5, 4.0),
+    (4.0, 8.0),
+    (8.0, 16.0),
+)
+"""Spatial-frequency bands (cycles per metre of travel) of the ``proprio_dist`` band
+energies: ground wavelengths from 2 m (undulations, furrows) to 6 cm (clods, gravel, tyre
+lugs). A 50 Hz IMU samples 16 cycles/m up to 1.56 m/s."""
+
+PROPRIO_DIST_FEATURES: list[str] = [
+    "fr_std",
+    "fr_left",
+    "fr_right",
+    "current_left_a",
+    "current_right_a",
+    "current_std_a",
+    *[f"{ch}_dband{k}_log" for ch in VIBRATION_CHANNELS for k in range(len(SPATIAL_BANDS_CYC_M))],
+]
+"""Features the ``proprio_dist`` set adds to :data:`PROPRIO_FEATURES` (30 values): the
+motion-resistance and current terms of ``proprio_ext``, and in place of its per-second band
+energies the per-metre ones, which do not follow the driving speed:
+
+- ``{ch}_dband{k}_log``: log10 of the mean square over the patch of IMU channel ``ch``
+  normalised by the travel speed v (accelerations over v^2, in 1/m: the second derivative of
+  the ground profile along the path, as a rigid wheel at speed v turns a profile h(x) into
+  v^2 h''(x); angular rates over v, in rad/m), resampled every :data:`SPATIAL_STEP_M` of
+  travel and band-passed to :data:`SPATIAL_BANDS_CYC_M` ``[k]`` (cycles/m; 4th-order
+  Butterworth, zero phase). NaN in time windows (no travel).
+"""
+
 ID_COLUMNS = ("patch_id", "run", "t_start_ns", "t_end_ns")
 
 FEATURE_SETS: dict[str, list[str]] = {
@@ -88,6 +126,7 @@ FEATURE_SETS: dict[str, list[str]] = {
     "geometric": GEOMETRIC_FEATURES,
     "proprio": PROPRIO_FEATURES,
     "proprio_ext": PROPRIO_FEATURES + PROPRIO_EXT_FEATURES,
+    "proprio_dist": PROPRIO_FEATURES + PROPRIO_DIST_FEATURES,
 }
 """Named feature sets -> their columns. ``*_ext`` sets contain their base set."""
 
@@ -97,6 +136,7 @@ MODALITIES: dict[str, str] = {
     "geometric": "geometric",
     "proprio": "proprio",
     "proprio_ext": "proprio",
+    "proprio_dist": "proprio",
 }
 """Feature set -> the sensing modality whose ``valid_<modality>`` flag gates it."""
 

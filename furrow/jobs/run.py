@@ -73,6 +73,8 @@ def run_pipeline(
     with clock("read"):
         run = read_run(src, cfg)
         model = _load_model(model_dir)
+        if model is not None:  # the run's setting, not the one the model was trained with
+            model.reject_below = cfg.classifier.reject_below
     with atomic_output_dir(out_dir) as tmp:
         with clock("vo"):
             vo = _visual_odometry(run, cfg, lambda d, n: say("vo", d, n))
@@ -512,14 +514,22 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
             m["slip_by_true_terrain"][str(k)] = {**row, "patches": int(len(g))}
     if model is not None:
         by = "predicted_label"
+        from furrow.metrics.classifier import UNKNOWN
+
         known = patches["predicted_label"].notna()
         m["label_counts"] = {
             str(k): int(v) for k, v in patches.loc[known, "predicted_label"].value_counts().items()
         }
         if "label" in patches.columns and patches["label"].notna().any():
-            both = known & patches["label"].notna()
+            # accuracy over the accepted patches; the rejected ("unknown") ones counted apart
+            rejected = known & patches["predicted_label"].eq(UNKNOWN) & patches["label"].notna()
+            both = known & ~rejected & patches["label"].notna()
             acc = float((patches.loc[both, "predicted_label"] == patches.loc[both, "label"]).mean())
             m["classification"] = {"accuracy": acc, "patches": int(both.sum())}
+            if rejected.any():
+                n_all = int(both.sum() + rejected.sum())
+                m["classification"]["rejected"] = int(rejected.sum())
+                m["classification"]["coverage"] = float(both.sum() / n_all)
             key["accuracy"] = round(acc, 4)
     if by in patches.columns and patches[by].notna().any():
         g = patches[patches[by].notna()].groupby(by)["slip_mean"]

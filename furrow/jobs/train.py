@@ -41,6 +41,17 @@ class TrainResult:
     class_counts: dict[str, int] = field(default_factory=dict)
     usage: RunUsage = field(default_factory=RunUsage)
     far_range_tiles: int = 0
+    cv_accuracy: dict[str, float | None] = field(default_factory=dict)
+    """Accuracy grouped by run (the headline) and stratified k-fold (beside it) of the same
+    settings on the same patches; None where the runs do not allow it (``cv_notes``)."""
+    cv_notes: list[str] = field(default_factory=list)
+    n_splits: int = 5
+
+    def headline(self) -> str:
+        """``accuracy grouped by run X % (5-fold Y %)``."""
+        from furrow.classify.cv import headline_line
+
+        return headline_line(self.cv_accuracy, f"{self.n_splits}-fold")
 
 
 @dataclass
@@ -77,6 +88,7 @@ def train_model(
     features: str | None = None,
     config: FurrowConfig | None = None,
     strict: bool = False,
+    cross_validate: bool = True,
 ) -> TrainResult:
     """Extract features from the labelled runs at ``paths``, train a classifier on
     ``features`` (default ``config.classifier.features``) and save it to ``out_dir``.
@@ -84,6 +96,10 @@ def train_model(
     A run that cannot serve (unreadable, no patch, no label, none of the sets) is skipped
     with a warning (:func:`furrow.jobs.chain.usable_feature_table`); ``model.json`` and
     the result's ``usage`` say which. ``strict``: fail on the first such run instead.
+    Training balances the runs (``classifier.balance_runs``). ``cross_validate``: the same
+    settings are also cross-validated on the same patches, grouped by run (the headline
+    figure: a new run is what a user has) and stratified k-fold beside it, into the result's
+    ``cv_accuracy`` and ``model.json``.
 
     Raises:
         FurrowError: no usable run (or, with ``strict``, the first unusable run's error).
@@ -95,6 +111,13 @@ def train_model(
     table = exclude_turning_from_proprio(table, cfg)
     model = TerrainClassifier.from_config(cfg.classifier, spec).fit(table)
     labelled = table[table["label"].notna()]
+    cv, cv_notes = {}, []
+    if cross_validate:
+        from furrow.classify.cv import cv_accuracies
+
+        cv, cv_notes = cv_accuracies(table, spec, cfg.classifier)
+        for note in cv_notes:
+            log.info("train: %s", note)
     out = save_model(
         model,
         out_dir,
@@ -103,6 +126,8 @@ def train_model(
             "trained_on": [str(p) for p in paths],
             "runs": sorted(labelled["run"].unique()),
             "run_usage": usage.to_dict(),
+            "cv_accuracy": cv,
+            "cv_notes": cv_notes,
         },
     )
     try:
@@ -126,6 +151,9 @@ def train_model(
         class_counts={str(k): int(v) for k, v in labelled["label"].value_counts().items()},
         usage=usage,
         far_range_tiles=len(samples) if samples is not None else 0,
+        cv_accuracy=cv,
+        cv_notes=cv_notes,
+        n_splits=cfg.classifier.n_splits,
     )
 
 
@@ -145,6 +173,7 @@ def classify_paths(
     """
     cfg = config or FurrowConfig()
     model, _meta = load_model(model_dir)
+    model.reject_below = cfg.classifier.reject_below  # the setting of this classification
     table = feature_table_from_paths(paths, cfg)
     result = table.join(model.predict(table))
     out = Path(out_dir)

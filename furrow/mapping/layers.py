@@ -8,8 +8,9 @@ origin); ``t_ns`` is int64 nanoseconds since the epoch of the log; slip is a fra
 (0.05 = 5 %), ``f_r`` is the dimensionless coefficient of motion resistance, ``az_rms_m_s2``
 the RMS of the gravity-compensated vertical acceleration.
 
-Labels: per keyframe as strings ("" = unlabelled); per point as int indices into
-``class_names`` (-1 = unlabelled), because PLY attributes are numeric.
+Labels: per keyframe as strings ("" = unlabelled; ``"unknown"``, the classifier's rejection,
+is no class either); per point as int indices into ``class_names`` (-1 = unlabelled or
+unknown), because PLY attributes are numeric.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from furrow.errors import DataError
+from furrow.metrics.classifier import UNKNOWN
 
 __all__ = [
     "PATCH_COLUMNS",
@@ -144,7 +146,7 @@ class MapLayers:
         for name in ("label", "label_truth"):
             col = getattr(self, name)
             if col is not None:
-                unknown = sorted({v for v in col if v != UNLABELLED} - set(names))
+                unknown = sorted({v for v in col if v not in (UNLABELLED, UNKNOWN)} - set(names))
                 if unknown:
                     raise DataError(
                         f"map layers: {name} has {unknown} not in class_names {list(names)}; "
@@ -275,13 +277,14 @@ def _points_column(name: str, a: Any, n: int) -> np.ndarray:
 
 
 def encode_labels(labels: Sequence[str] | np.ndarray, class_names: Sequence[str]) -> np.ndarray:
-    """Int64 indices of ``labels`` in ``class_names``; "" / None become -1.
+    """Int64 indices of ``labels`` in ``class_names``; "" / None / ``"unknown"`` become -1.
 
     Raises:
         DataError: a label is not in ``class_names``.
     """
     lookup = {c: i for i, c in enumerate(class_names)}
     lookup[UNLABELLED] = -1
+    lookup.setdefault(UNKNOWN, -1)
     out = np.empty(len(labels), dtype=np.int64)
     for i, v in enumerate(labels):
         key = UNLABELLED if v is None else str(v)

@@ -27,7 +27,7 @@ from furrow.config import VehicleConfig
 from furrow.errors import DataError
 from furrow.farrange.fusion import FarRangeMap
 from furrow.io.atomic import atomic_write_bytes
-from furrow.mapping.layers import UNLABELLED, GroundPoints, MapLayers, label_runs, run_vertices
+from furrow.mapping.layers import GroundPoints, MapLayers, label_runs, run_vertices
 from furrow.metrics.trajectory import umeyama
 
 __all__ = [
@@ -526,7 +526,7 @@ def report_figures(
     if not _has_values(layers.az_rms_m_s2):
         why.append("No RMS a_z strip: the run has no IMU vertical acceleration per patch.")
     if layers.slip is not None and layers.label is not None:
-        labelled = (layers.label != UNLABELLED) & np.isfinite(layers.slip)
+        labelled = np.isin(layers.label, list(layers.class_names)) & np.isfinite(layers.slip)
         if labelled.any():
             out["Slip by terrain class"] = fig_to_png(
                 plot_slip_by_class(layers.slip, layers.label, layers.class_names), dpi

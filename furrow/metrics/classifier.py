@@ -26,6 +26,7 @@ from furrow.errors import ClassifierError
 
 __all__ = [
     "METRIC_COLUMNS",
+    "UNKNOWN",
     "confusion_matrix",
     "macro_f1",
     "overall_accuracy",
@@ -33,6 +34,10 @@ __all__ = [
 ]
 
 METRIC_COLUMNS = ["recall", "specificity", "precision", "accuracy", "f1"]
+
+UNKNOWN = "unknown"
+"""The label of a patch the classifier rejects (``classifier.reject_below``): no class of its
+model, so no row of a confusion matrix; reports count such patches apart (coverage)."""
 
 
 def confusion_matrix(

@@ -1,0 +1,172 @@
+"""Calibrated probabilities, the reject option, run balancing and the stacked fusion of the
+terrain classifier, on small synthetic FeatureTables with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from furrow.classify import UNKNOWN, TerrainClassifier, cross_validate, holdout, run_weights
+from furrow.config import ClassifierConfig
+from furrow.errors import ClassifierError
+from furrow.eval.classifier import cv_accuracies, report_from_predictions
+from furrow.features.table import FEATURE_SETS, concat_tables, finalize_table
+from furrow.mapping.layers import MapLayers, encode_labels
+
+COLOUR = FEATURE_SETS["colour"]
+PROPRIO = ["fr", "az_rms_m_s2", "az_std_m_s2"]
+CLASSES = ["dirt_road", "gravel", "ploughed"]
+
+
+def table(n_per_run=40, runs_per_class=3, seed=0, sep=1.2, run_offset=0.0, proprio_sep=1.2):
+    """Three classes, several runs each. Colour: class centres ``sep`` apart on a circle
+    (overlapping classes, so probabilities matter). Proprio: the class offset
+    ``proprio_sep`` plus a per-run offset of std ``run_offset`` (a modality that does not
+    transfer between runs when that is large)."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for k, cls in enumerate(CLASSES):
+        for r in range(runs_per_class):
+            n = n_per_run
+            c = rng.normal(0, 1, (n, len(COLOUR)))
+            c[:, :2] += sep * np.array([np.cos(2.1 * k), np.sin(2.1 * k)])
+            p = rng.normal(0, 1, (n, 3))
+            p[:, 0] += proprio_sep * k
+            p += rng.normal(0, run_offset, 3) * 1.0
+            t = pd.DataFrame(c, columns=COLOUR)
+            t[PROPRIO] = p
+            t.insert(0, "patch_id", np.arange(n))
+            t.insert(1, "run", f"{cls}/{seed}-{r}")
+            t.insert(2, "t_start_ns", np.arange(n) * 1_400_000_000)
+            t.insert(3, "t_end_ns", (np.arange(n) + 1) * 1_400_000_000)
+            t["label"] = cls
+            parts.append(finalize_table(t))
+    return concat_tables(parts)
+
+
+def expected_calibration_error(p_top: np.ndarray, correct: np.ndarray, bins: int = 10) -> float:
+    """Top-label ECE: sum over equal-width confidence bins of |accuracy - confidence| times
+    the bin's share of the patches."""
+    edges = np.linspace(0, 1, bins + 1)
+    k = np.clip(np.digitize(p_top, edges) - 1, 0, bins - 1)
+    ece = 0.0
+    for b in range(bins):
+        m = k == b
+        if m.any():
+            ece += m.mean() * abs(correct[m].mean() - p_top[m].mean())
+    return float(ece)
+
+
+def test_calibrated_probabilities_are_reliable():
+    train, test = table(n_per_run=150, seed=0), table(n_per_run=150, seed=1)
+    model = TerrainClassifier("colour").fit(train)
+    pred = model.predict(test)
+    scores = pred[[f"score_{c}" for c in model.classes_]].to_numpy()
+    assert np.allclose(scores.sum(axis=1), 1.0)
+    p_top = scores.max(axis=1)
+    correct = (pred["predicted_label"] == test["label"]).to_numpy()
+    # overlapping classes: neither sure nor hopeless, so the probabilities have work to do
+    assert 0.6 < correct.mean() < 0.9
+    assert p_top.min() < 0.6
+    ece = expected_calibration_error(p_top, correct)
+    assert ece < 0.05, ece
+    # a mean confidence that matches the accuracy (an SVM's raw votes would not)
+    assert abs(p_top.mean() - correct.mean()) < 0.03
+
+
+def test_reject_below_labels_unknown_and_reports_coverage():
+    train, test = table(seed=0), table(seed=1)
+    base = TerrainClassifier("colour").fit(train)
+    thr = 0.6
+    rej = TerrainClassifier("colour", reject_below=thr).fit(train)
+    p0, p1 = base.predict(test), rej.predict(test)
+    score_of_pred = np.array(
+        [p0.loc[i, f"score_{c}"] for i, c in zip(p0.index, p0["predicted_label"], strict=True)]
+    )
+    low = score_of_pred < thr
+    assert low.any() and not low.all()
+    assert (p1.loc[low, "predicted_label"] == UNKNOWN).all()
+    assert (p1.loc[~low, "predicted_label"] == p0.loc[~low, "predicted_label"]).all()
+    # accepted patches are right more often than all of them
+    ok = (p0["predicted_label"] == test["label"]).to_numpy()
+    assert ok[~low].mean() > ok.mean()
+    # the protocols and the report count them apart
+    cfg = ClassifierConfig(reject_below=thr)
+    rep = report_from_predictions(holdout(train, test, "colour", cfg))
+    assert rep.n_rejected == int(low.sum())
+    assert rep.n_patches == int((~low).sum())
+    assert np.isclose(rep.overall_accuracy, ok[~low].mean())
+    assert "rejected as unknown" in rep.summary_line()
+    assert UNKNOWN not in rep.classes
+    # map layers take it as no class: -1 in the numeric layers, the word in the label strings
+    lab = np.array(["gravel", UNKNOWN, ""], dtype=object)
+    assert encode_labels(lab, CLASSES).tolist() == [1, -1, -1]
+    layers = MapLayers(
+        t_ns=np.arange(3, dtype=np.int64),
+        position_xyz_m=np.zeros((3, 3)),
+        label=lab,
+        class_names=tuple(CLASSES),
+    )
+    assert layers.label_index.tolist() == [1, -1, -1]
+    with pytest.raises(ClassifierError, match="reject_below"):
+        TerrainClassifier("colour", reject_below=1.5)
+    renamed = train.assign(label=train["label"].replace("gravel", UNKNOWN))
+    with pytest.raises(ClassifierError, match="rename it"):
+        TerrainClassifier("colour").fit(renamed)
+
+
+def test_run_weights_give_every_run_of_a_class_the_same_weight():
+    y = np.array(["a"] * 10 + ["a"] * 30 + ["b"] * 20)
+    runs = np.array(["r1"] * 10 + ["r2"] * 30 + ["r3"] * 20)
+    w = run_weights(y, runs)
+    assert np.isclose(w[:10].sum(), w[10:40].sum())  # the two runs of a weigh the same
+    assert np.isclose(w[:40].sum(), 40) and np.isclose(w[40:].sum(), 20)  # class totals kept
+
+
+def test_stack_does_not_fall_below_its_best_member():
+    # proprio separates the classes within a run but carries a large per-run offset: 5-fold
+    # over patches believes it, a new run does not
+    kw = dict(run_offset=3.0, proprio_sep=1.5, sep=2.0, runs_per_class=4)
+    train, test = table(seed=0, **kw), table(seed=5, **kw)
+    concat = TerrainClassifier("colour+proprio", fusion="concat").fit(train)
+    stack = TerrainClassifier("colour+proprio").fit(train)
+    colour = TerrainClassifier("colour").fit(train)
+
+    def acc(m):
+        return float((m.predict(test)["predicted_label"] == test["label"]).mean())
+
+    st = stack.stacks_[("colour", "proprio")]
+    assert st.protocol == "grouped"
+    assert set(st.cv_accuracy) == {"colour", "proprio", "colour+proprio", "stack"}
+    # out of fold (grouped by run) the chosen candidate is the best one
+    assert st.cv_accuracy[st.chosen] == max(st.cv_accuracy.values())
+    assert acc(stack) >= acc(colour) - 0.02
+    assert acc(stack) > acc(concat) + 0.05
+    # scores are probabilities either way
+    s = stack.predict(test)[[f"score_{c}" for c in CLASSES]].to_numpy()
+    assert np.allclose(s.sum(axis=1), 1.0)
+
+
+def test_stack_uses_both_modalities_when_both_transfer():
+    train, test = table(seed=0, sep=1.0, proprio_sep=1.0), table(seed=3, sep=1.0, proprio_sep=1.0)
+    stack = TerrainClassifier("colour+proprio").fit(train)
+    colour = TerrainClassifier("colour").fit(train)
+    proprio = TerrainClassifier("proprio").fit(train)
+
+    def acc(m):
+        return float((m.predict(test)["predicted_label"] == test["label"]).mean())
+
+    assert acc(stack) > max(acc(colour), acc(proprio)) + 0.02
+
+
+def test_training_reports_grouped_and_kfold():
+    t = table(n_per_run=10)
+    cv, notes = cv_accuracies(t, "colour", ClassifierConfig())
+    assert set(cv) == {"grouped", "kfold"} and not notes
+    assert all(0.5 < v <= 1 for v in cv.values())
+    one_run = t[t["run"].str.endswith("-0")]
+    cv1, notes1 = cv_accuracies(one_run, "colour", ClassifierConfig())
+    assert cv1["grouped"] is None and cv1["kfold"] is not None and "grouped" in notes1[0]
+    rep = report_from_predictions(cross_validate(t, "colour", "kfold"))
+    assert rep.cv == {}
