@@ -25,6 +25,7 @@ from furrow.farrange.fusion import (
     build_far_range_map,
     dem_rmse,
     fuse_log_odds,
+    patch_evidence,
     view_weight,
 )
 from furrow.farrange.labels import UNLABELLED, label_column, label_tiles
@@ -160,7 +161,8 @@ def far_range_map(
             column = None
         names, proba = model.class_names, model.predict_proba(tiles.features, tiles.range_m)
     xy = np.asarray(smoothed.position_xyz_m, float)[:, :2]
-    fmap = build_far_range_map(tiles, proba, names, xy, cfg.patches.width_m)
+    felt = patch_evidence(patches, names) if classified and patches is not None else None
+    fmap = build_far_range_map(tiles, proba, names, xy, cfg.patches.width_m, patches=felt)
     fmap.classified = classified
     stats = {
         **tiles.stats,

@@ -20,6 +20,12 @@ false certainty. ``confidence`` is the maximum posterior probability (1/C: no in
 the path strip (within ``path_width_m / 2`` of the smoothed path), the ground the vehicle felt.
 The orthophoto ``rgb`` is the mean colour of the pixels the cell's centre projected to; the
 ``dem_m`` the median height of the stereo ground points in the cell (NaN without one).
+
+The ground the vehicle felt adds its own evidence (``patch_evidence``): each classified patch
+is one more view of every cell its footprint covers, with the near-range classifier's
+calibrated class probabilities (``score_<class>``, Platt-scaled: a probability, not a vote, so
+it can enter a log-odds sum) and weight :data:`PATCH_WEIGHT`. A patch rejected as
+``unknown`` still adds its probabilities (rejection only withholds the label).
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from furrow.farrange.tiles import TileSet, group_median
 
 __all__ = [
     "A_REF_RAD",
+    "PATCH_WEIGHT",
     "P_MIN",
     "R_HALF_M",
     "FarRangeMap",
@@ -42,6 +49,8 @@ __all__ = [
     "build_far_range_map",
     "dem_rmse",
     "fuse_log_odds",
+    "patch_cells",
+    "patch_evidence",
     "path_strip",
     "view_weight",
 ]
@@ -52,6 +61,55 @@ R_HALF_M = 10.0
 """Range (m) at which a view's weight has halved."""
 A_REF_RAD = float(np.radians(10.0))
 """Grazing angle from which a view's weight is full."""
+PATCH_WEIGHT = 1.0
+"""Weight of a felt patch's calibrated probabilities in the cells it covers (a view at range 0
+and full grazing angle weighs the same)."""
+
+
+def patch_evidence(
+    patches: Any, class_names: Sequence[str]
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The felt patches as fusion evidence: (P, 5) footprints ``centre_x_m``, ``centre_y_m``,
+    ``yaw_rad``, ``length_m``, ``width_m`` and (P, C) their calibrated probabilities of
+    ``class_names`` (``score_<class>`` columns; a class the patch model lacks gets
+    :data:`P_MIN`), over the patches with finite scores; None when the table has no scores
+    or footprints."""
+    cols = ["centre_x_m", "centre_y_m", "yaw_rad", "length_m", "width_m"]
+    if patches is None or any(c not in patches.columns for c in cols):
+        return None
+    if not any(f"score_{c}" in patches.columns for c in class_names):
+        return None
+    P = np.full((len(patches), len(class_names)), P_MIN)
+    for k, c in enumerate(class_names):
+        if f"score_{c}" in patches.columns:
+            P[:, k] = patches[f"score_{c}"].to_numpy(np.float64)
+    fp = patches[cols].to_numpy(np.float64)
+    ok = np.isfinite(P).all(axis=1) & np.isfinite(fp).all(axis=1) & (P.sum(axis=1) > 0)
+    if not ok.any():
+        return None
+    return fp[ok], P[ok]
+
+
+def patch_cells(footprints: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cells (ix, iy on the grid of ``cell_m`` whose cell [i, j] spans [i, i + 1) cell_m in x,
+    as the tiles' ``view_ij``)
+    whose centres lie in the oriented footprints (P, 5) of :func:`patch_evidence`: (M, 2)
+    int64 cells and (M,) the patch of each (each cell once per patch)."""
+    cells, owner = [], []
+    for p, (cx, cy, yaw, length, width) in enumerate(np.asarray(footprints, np.float64)):
+        r = 0.5 * np.hypot(length, width)
+        lo = np.floor((np.array([cx, cy]) - r) / cell_m).astype(np.int64)
+        hi = np.ceil((np.array([cx, cy]) + r) / cell_m).astype(np.int64)
+        I, J = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1), indexing="ij")
+        dx, dy = (I.ravel() + 0.5) * cell_m - cx, (J.ravel() + 0.5) * cell_m - cy
+        along = dx * np.cos(yaw) + dy * np.sin(yaw)
+        across = -dx * np.sin(yaw) + dy * np.cos(yaw)
+        inside = (np.abs(along) <= length / 2) & (np.abs(across) <= width / 2)
+        cells.append(np.column_stack([I.ravel()[inside], J.ravel()[inside]]))
+        owner.append(np.full(int(inside.sum()), p, np.int64))
+    if not cells:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    return np.concatenate(cells), np.concatenate(owner)
 
 
 @dataclass
@@ -165,9 +223,12 @@ def build_far_range_map(
     path_xy_m: np.ndarray,
     path_width_m: float,
     margin_cells: int = 2,
+    patches: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> FarRangeMap:
     """Fuse a run's tile probabilities (N, C) over its views into a :class:`FarRangeMap` on
     the tile set's own world grid (``tiles.cell_m``), covering every view and the path.
+    ``patches``: the felt patches' footprints and calibrated probabilities
+    (:func:`patch_evidence`), fused into the cells they cover with :data:`PATCH_WEIGHT`.
 
     Raises:
         DataError: ``tile_proba`` does not match the tiles or the class names.
@@ -193,7 +254,17 @@ def build_far_range_map(
     lin = (ij[:, 0] - lo[0]) * ny + (ij[:, 1] - lo[1])
     n_cells = nx * ny
     w = view_weight(tiles.view_range_m, tiles.view_cell_angle_rad)
-    post, _ = fuse_log_odds(lin, P[tiles.view_tile], w, n_cells)
+    view_p = P[tiles.view_tile]
+    cells_v = lin
+    if patches is not None and len(patches[0]):
+        pij, owner = patch_cells(patches[0], cell)
+        pij = pij - lo
+        inside = (pij[:, 0] >= 0) & (pij[:, 0] < nx) & (pij[:, 1] >= 0) & (pij[:, 1] < ny)
+        plin = pij[inside, 0] * ny + pij[inside, 1]
+        cells_v = np.concatenate([lin, plin])
+        view_p = np.concatenate([view_p, np.asarray(patches[1], float)[owner[inside]]])
+        w = np.concatenate([w, np.full(plin.size, PATCH_WEIGHT)])
+    post, _ = fuse_log_odds(cells_v, view_p, w, n_cells)
     n_views = np.bincount(lin, minlength=n_cells).astype(np.int32)
     seen = n_views > 0
     label = np.full(n_cells, -1, np.int16)
