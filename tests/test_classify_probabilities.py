@@ -170,3 +170,15 @@ def test_training_reports_grouped_and_kfold():
     assert cv1["grouped"] is None and cv1["kfold"] is not None and "grouped" in notes1[0]
     rep = report_from_predictions(cross_validate(t, "colour", "kfold"))
     assert rep.cv == {}
+
+
+def test_the_report_shows_the_models_cross_validated_accuracy():
+    from furrow.mapping.report import overview_rows
+
+    rows = overview_rows({"model_cv_accuracy": {"grouped": 0.812, "kfold": 0.95}})
+    (row,) = [r for r in rows if r[0] == "Terrain model, cross-validated"]
+    assert row[1] == "by run 81.2 % / 5-fold 95.0 %"
+    rows = overview_rows({"model_cv_accuracy": {"grouped": None, "kfold": 0.9}})
+    assert [r[1] for r in rows if r[0].startswith("Terrain model")] == [
+        "by run n/a / 5-fold 90.0 %"
+    ]

@@ -514,6 +514,9 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
             m["slip_by_true_terrain"][str(k)] = {**row, "patches": int(len(g))}
     if model is not None:
         by = "predicted_label"
+        cv = getattr(model, "cv_accuracy_", None)
+        if cv:  # the model's own cross-validated accuracy, grouped by run first
+            m["model_cv_accuracy"] = dict(cv)
         from furrow.metrics.classifier import UNKNOWN
 
         known = patches["predicted_label"].notna()

@@ -118,6 +118,7 @@ def train_model(
         cv, cv_notes = cv_accuracies(table, spec, cfg.classifier)
         for note in cv_notes:
             log.info("train: %s", note)
+    model.cv_accuracy_ = cv  # travels with the model into every run's metrics and report
     out = save_model(
         model,
         out_dir,

@@ -218,6 +218,21 @@ def overview_rows(metrics: Mapping[str, Any]) -> list[tuple[str, str, str]]:
                 "model, the slope features and the DEM",
             )
         )
+    cv = metrics.get("model_cv_accuracy") or {}
+    g, k = _num(cv.get("grouped")), _num(cv.get("kfold"))
+    if g is not None or k is not None:
+        shown = " / ".join(
+            f"{name} {_pct(x, 1) if x is not None else 'n/a'}"
+            for name, x in (("by run", g), ("5-fold", k))
+        )
+        rows.append(
+            (
+                "Terrain model, cross-validated",
+                shown,
+                "accuracy of the model's settings on its own training runs, grouped by run (a "
+                "new run is what this is) and 5-fold over patches beside it (flattering)",
+            )
+        )
     v = _num(key.get("accuracy"))
     if v is not None:
         n = (metrics.get("classification") or {}).get("patches")
