@@ -43,6 +43,7 @@ from furrow.features.proprio import (
 )
 from furrow.features.table import concat_tables
 from furrow.io import read_runs
+from furrow.metrics.classifier import expected_calibration_error
 
 
 def tables_for(runs, cfg: FurrowConfig) -> pd.DataFrame:
@@ -162,6 +163,16 @@ def main() -> None:
     record("proprio_ext", evaluate_all(table, "proprio_ext", cfg, show, args.out))
     print("\n=== proprio_dist (vibration per metre of travel, not per second) ===")
     record("proprio_dist", evaluate_all(table, "proprio_dist", cfg, show, args.out))
+
+    # reliability of the calibrated probabilities on runs the model did not see
+    ece = []
+    for name in ("proprio", "proprio_ext", "proprio_dist"):
+        pt = cross_validate(table, name, "grouped", cfg.classifier).table
+        pt = pt[pt["predicted_label"].notna()]
+        sc = pt[[c for c in pt.columns if c.startswith("score_")]].to_numpy()
+        ok = (pt["predicted_label"] == pt["label"]).to_numpy()
+        ece.append(f"{name} {100 * expected_calibration_error(np.nanmax(sc, axis=1), ok):.1f} %")
+    print(f"\ncalibration, grouped CV, top-label ECE (10 bins): {', '.join(ece)}")
 
     print("\n=== ablations (summary lines) ===")
     for comp, lp in variants_of((c, f) for c in ("none", "paper", "extended") for f in (0.0, 2.0)):

@@ -13,6 +13,7 @@ from furrow.errors import ClassifierError
 from furrow.eval.classifier import cv_accuracies, report_from_predictions
 from furrow.features.table import FEATURE_SETS, concat_tables, finalize_table
 from furrow.mapping.layers import MapLayers, encode_labels
+from furrow.metrics.classifier import expected_calibration_error
 
 COLOUR = FEATURE_SETS["colour"]
 PROPRIO = ["fr", "az_rms_m_s2", "az_std_m_s2"]
@@ -45,19 +46,6 @@ def table(n_per_run=40, runs_per_class=3, seed=0, sep=1.2, run_offset=0.0, propr
     return concat_tables(parts)
 
 
-def expected_calibration_error(p_top: np.ndarray, correct: np.ndarray, bins: int = 10) -> float:
-    """Top-label ECE: sum over equal-width confidence bins of |accuracy - confidence| times
-    the bin's share of the patches."""
-    edges = np.linspace(0, 1, bins + 1)
-    k = np.clip(np.digitize(p_top, edges) - 1, 0, bins - 1)
-    ece = 0.0
-    for b in range(bins):
-        m = k == b
-        if m.any():
-            ece += m.mean() * abs(correct[m].mean() - p_top[m].mean())
-    return float(ece)
-
-
 def test_calibrated_probabilities_are_reliable():
     train, test = table(n_per_run=150, seed=0), table(n_per_run=150, seed=1)
     model = TerrainClassifier("colour").fit(train)
@@ -71,6 +59,8 @@ def test_calibrated_probabilities_are_reliable():
     assert p_top.min() < 0.6
     ece = expected_calibration_error(p_top, correct)
     assert ece < 0.05, ece
+    # the measure itself: always right at 0.75 is off by 0.25
+    assert expected_calibration_error(np.full(4, 0.75), np.ones(4, bool)) == pytest.approx(0.25)
     # a mean confidence that matches the accuracy (an SVM's raw votes would not)
     assert abs(p_top.mean() - correct.mean()) < 0.03
 

@@ -28,6 +28,7 @@ __all__ = [
     "METRIC_COLUMNS",
     "UNKNOWN",
     "confusion_matrix",
+    "expected_calibration_error",
     "macro_f1",
     "overall_accuracy",
     "per_class_metrics",
@@ -111,3 +112,23 @@ def macro_f1(cm: np.ndarray) -> float:
     f1 = per_class_metrics(cm, range(len(cm)))["f1"].to_numpy()
     f1 = np.where(np.isnan(f1), 0.0, f1)
     return float(f1[present].mean()) if present.any() else float("nan")
+
+
+def expected_calibration_error(
+    p_top: Sequence[float] | np.ndarray, correct: Sequence[bool] | np.ndarray, bins: int = 10
+) -> float:
+    """Top-label expected calibration error: over ``bins`` equal-width bins of the predicted
+    class's probability ``p_top``, the sum of |accuracy - mean probability| weighted by the
+    bin's share of the samples (0: every probability is the frequency it is right with).
+
+    Raises:
+        ClassifierError: lengths differ, or no sample.
+    """
+    p = np.asarray(p_top, dtype=np.float64)
+    ok = np.asarray(correct, dtype=bool)
+    if p.shape != ok.shape or p.size == 0:
+        raise ClassifierError(f"calibration error: {p.size} probabilities, {ok.size} outcomes")
+    k = np.clip((p * bins).astype(np.int64), 0, bins - 1)
+    acc = np.bincount(k, ok.astype(np.float64), bins)
+    conf = np.bincount(k, p, bins)
+    return float(np.abs(acc - conf).sum() / p.size)
