@@ -348,9 +348,13 @@ class TerrainClassifier:
         classes = self.classes_
         w_all = self._weights(y, runs)
         Z = np.zeros((len(y), len(members) * len(classes)))
+        folds = [(tr, te) for tr, te in folds if len(set(y[tr])) >= 2]
+        done = np.zeros(len(y), bool)
+        for _, te in folds:
+            done[te] = True
+        if not done.any():
+            return None
         for tr, te in folds:
-            if len(set(y[tr])) < 2:
-                continue
             for m, combo_m in enumerate(members):
                 cols = self._sub(combo_m).columns
                 X = rows[cols].to_numpy(np.float64)
@@ -366,21 +370,24 @@ class TerrainClassifier:
                 Z[te, m * len(classes) : (m + 1) * len(classes)] = _decision(pipe, X[te], classes)
         acc = {}
         k = len(classes)
+        w_done = None if w_all is None else w_all[done]
         for m, combo_m in enumerate(members):
-            pred = np.asarray(classes, object)[Z[:, m * k : (m + 1) * k].argmax(axis=1)]
-            acc[spec_name(combo_m)] = float(np.average(pred == y, weights=w_all))
+            pred = np.asarray(classes, object)[Z[done, m * k : (m + 1) * k].argmax(axis=1)]
+            acc[spec_name(combo_m)] = float(np.average(pred == y[done], weights=w_done))
         # the stacker's own out-of-fold accuracy, on the same folds (nested)
         pred = np.empty(len(y), object)
         for tr, te in folds:
-            if len(set(y[tr])) < 2:
-                pred[te] = None
-                continue
+            tr = tr[done[tr]]
             lr = self._stacker().fit(Z[tr], y[tr], **_sw(w_all, tr))
             pred[te] = lr.predict(Z[te])
-        acc["stack"] = float(np.average(pred == y, weights=w_all))
+        acc["stack"] = float(np.average(pred[done] == y[done], weights=w_done))
         best_member = max((a, n) for n, a in acc.items() if n != "stack")
         if acc["stack"] >= best_member[0]:
-            chosen, stacker = "stack", self._stacker().fit(Z, y, **_sw(w_all, None))
+            fit_rows = np.flatnonzero(done)
+            chosen, stacker = (
+                "stack",
+                self._stacker().fit(Z[fit_rows], y[fit_rows], **_sw(w_all, fit_rows)),
+            )
         else:
             chosen, stacker = best_member[1], None
         log.info(
