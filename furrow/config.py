@@ -695,7 +695,8 @@ class ClassifierConfig(_Model):
             "several feature sets: stack = the per-set sub-models and the joint one pooled by a "
             "logistic regression fitted on their grouped-by-run out-of-fold scores, or the best "
             "of them alone when that scores higher out of fold (the fusion never falls below its "
-            "best member there); concat = one SVM on all the columns (the paper's)"
+            "best member there; needs two runs of every class, else the joint SVM); concat = one "
+            "SVM on all the columns (the paper's)"
         ),
     )
     reject_below: float | None = Field(

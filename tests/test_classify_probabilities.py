@@ -138,6 +138,15 @@ def test_stack_does_not_fall_below_its_best_member():
     assert np.allclose(s.sum(axis=1), 1.0)
 
 
+def test_no_stack_without_two_runs_per_class():
+    # folds within a run would favour the set that memorises it: the joint SVM instead
+    t = table(runs_per_class=1, run_offset=3.0)
+    m = TerrainClassifier("colour+proprio").fit(t)
+    c = TerrainClassifier("colour+proprio", fusion="concat").fit(t)
+    assert m.stacks_ == {}
+    assert m.predict(t)["predicted_label"].equals(c.predict(t)["predicted_label"])
+
+
 def test_stack_uses_both_modalities_when_both_transfer():
     train, test = table(seed=0, sep=1.0, proprio_sep=1.0), table(seed=3, sep=1.0, proprio_sep=1.0)
     stack = TerrainClassifier("colour+proprio").fit(train)

@@ -21,14 +21,16 @@ re-route rows:
 
 Fusion of several sets (``fusion="stack"``, the default): a sub-model of two or more sets is
 not trusted to beat its members. Its members (the sub-model of each of its sets alone, and the
-joint SVM on all their columns) are cross-validated grouped by run (``StratifiedGroupKFold``;
-stratified k-fold when some class has a single run); a multinomial logistic regression on
-their out-of-fold per-class decision values (the stacker) gives the combination's
-probabilities. Its own out-of-fold accuracy (the same folds, nested) is set against each
-member's: when a member alone scores higher, that member classifies the combination's
-patches. So the fusion does not fall below its best member on runs it was not trained on, as
-far as the training runs can tell: a modality that transfers badly between them gets a small
-weight or none. ``fusion="concat"`` is the paper's joint SVM alone.
+joint SVM on all their columns) are cross-validated grouped by run (``StratifiedGroupKFold``);
+a multinomial logistic regression on their out-of-fold per-class decision values (the stacker)
+gives the combination's probabilities. Its own out-of-fold accuracy (the same folds, nested) is
+set against each member's: when a member alone scores higher, that member classifies the
+combination's patches. So the fusion does not fall below its best member on runs it was not
+trained on, as far as the training runs can tell: a modality that transfers badly between them
+gets a small weight or none. Without two runs of every class there is nothing to tell that by
+(folds within a run favour the set that memorises the run: on the demo's one run per class they
+chose the paper's proprio set, the one that transfers worst), and the joint SVM classifies
+alone, as with ``fusion="concat"``, the paper's.
 
 Training balance (``balance_runs``): each patch weighs n_c / (R_c n_cr) (n_c patches and R_c
 runs of its class c, n_cr of them in its run), so every run of a class weighs the same and the
@@ -125,7 +127,8 @@ class Stack:
     ``stacker``: the logistic regression on their concatenated decision values (None when
     ``chosen`` is a member); ``chosen``: ``"stack"`` or the name of the member that classifies
     alone; ``cv_accuracy``: the grouped out-of-fold accuracy of each candidate;
-    ``protocol``: ``"grouped"`` or ``"kfold"`` (some class had one run)."""
+    ``protocol``: ``"grouped"`` (the only one: without two runs per class there is no
+    stack)."""
 
     members: list[tuple[str, ...]]
     stacker: LogisticRegression | None
@@ -322,19 +325,16 @@ class TerrainClassifier:
                 pipe.fit(X, y, **kw)
         return SubModel(combo, cols, pipe, calib, [str(c) for c in pipe.classes_], len(y))
 
-    def _folds(self, y: np.ndarray, runs: np.ndarray) -> tuple[list, str]:
-        """The stacking's folds: grouped by run when every class has two runs or more and
-        there are at least two folds' worth of runs, else stratified k-fold."""
+    def _folds(self, y: np.ndarray, runs: np.ndarray) -> list | None:
+        """The stacking's folds, grouped by run; None unless every class has two runs or
+        more (folds within a run cannot tell which modality transfers to a new run: on the
+        demo's one run per class they preferred the set that transfers worst)."""
         per_class = pd.Series(runs).groupby(pd.Series(y)).nunique()
-        n_runs = len(set(runs))
-        if int(per_class.min()) >= 2 and n_runs >= 2:
-            cv = StratifiedGroupKFold(
-                min(self.n_splits, n_runs), shuffle=True, random_state=self.random_state
-            )
-            return list(cv.split(np.zeros(len(y)), y, groups=runs)), "grouped"
-        k = max(2, min(self.n_splits, int(pd.Series(y).value_counts().min())))
-        cv = StratifiedKFold(k, shuffle=True, random_state=self.random_state)
-        return list(cv.split(np.zeros(len(y)), y)), "kfold"
+        if int(per_class.min()) < 2:
+            return None
+        n = min(self.n_splits, len(set(runs)))
+        cv = StratifiedGroupKFold(n, shuffle=True, random_state=self.random_state)
+        return list(cv.split(np.zeros(len(y)), y, groups=runs))
 
     def _fit_stack(
         self, combo: tuple[str, ...], rows: pd.DataFrame, y: np.ndarray, runs: np.ndarray
@@ -344,7 +344,14 @@ class TerrainClassifier:
         members = [(s,) for s in combo if self._sub((s,)) is not None] + [combo]
         if len(members) < 2 or int(pd.Series(y).value_counts().min()) < 2:
             return None
-        folds, protocol = self._folds(y, runs)
+        folds, protocol = self._folds(y, runs), "grouped"
+        if folds is None:
+            log.info(
+                "%s: a class has a single run, so no grouped CV to weigh the sets by: the "
+                "joint SVM classifies (fusion concat)",
+                spec_name(combo),
+            )
+            return None
         classes = self.classes_
         w_all = self._weights(y, runs)
         Z = np.zeros((len(y), len(members) * len(classes)))
