@@ -163,6 +163,10 @@ def main() -> None:
     record("proprio_ext", evaluate_all(table, "proprio_ext", cfg, show, args.out))
     print("\n=== proprio_dist (vibration per metre of travel, not per second) ===")
     record("proprio_dist", evaluate_all(table, "proprio_dist", cfg, show, args.out))
+    record(
+        "proprio_ext+proprio_dist",
+        evaluate_all(table, "proprio_ext+proprio_dist", cfg, False, None, "ext_dist"),
+    )
 
     # reliability of the calibrated probabilities on runs the model did not see
     ece = []

@@ -161,7 +161,7 @@ def profile_run(speed, distance_m=24.0):
     """A Husky at constant ``speed`` over the same ground: the profile
     h(x) = sum_i A_i sin(2 pi f_i x) (f in cycles/m) felt by a rigid wheel as the vertical
     acceleration v^2 h''(x(t)) and the pitch rate v h'(x(t)) / 0.5 m."""
-    comps = ((0.004, 1.0), (0.001, 6.0), (0.0003, 11.0))  # (amplitude m, cycles/m)
+    comps = ((0.004, 1.0), (0.001, 6.0), (0.0003, 11.0), (0.0001, 20.0))  # (m, cycles/m)
     run = synthetic_run(duration_s=distance_m / speed, speed=speed)
     t = (run.imu.t_ns - run.imu.t_ns[0]) * 1e-9
     x = speed * t
@@ -175,7 +175,7 @@ def profile_run(speed, distance_m=24.0):
 def test_vibration_per_metre_is_the_same_at_two_speeds():
     from furrow.features.sets import PROPRIO_DIST_FEATURES
 
-    slow, fast = (proprio_feature_table(profile_run(v), CFG) for v in (0.4, 1.0))
+    slow, fast = (proprio_feature_table(profile_run(v), CFG) for v in (0.3, 0.75))
     inner = slice(6, -8)  # the band-pass transients at the run's ends (a few metres)
     cols = [c for c in PROPRIO_DIST_FEATURES if c.startswith(("az_dband", "gy_dband"))]
     a = slow[cols].to_numpy()[inner]
@@ -190,6 +190,9 @@ def test_vibration_per_metre_is_the_same_at_two_speeds():
     e0 = 10 ** a[:, cols.index("az_dband0_log")]
     assert np.isclose(e0.mean(), (0.004 * (2 * np.pi) ** 2) ** 2 / 2, rtol=0.1)
     assert set_columns(slow, "proprio_dist")
+    # at 1 m/s the 50 Hz IMU cannot resolve 32 cycles/m: that band is NaN, the others are not
+    quick = proprio_feature_table(profile_run(1.0), CFG)
+    assert quick["az_dband4_log"].isna().all() and quick["az_dband3_log"].notna().all()
 
 
 def test_flagged_patch_with_few_samples():

@@ -82,6 +82,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from scipy import signal
+from scipy.interpolate import CubicSpline
 
 from furrow.config import FeatureConfig, FurrowConfig, PatchConfig, VehicleConfig
 from furrow.errors import DataError, NoPatchError
@@ -264,13 +265,14 @@ def spatial_band_energies(
     end_m: np.ndarray,
     bands_cyc_m: tuple[tuple[float, float], ...] = SPATIAL_BANDS_CYC_M,
     step_m: float = SPATIAL_STEP_M,
+    sample_rate_hz: float | None = None,
 ) -> np.ndarray:
     """(P, B) log10 mean square over each patch of ``x`` per metre of travel, over the
     patch's mean speed to the ``power``.
 
     ``x`` (N,) a signal sampled where the travelled distance is ``distance_m`` (non-decreasing,
     m) at the speed ``speed_m_s`` (m/s); samples slower than :data:`MIN_SPEED_M_S` are dropped.
-    The rest is resampled every ``step_m`` of travel, band-passed to each band of
+    The rest is resampled every ``step_m`` of travel (cubic spline), band-passed to each band of
     ``bands_cyc_m`` (cycles/m, 4th-order Butterworth, zero phase) and squared; row p is the
     mean over the grid points in [``start_m[p]``, ``end_m[p]``) divided by v_p^(2 power), v_p
     the patch's mean speed. With ``power`` 2 for an acceleration (a rigid wheel at speed v
@@ -278,7 +280,8 @@ def spatial_band_energies(
     for an angular rate (rad/m), the same ground gives the same values at any speed that the
     IMU rate resolves (``step_m`` and the bands below v / (2 f_IMU)). The speed divides the
     patch's energy, not each sample, so that starting and stopping cannot blow a sample up.
-    NaN for a patch with no grid point.
+    NaN for a patch with no grid point, and, given the signal's ``sample_rate_hz``, for a band
+    whose upper edge the samples do not resolve at the patch's speed (v_p > f / (2 h)).
     """
     d = np.asarray(distance_m, np.float64)
     v = np.abs(np.asarray(speed_m_s, np.float64))
@@ -292,7 +295,9 @@ def spatial_band_energies(
     grid = np.arange(d[keep][0], d[keep][-1], step_m)
     if grid.size < 32:
         return out
-    xg = np.interp(grid, d[keep], xs[keep])
+    # a cubic spline: linear interpolation damps the short waves (to 0.75 in amplitude at 0.3
+    # cycles per sample), and they are what tells gravel from a dirt road
+    xg = CubicSpline(d[keep], xs[keep])(grid)
     g = interval_index(grid, a, b)
     v_patch = grouped_stats(np.interp(grid, d[keep], v[keep]), g, a.size)["mean"]
     scale = np.maximum(v_patch, MIN_SPEED_M_S) ** (2 * power)
@@ -302,6 +307,8 @@ def spatial_band_energies(
         pad = min(xg.size - 1, int(2.0 / (band[0] * step_m)))
         e = _bandpass(xg, 1.0 / step_m, band, pad) ** 2
         out[:, k] = np.log10(np.maximum(grouped_stats(e, g, a.size)["mean"] / scale, 1e-15))
+        if sample_rate_hz is not None:
+            out[v_patch > sample_rate_hz / (2.0 * band[1]), k] = np.nan
     return out
 
 
@@ -608,7 +615,7 @@ def _distance_bands(
     order = np.argsort(a, kind="stable")
     for ch in VIBRATION_CHANNELS:
         power = 1 if ch.startswith("g") else 2
-        e = spatial_band_energies(channels[ch], d, v, power, a[order], b[order])
+        e = spatial_band_energies(channels[ch], d, v, power, a[order], b[order], sample_rate_hz=fs)
         for k in range(e.shape[1]):
             out[f"{ch}_dband{k}_log"][rows[order]] = e[:, k]
     return out

@@ -83,19 +83,21 @@ PROPRIO_EXT_FEATURES: list[str] = [
   below 4 Hz in pitch rate (``bench/classify_vulpi.py``, ablation lines).
 """
 
-SPATIAL_STEP_M = 0.02
+SPATIAL_STEP_M = 0.01
 """Distance step (m) the IMU channels are resampled to for the per-metre bands (Nyquist
-25 cycles/m)."""
+50 cycles/m)."""
 
 SPATIAL_BANDS_CYC_M: tuple[tuple[float, float], ...] = (
     (0.5, 1.5),
     (1.5, 4.0),
     (4.0, 8.0),
     (8.0, 16.0),
+    (16.0, 32.0),
 )
 """Spatial-frequency bands (cycles per metre of travel) of the ``proprio_dist`` band
-energies: ground wavelengths from 2 m (undulations, furrows) to 6 cm (clods, gravel, tyre
-lugs). A 50 Hz IMU samples 16 cycles/m up to 1.56 m/s."""
+energies: ground wavelengths from 2 m (undulations, furrows) to 3 cm (clods, gravel, tyre
+lugs). An IMU at f Hz samples a band up to h cycles/m only below f / (2 h) m/s (50 Hz: the
+last band up to 0.78 m/s, the others up to 1.56 m/s); above that the band is NaN."""
 
 PROPRIO_DIST_FEATURES: list[str] = [
     "fr_std",
@@ -106,7 +108,7 @@ PROPRIO_DIST_FEATURES: list[str] = [
     "current_std_a",
     *[f"{ch}_dband{k}_log" for ch in VIBRATION_CHANNELS for k in range(len(SPATIAL_BANDS_CYC_M))],
 ]
-"""Features the ``proprio_dist`` set adds to :data:`PROPRIO_FEATURES` (30 values): the
+"""Features the ``proprio_dist`` set adds to :data:`PROPRIO_FEATURES` (36 values): the
 motion-resistance and current terms of ``proprio_ext``, and in place of its per-second band
 energies the per-metre ones, which do not follow the driving speed:
 
@@ -115,7 +117,8 @@ energies the per-metre ones, which do not follow the driving speed:
   the ground profile along the path, as a rigid wheel at speed v turns a profile h(x) into
   v^2 h''(x); angular rates over v, in rad/m), resampled every :data:`SPATIAL_STEP_M` of
   travel and band-passed to :data:`SPATIAL_BANDS_CYC_M` ``[k]`` (cycles/m; 4th-order
-  Butterworth, zero phase). NaN in time windows (no travel).
+  Butterworth, zero phase). NaN in time windows (no travel) and for a band the IMU rate does
+  not resolve at the patch's speed.
 """
 
 ID_COLUMNS = ("patch_id", "run", "t_start_ns", "t_end_ns")
