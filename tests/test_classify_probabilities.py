@@ -117,7 +117,7 @@ def test_run_weights_give_every_run_of_a_class_the_same_weight():
 def test_stack_does_not_fall_below_its_best_member():
     # proprio separates the classes within a run but carries a large per-run offset: 5-fold
     # over patches believes it, a new run does not
-    kw = dict(run_offset=3.0, proprio_sep=1.5, sep=2.0, runs_per_class=4)
+    kw = dict(run_offset=8.0, proprio_sep=3.0, sep=2.0, runs_per_class=5, n_per_run=30)
     train, test = table(seed=0, **kw), table(seed=5, **kw)
     concat = TerrainClassifier("colour+proprio", fusion="concat").fit(train)
     stack = TerrainClassifier("colour+proprio").fit(train)
@@ -129,8 +129,9 @@ def test_stack_does_not_fall_below_its_best_member():
     st = stack.stacks_[("colour", "proprio")]
     assert st.protocol == "grouped"
     assert set(st.cv_accuracy) == {"colour", "proprio", "colour+proprio", "stack"}
-    # out of fold (grouped by run) the chosen candidate is the best one
-    assert st.cv_accuracy[st.chosen] == max(st.cv_accuracy.values())
+    # out of fold (grouped by run) colour alone is well above the joint SVM, and takes over
+    assert st.chosen == "colour"
+    assert st.cv_accuracy["colour"] > st.cv_accuracy["colour+proprio"] + 0.1
     assert acc(stack) >= acc(colour) - 0.02
     assert acc(stack) > acc(concat) + 0.05
     # scores are probabilities either way
@@ -138,13 +139,14 @@ def test_stack_does_not_fall_below_its_best_member():
     assert np.allclose(s.sum(axis=1), 1.0)
 
 
-def test_no_stack_without_two_runs_per_class():
+def test_no_stack_without_three_runs_per_class():
     # folds within a run would favour the set that memorises it: the joint SVM instead
-    t = table(runs_per_class=1, run_offset=3.0)
-    m = TerrainClassifier("colour+proprio").fit(t)
-    c = TerrainClassifier("colour+proprio", fusion="concat").fit(t)
-    assert m.stacks_ == {}
-    assert m.predict(t)["predicted_label"].equals(c.predict(t)["predicted_label"])
+    for n_runs in (1, 2):  # with two, each grouped fold trains on one run per class
+        t = table(runs_per_class=n_runs, run_offset=3.0)
+        m = TerrainClassifier("colour+proprio").fit(t)
+        c = TerrainClassifier("colour+proprio", fusion="concat").fit(t)
+        assert m.stacks_ == {}
+        assert m.predict(t)["predicted_label"].equals(c.predict(t)["predicted_label"])
 
 
 def test_stack_uses_both_modalities_when_both_transfer():
@@ -181,3 +183,20 @@ def test_the_report_shows_the_models_cross_validated_accuracy():
     assert [r[1] for r in rows if r[0].startswith("Terrain model")] == [
         "by run n/a / 5-fold 90.0 %"
     ]
+
+
+def test_a_candidate_replaces_the_joint_svm_only_when_significantly_better():
+    from furrow.classify.model import _significantly_better
+
+    runs = np.repeat(np.arange(12), 10)
+    joint = np.tile(np.r_[np.ones(7), np.zeros(3)], 12).astype(bool)  # 70 % in every run
+    better = np.tile(np.r_[np.ones(9), np.zeros(1)], 12).astype(bool)  # 90 % in every run
+    assert _significantly_better({"j": joint, "b": better}, "j", runs) == "b"
+    # 90 % on average, but from runs at 100 % and at 40 %: no evidence it transfers
+    mixed = better.copy()
+    for r in range(0, 12, 3):
+        mixed[runs == r] = np.r_[np.ones(4), np.zeros(6)].astype(bool)
+    for r in [r for r in range(12) if r % 3]:
+        mixed[runs == r] = True
+    assert mixed.mean() > joint.mean()
+    assert _significantly_better({"j": joint, "m": mixed}, "j", runs) == "j"

@@ -23,14 +23,18 @@ Fusion of several sets (``fusion="stack"``, the default): a sub-model of two or 
 not trusted to beat its members. Its members (the sub-model of each of its sets alone, and the
 joint SVM on all their columns) are cross-validated grouped by run (``StratifiedGroupKFold``);
 a multinomial logistic regression on their out-of-fold per-class decision values (the stacker)
-gives the combination's probabilities. Its own out-of-fold accuracy (the same folds, nested) is
-set against each member's: when a member alone scores higher, that member classifies the
-combination's patches. So the fusion does not fall below its best member on runs it was not
-trained on, as far as the training runs can tell: a modality that transfers badly between them
-gets a small weight or none. Without two runs of every class there is nothing to tell that by
-(folds within a run favour the set that memorises the run: on the demo's one run per class they
-chose the paper's proprio set, the one that transfers worst), and the joint SVM classifies
-alone, as with ``fusion="concat"``, the paper's.
+gives the combination's probabilities. The stacker's own out-of-fold accuracy (the same folds,
+nested) and each member's are set against the joint SVM's: a candidate that beats it by more
+than :data:`MARGIN_SE` standard errors (over runs) classifies the combination's patches, the
+best such one; else the joint SVM does. So a modality that transfers badly between the training
+runs gets a small weight or none, and the fusion does not fall below its best member as far as
+those runs can tell. That takes :data:`MIN_RUNS_PER_CLASS_FOR_STACK` runs of every class: with
+fewer, the grouped folds train on one condition per class, and the joint SVM classifies alone,
+as with ``fusion="concat"`` (the paper's). Measured on the far-range bench's parcels runs: with
+the demo's one run per class, folds within a run chose the paper's proprio set, the one that
+transfers worst; with two runs per class (out and back under two suns) leaving one out made
+colour look useless and the stack chose proprio alone again; both times the joint SVM was
+better on parcels.
 
 Training balance (``balance_runs``): each patch weighs n_c / (R_c n_cr) (n_c patches and R_c
 runs of its class c, n_cr of them in its run), so every run of a class weighs the same and the
@@ -126,7 +130,8 @@ class Stack:
     ``members``: the combinations pooled (each set alone, then the joint one);
     ``stacker``: the logistic regression on their concatenated decision values (None when
     ``chosen`` is a member); ``chosen``: ``"stack"`` or the name of the member that classifies
-    alone; ``cv_accuracy``: the grouped out-of-fold accuracy of each candidate;
+    (the joint one, the combination's own name, unless another is significantly better);
+    ``cv_accuracy``: the grouped out-of-fold accuracy of each candidate;
     ``protocol``: ``"grouped"`` (the only one: without two runs per class there is no
     stack)."""
 
@@ -151,6 +156,35 @@ class SubModel:
     @property
     def name(self) -> str:
         return spec_name(self.sets)
+
+
+MIN_RUNS_PER_CLASS_FOR_STACK = 3
+"""Runs of every class a stack needs: with two, each grouped fold trains on one run per class,
+the one-condition case in which a modality's transfer cannot be judged (on the demo's out-and-
+back training runs under two suns, the stack preferred the proprio set to colour+proprio and
+scored 24-58 % on parcels against the joint SVM's 42-73 %)."""
+
+MARGIN_SE = 2.0
+"""A candidate replaces the joint SVM only when its out-of-fold accuracy is higher by more than
+this many standard errors of the difference, taken over runs (the patches of a run are not
+independent)."""
+
+
+def _significantly_better(right: dict[str, np.ndarray], joint: str, runs: np.ndarray) -> str:
+    """The candidate (key of ``right``: each patch right or not, out of fold) whose gain over
+    ``joint`` is largest among those more than :data:`MARGIN_SE` standard errors above it,
+    the gain and its error over the per-run mean differences; else ``joint``."""
+    chosen, best = joint, 0.0
+    base = right[joint].astype(np.float64)
+    for name, ok in right.items():
+        if name == joint:
+            continue
+        d = pd.Series(ok.astype(np.float64) - base).groupby(np.asarray(runs)).mean()
+        gain = float(d.mean())
+        se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else np.inf
+        if gain > MARGIN_SE * se and gain > best:
+            chosen, best = name, gain
+    return chosen
 
 
 def _sw(w: np.ndarray | None, rows: np.ndarray | None) -> dict:
@@ -326,11 +360,12 @@ class TerrainClassifier:
         return SubModel(combo, cols, pipe, calib, [str(c) for c in pipe.classes_], len(y))
 
     def _folds(self, y: np.ndarray, runs: np.ndarray) -> list | None:
-        """The stacking's folds, grouped by run; None unless every class has two runs or
-        more (folds within a run cannot tell which modality transfers to a new run: on the
-        demo's one run per class they preferred the set that transfers worst)."""
+        """The stacking's folds, grouped by run; None unless every class has
+        :data:`MIN_RUNS_PER_CLASS_FOR_STACK` runs (folds within a run cannot tell which
+        modality transfers to a new run: on the demo's one run per class they preferred the
+        set that transfers worst)."""
         per_class = pd.Series(runs).groupby(pd.Series(y)).nunique()
-        if int(per_class.min()) < 2:
+        if int(per_class.min()) < MIN_RUNS_PER_CLASS_FOR_STACK:
             return None
         n = min(self.n_splits, len(set(runs)))
         cv = StratifiedGroupKFold(n, shuffle=True, random_state=self.random_state)
@@ -347,9 +382,10 @@ class TerrainClassifier:
         folds, protocol = self._folds(y, runs), "grouped"
         if folds is None:
             log.info(
-                "%s: a class has a single run, so no grouped CV to weigh the sets by: the "
-                "joint SVM classifies (fusion concat)",
+                "%s: a class has fewer than %d runs, too few for a grouped CV to weigh the "
+                "sets by: the joint SVM classifies (fusion concat)",
                 spec_name(combo),
+                MIN_RUNS_PER_CLASS_FOR_STACK,
             )
             return None
         classes = self.classes_
@@ -375,34 +411,33 @@ class TerrainClassifier:
                     pipe = make_svm_pipeline(self.C, self.class_weight, weighted=w is not None)
                     pipe.fit(X[tr], y[tr], **kw)
                 Z[te, m * len(classes) : (m + 1) * len(classes)] = _decision(pipe, X[te], classes)
-        acc = {}
         k = len(classes)
         w_done = None if w_all is None else w_all[done]
+        right: dict[str, np.ndarray] = {}
         for m, combo_m in enumerate(members):
             pred = np.asarray(classes, object)[Z[done, m * k : (m + 1) * k].argmax(axis=1)]
-            acc[spec_name(combo_m)] = float(np.average(pred == y[done], weights=w_done))
+            right[spec_name(combo_m)] = pred == y[done]
         # the stacker's own out-of-fold accuracy, on the same folds (nested)
         pred = np.empty(len(y), object)
         for tr, te in folds:
             tr = tr[done[tr]]
             lr = self._stacker().fit(Z[tr], y[tr], **_sw(w_all, tr))
             pred[te] = lr.predict(Z[te])
-        acc["stack"] = float(np.average(pred[done] == y[done], weights=w_done))
-        best_member = max((a, n) for n, a in acc.items() if n != "stack")
-        if acc["stack"] >= best_member[0]:
+        right["stack"] = pred[done] == y[done]
+        acc = {n: float(np.average(r, weights=w_done)) for n, r in right.items()}
+        chosen = _significantly_better(right, spec_name(combo), runs[done])
+        stacker = None
+        if chosen == "stack":
             fit_rows = np.flatnonzero(done)
-            chosen, stacker = (
-                "stack",
-                self._stacker().fit(Z[fit_rows], y[fit_rows], **_sw(w_all, fit_rows)),
-            )
-        else:
-            chosen, stacker = best_member[1], None
+            stacker = self._stacker().fit(Z[fit_rows], y[fit_rows], **_sw(w_all, fit_rows))
         log.info(
             "%s: %s out-of-fold accuracy %s; classified by %s",
             spec_name(combo),
             protocol,
             ", ".join(f"{n} {100 * a:.1f} %" for n, a in acc.items()),
-            "the stack" if chosen == "stack" else f"{chosen} alone",
+            {"stack": "the stack", spec_name(combo): "the joint SVM"}.get(
+                chosen, f"{chosen} alone"
+            ),
         )
         return Stack(members, stacker, chosen, acc, protocol)
 
