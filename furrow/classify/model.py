@@ -162,7 +162,7 @@ MIN_RUNS_PER_CLASS_FOR_STACK = 3
 """Runs of every class a stack needs: with two, each grouped fold trains on one run per class,
 the one-condition case in which a modality's transfer cannot be judged (on the demo's out-and-
 back training runs under two suns, the stack preferred the proprio set to colour+proprio and
-scored 24-58 % on parcels against the joint SVM's 42-73 %)."""
+scored 23-62 % on parcels against the joint SVM's 42-73 %)."""
 
 MARGIN_SE = 2.0
 """A candidate replaces the joint SVM only when its out-of-fold accuracy is higher by more than
