@@ -14,13 +14,15 @@ from furrow.cli import main
 from furrow.eval.classifier import evaluate_classifier, write_report
 from furrow.jobs.chain import feature_table_from_paths
 
-# measured (bench, seed 0): paper set 80.3 / 82.2, proprio_ext 93.4 / 95.7,
-# photographs colour 77.7, colour_ext 95.3
+# measured (bench, seed 0, runs balanced): paper set 78.9 / 82.6, proprio_ext 93.7 / 95.7,
+# proprio_dist 92.1 / 93.4; photographs colour 77.7, colour_ext 95.3
 FLOORS = {
-    ("proprio", "kfold"): 0.77,
+    ("proprio", "kfold"): 0.76,
     ("proprio", "grouped"): 0.79,
     ("proprio_ext", "kfold"): 0.90,
-    ("proprio_ext", "grouped"): 0.92,
+    ("proprio_ext", "grouped"): 0.93,
+    ("proprio_dist", "kfold"): 0.89,
+    ("proprio_dist", "grouped"): 0.90,
 }
 
 
