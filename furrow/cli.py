@@ -105,7 +105,7 @@ def demo_cmd(
     config: list[Path] | None = CONFIG_OPTION,
 ) -> None:
     """Simulate the training runs (four terrains, each out and back under two lights) and a
-    mixed test route, train a colour+proprio model, run the pipeline on the test route and
+    mixed test route, train a colour+proprio_ext model, run the pipeline on the test route and
     print slip per terrain, accuracy and ATE."""
     from furrow.config import load_config
     from furrow.jobs.demo import run_demo

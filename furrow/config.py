@@ -777,10 +777,14 @@ class ClassifierConfig(_Model):
     """Terrain classifier (furrow.classify)."""
 
     features: str = Field(
-        "colour+proprio",
+        "colour+proprio_ext",
         description=(
-            "feature sets: colour, colour_ext, geometric, proprio, proprio_ext, proprio_dist, "
-            "all, a+b"
+            "feature sets: colour, colour_ext, colour_inv, geometric, proprio, proprio_ext, "
+            "proprio_dist, all, a+b. The default is the paper's 12 colour moments with the "
+            "extended proprio set: on parcels runs never seen in training (bench/far_range.py's "
+            "runs, the demo's out-and-back training) it labelled 94.9 / 92.3 / 92.3 % of the "
+            "patches against 73.1 / 71.8 / 42.3 % for the paper's colour+proprio, whose three "
+            "a_z/f_r features follow the driving direction across furrows (issue 25)"
         ),
     )
     C: float = Field(1.0, gt=0, description="linear SVM regularisation")

@@ -12,7 +12,7 @@
    own sun azimuth, cloud cover, exposure and white balance: the model sees two lights and both
    directions of travel per class rather than one of each;
 2. ``furrow batch`` the training runs (``furrow run`` on each, on a dask LocalCluster);
-3. ``furrow train`` a colour+proprio terrain model on their ``patches.csv``;
+3. ``furrow train`` a colour+proprio_ext terrain model on their ``patches.csv``;
 4. ``furrow run`` the test route with the model, and summarise it against the simulator's
    ground truth: slip per terrain, classification accuracy, ATE of VO vs the fused trajectory.
 
@@ -100,7 +100,7 @@ class DemoSettings:
     image_format: str = "jpeg"
     seed: int = 0
     workers: int = 2
-    features: str = "colour+proprio"
+    features: str = "colour+proprio_ext"
     realism: bool = True
     calibrate: bool = True
 
