@@ -36,6 +36,7 @@ dirt road and of ploughed)
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import pickle
@@ -55,19 +56,6 @@ from furrow.streams import Run
 
 TRAIN = ("train-dirt-road", "train-unploughed", "train-gravel", "train-ploughed")
 """The paper's terrains in its order of slip (0.21 / 0.29 / 0.41 / 0.57 %)."""
-
-
-def _streams(r: Run) -> Run:
-    """The run's streams without the images (they are not kept in the cache)."""
-    return Run(
-        name=r.name,
-        wheels=r.wheels,
-        imu=r.imu,
-        gnss=r.gnss,
-        wheel_odom=r.wheel_odom,
-        ground_truth=r.ground_truth,
-        label=r.label,
-    )
 
 
 def shortened(route: str, leg_m: float | None):
@@ -124,7 +112,7 @@ def simulated(
     key = render_key(route, seed, resolution, duration_s)
     sim = build_run(route, seed, duration_s, resolution, images=False)
     out: dict[str, Any] = {
-        "run": _streams(sim.run),
+        "run": dataclasses.replace(sim.run, stereo=None),  # the images are not kept
         "truth": sim.truth,
         "config": sim.config,
     }

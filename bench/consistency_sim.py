@@ -33,6 +33,7 @@ mixed,parcels] [--receivers none,rtk,sbas,consumer] [--seeds 1,2,3,4,5] [--out T
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import os
@@ -74,19 +75,6 @@ def _write_atomic(path: Path, write) -> None:
     os.replace(tmp, path)
 
 
-def _strip_stereo(r: Run) -> Run:
-    return Run(
-        name=r.name,
-        wheels=r.wheels,
-        imu=r.imu,
-        gnss=r.gnss,
-        wheel_odom=r.wheel_odom,
-        ground_truth=r.ground_truth,
-        label=r.label,
-        metadata=dict(r.metadata),
-    )
-
-
 def rendered(
     route: str, seed: int, cache: Path, resolution: tuple[int, int], duration_s: float | None
 ) -> dict[str, Any]:
@@ -116,7 +104,7 @@ def rendered(
 
         _write_atomic(frames, write_frames)
         info = {
-            "run": _strip_stereo(sim.run),
+            "run": dataclasses.replace(sim.run, stereo=None),
             "t_ns": st.t_ns,
             "calibration": st.calibration,
             "config": sim.config.model_dump(),

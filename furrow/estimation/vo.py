@@ -362,6 +362,26 @@ class StereoVO:
         self._kf_seg.append(self._segment)
         self._kf_idx.append(index)
 
+    def _track(
+        self, src_img: np.ndarray, dst_img: np.ndarray, src: np.ndarray, guess: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """LK from ``src`` in ``src_img`` to ``dst_img`` (started at ``guess``), each track
+        corrected for where its texture sits in the window (``track_bias_correction``)."""
+        c = self.cfg
+        dst, ok = track_klt(
+            src_img,
+            dst_img,
+            src,
+            guess,
+            window_px=c.klt_window_px,
+            levels=c.klt_levels,
+            max_error=c.klt_max_error,
+        )
+        if c.track_bias_correction and ok.sum() >= 12:
+            k = np.flatnonzero(ok)
+            dst[k] -= window_bias(src_img, src[k], dst[k] - src[k], c.klt_window_px)
+        return dst, ok
+
     def _track_right(
         self, R: np.ndarray, z_kf: np.ndarray, uv: np.ndarray, d_pred: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -376,18 +396,7 @@ class StereoVO:
         c = self.cfg
         src = np.ascontiguousarray(z_kf[:, [1, 2]], np.float32)
         guess = np.column_stack([uv[:, 0] - d_pred, uv[:, 1]]).astype(np.float32)
-        pr, ok = track_klt(
-            self._kf_img_right,
-            R,
-            src,
-            guess,
-            window_px=c.klt_window_px,
-            levels=c.klt_levels,
-            max_error=c.klt_max_error,
-        )
-        if c.track_bias_correction and ok.sum() >= 12:
-            k = np.flatnonzero(ok)
-            pr[k] -= window_bias(self._kf_img_right, src[k], pr[k] - src[k], c.klt_window_px)
+        pr, ok = self._track(self._kf_img_right, R, src, guess)
         d = uv[:, 0] - pr[:, 0]
         ok &= (np.abs(pr[:, 1] - uv[:, 1]) <= c.stereo_max_dy_px) & (d >= c.min_disparity_px)
         return pr[:, 0].astype(np.float64), ok
@@ -441,18 +450,7 @@ class StereoVO:
             src_img, src_uv = self._kf_img, kf.z[idx][:, [0, 2]]
         else:
             src_img, src_uv = self._prev, self._uv[idx]
-        uv, ok = track_klt(
-            src_img,
-            L,
-            src_uv,
-            guess,
-            window_px=c.klt_window_px,
-            levels=c.klt_levels,
-            max_error=c.klt_max_error,
-        )
-        if c.track_bias_correction and ok.sum() >= 12:
-            k = np.flatnonzero(ok)
-            uv[k] -= window_bias(src_img, src_uv[k], uv[k] - src_uv[k], c.klt_window_px)
+        uv, ok = self._track(src_img, L, src_uv, guess)
         t0 = self._toc("track", t0)
         n_tracked = int(ok.sum())
         if n_tracked < c.min_inliers:
