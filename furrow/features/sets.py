@@ -99,13 +99,19 @@ VIBRATION_BANDS_HZ: tuple[tuple[float, float], ...] = (
 wavelengths from 1.7 m (undulations, furrows) through the quarter-vehicle resonance (5.6 Hz
 for the paper's k_w, m_b) to 2 cm (tyre lugs, gravel); a 50 Hz IMU covers them all."""
 
-PROPRIO_EXT_FEATURES: list[str] = [
+LOAD_CURRENT_FEATURES: list[str] = [
     "fr_std",
     "fr_left",
     "fr_right",
     "current_left_a",
     "current_right_a",
     "current_std_a",
+]
+"""The f_r spread, per-side f_r and motor currents that ``proprio_ext`` and ``proprio_dist``
+both add beside their vibration bands."""
+
+PROPRIO_EXT_FEATURES: list[str] = [
+    *LOAD_CURRENT_FEATURES,
     *[f"{ch}_band{k}_log" for ch in VIBRATION_CHANNELS for k in range(len(VIBRATION_BANDS_HZ))],
 ]
 """Features the ``proprio_ext`` set adds to :data:`PROPRIO_FEATURES` (42 values):
@@ -139,12 +145,7 @@ lugs). An IMU at f Hz samples a band up to h cycles/m only below f / (2 h) m/s (
 last band up to 0.78 m/s, the others up to 1.56 m/s); above that the band is NaN."""
 
 PROPRIO_DIST_FEATURES: list[str] = [
-    "fr_std",
-    "fr_left",
-    "fr_right",
-    "current_left_a",
-    "current_right_a",
-    "current_std_a",
+    *LOAD_CURRENT_FEATURES,
     *[f"{ch}_dband{k}_log" for ch in VIBRATION_CHANNELS for k in range(len(SPATIAL_BANDS_CYC_M))],
 ]
 """Features the ``proprio_dist`` set adds to :data:`PROPRIO_FEATURES` (36 values): the
