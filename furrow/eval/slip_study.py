@@ -107,9 +107,9 @@ def _patch_table(d: Path) -> pd.DataFrame:
         ) from None
     if "slip_mean" not in df.columns or not np.isfinite(df["slip_mean"]).any():
         raise UnusableRunError(f"{f}: no slip_mean; the run had no slip estimate", "no slip")
-    df["run"] = d.name
-    df["calibration"] = _calibration_of(d)
-    return df
+    # one copy with both columns: a table of many feature columns warns as fragmented
+    # when columns are inserted one at a time
+    return df.assign(run=d.name, calibration=_calibration_of(d))
 
 
 def cluster_bootstrap_ci(

@@ -169,7 +169,7 @@ def write_slip_study(
         if res.differences is not None:
             res.differences.to_csv(o / "slip_study_differences.csv", index=False)
             files.append(o / "slip_study_differences.csv")
-        pct = res.patches.assign(slip_pct=100 * res.patches["slip_mean"])
+        pct = res.patches[[res.by]].assign(slip_pct=100 * res.patches["slip_mean"])
         files.append(_boxplot(pct, ["slip_pct"], res.by, o / "slip_study.png"))
     return res, files
 
