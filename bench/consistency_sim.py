@@ -188,23 +188,26 @@ def receiver_run(
 ) -> Run:
     """The rendered run (:func:`rendered`) with the fixes of ``receiver`` (none: no fixes).
 
-    The run is simulated again with the receiver's ``gnss_profile``; its truth, IMU and
-    encoders and its first, middle and last stereo pairs must equal the rendered run's
-    (byte for byte), else the images would depend on the receiver and this leaves."""
+    The run is simulated again (without images for ``none``) with the receiver's
+    ``gnss_profile``; its truth, IMU and encoders and, with a receiver, its first, middle and
+    last stereo pairs must equal the rendered run's (byte for byte), else the images would
+    depend on the receiver and this leaves. The IMU is the new simulation's (the same
+    samples), so that it carries what the current simulator reports of them (its
+    orientation covariance) whatever version of furrow wrote the render cache."""
     base = rendered_run["run"]
-    if receiver == "none":
-        return Run(**{**_run_fields(base), "gnss": None})
     from furrow.estimation.stereo_frontend import to_grey
     from furrow.sim import build_run, load_route
 
     r = load_route(route)
-    r = r.model_copy(update={"settings": r.settings.with_gnss_profile(receiver)})
     res = rendered_run["resolution"]
-    sim = build_run(r, seed=seed, duration_s=duration_s, resolution=res, images=True)
+    if receiver != "none":
+        r = r.model_copy(update={"settings": r.settings.with_gnss_profile(receiver)})
+    images = receiver != "none"
+    sim = build_run(r, seed=seed, duration_s=duration_s, resolution=res, images=images)
     frames = rendered_run["frames"]
     n = len(frames)
-    same = _same_streams(sim.run, base) and len(sim.run.stereo) == n
-    for i in sorted({0, n // 2, n - 1}) if same else ():
+    same = _same_streams(sim.run, base) and (not images or len(sim.run.stereo) == n)
+    for i in sorted({0, n // 2, n - 1}) if same and images else ():
         left, right = sim.run.stereo.pair(i)
         same &= np.array_equal(to_grey(left), frames[i, 0])
         same &= np.array_equal(to_grey(right), frames[i, 1])
@@ -213,7 +216,8 @@ def receiver_run(
             f"{route} seed {seed}: the {receiver} run's truth, IMU, encoders or images differ "
             "from the rendered run's: the images depend on the receiver, cache per cell"
         )
-    return Run(**{**_run_fields(base), "gnss": sim.run.gnss})
+    gnss = sim.run.gnss if receiver != "none" else None
+    return Run(**{**_run_fields(base), "imu": sim.run.imu, "gnss": gnss})
 
 
 def _run_fields(r: Run) -> dict[str, Any]:
@@ -296,6 +300,55 @@ def slip_sigma_parts(res: Any, run: Run) -> dict[str, float]:
     return out
 
 
+CALIBRATIONS = ("rtk", "rtk+vo", "none")
+
+
+class _VOPath:
+    """The part of a VOResult furrow's calibrate job reads (keyframe times and poses),
+    chained from the cached RelativeMotions (a failed step repeats the pose before it)."""
+
+    def __init__(self, vo: RelativeMotions) -> None:
+        v = vo.subset(vo.valid)
+        t = [int(v.t0_ns[0])] if len(v) else []
+        T = [np.eye(4)] if len(v) else []
+        for t1, Tr in zip(v.t1_ns, v.T_rel, strict=True):
+            t.append(int(t1))
+            T.append(T[-1] @ Tr)
+        self.t_ns = np.array(t, np.int64)
+        self.T_world_cam = np.array(T).reshape(-1, 4, 4)
+
+    def T_world_body(self, T_body_cam: np.ndarray) -> np.ndarray:  # noqa: N802, N803
+        from furrow.estimation.vo_refine import se3_inverse
+
+        T_bc = np.asarray(T_body_cam, float)
+        return T_bc @ self.T_world_cam @ se3_inverse(T_bc)
+
+
+def calibration(
+    seed: int, kind: str, cfg: FurrowConfig, cache: Path, resolution: tuple[int, int]
+) -> Any:
+    """The calibration a user makes before the field runs: ``furrow calibrate`` on the
+    simulator's ``reference`` route (concrete, three 30 m legs, its RTK receiver), the same
+    seed (the same vehicle). ``rtk``: without images, as ``furrow demo`` calibrates (the
+    rolling radii from the fixes; the VO scale keeps its uncalibrated prior); ``rtk+vo``:
+    with the reference run rendered and its VO (cached as the routes' are), so the VO scale
+    is calibrated too; ``none``: the uncalibrated priors. Returns a CalibrationConfig or
+    None."""
+    if kind == "none":
+        return None
+    from furrow.jobs.calibrate import calibrate
+    from furrow.sim.simulate import build_run
+
+    sim = build_run("reference", seed=seed, images=False, config=cfg)
+    vo = None
+    if kind == "rtk+vo":
+        data = vo_steps("reference", seed, cache, resolution, None)
+        if not _same_streams(sim.run, data["render"]["run"]):
+            raise SystemExit(f"reference seed {seed}: the image-free run differs from the render")
+        vo = _VOPath(data["vo"])
+    return calibrate([sim.run], cfg, vo_results=[vo]).calibration
+
+
 def evaluate_cell(
     route: str,
     seed: int,
@@ -304,11 +357,15 @@ def evaluate_cell(
     resolution: tuple[int, int],
     duration_s: float | None,
     overrides: list[str],
+    calib: Any = None,
 ) -> dict[str, Any]:
-    """metrics.json["truth"] figures of one run with one receiver."""
+    """metrics.json["truth"] figures of one run with one receiver (``calib``: the
+    CalibrationConfig the run is smoothed with, None for the uncalibrated priors)."""
     data = vo_steps(route, seed, cache, resolution, duration_s)
     rr = data["render"]
     cfg = apply_overrides(sim_config(rr), overrides)
+    if calib is not None:
+        cfg.calibration = calib
     run = receiver_run(route, seed, receiver, rr, duration_s)
     t0 = time.perf_counter()
     res = smooth_run(run, cfg, vo=data["vo"])
@@ -319,6 +376,8 @@ def evaluate_cell(
     out["vo"] = vo_nees(data["vo"], run, cfg.sensors.T_body_cam(), cfg.graph.vo_covariance_scale)
     out["vo_failed"], out["vo_pairs"] = data["failed"], data["pairs"]
     out["vo_scale"] = res.stats.get("vo_scale")
+    att = res.stats.get("attitude_sigma")
+    out["attitude_sigma"] = dict(att) if isinstance(att, dict) else None
     rec = res.stats.get("gnss_receiver")
     out["gnss_class"] = rec.get("class") if isinstance(rec, dict) else None
     return out
@@ -472,6 +531,16 @@ def main() -> None:
         metavar="SECTION.FIELD=VALUE",
         help="override a config setting (YAML value), e.g. --set graph.vo_covariance_scale=4",
     )
+    ap.add_argument(
+        "--calibration",
+        default="rtk",
+        choices=CALIBRATIONS,
+        help=(
+            "the calibration each seed's runs are smoothed with (see calibration()): rtk, "
+            "furrow calibrate on the image-free reference run (as furrow demo); rtk+vo, on "
+            "the rendered reference run (the VO scale too); none, the uncalibrated priors"
+        ),
+    )
     ap.add_argument("--runs", action="store_true", help="print each run's figures too")
     ap.add_argument("--out", default=None, help="also write the table to this file")
     args = parse_args(
@@ -496,11 +565,22 @@ def main() -> None:
         print(f"overrides: {', '.join(args.set)}")
     t_start = time.perf_counter()
     cells: dict[tuple[str, str], dict[str, float]] = {}
+    calibs: dict[int, Any] = {}
+    print(f"calibration: {args.calibration}")
     for route in routes:
         per: dict[str, list[dict[str, Any]]] = {r: [] for r in receivers}
         for seed in seeds:
+            if seed not in calibs:
+                base = apply_overrides(
+                    sim_config(vo_steps(route, seed, cache, resolution, args.duration)["render"]),
+                    args.set,
+                )
+                calibs[seed] = calibration(seed, args.calibration, base, cache, resolution)
+                _print_calibration(seed, calibs[seed])
             for rec in receivers:
-                r = evaluate_cell(route, seed, rec, cache, resolution, args.duration, args.set)
+                r = evaluate_cell(
+                    route, seed, rec, cache, resolution, args.duration, args.set, calibs[seed]
+                )
                 per[rec].append(r)
                 if args.runs:
                     print(_run_line(route, seed, rec, r), flush=True)
@@ -513,7 +593,8 @@ def main() -> None:
     if args.out:
         head = (
             f"bench/consistency_sim.py --routes {args.routes} --receivers {args.receivers} "
-            f"--seeds {args.seeds} --resolution {args.resolution}"
+            f"--seeds {args.seeds} --resolution {args.resolution} "
+            f"--calibration {args.calibration}"
             + (f" --duration {args.duration:g}" if args.duration else "")
             + "".join(f" --set {s}" for s in args.set)
             + f"\n{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
@@ -521,6 +602,20 @@ def main() -> None:
         )
         out = Path(args.out)
         _write_atomic(out, lambda p: p.write_text(head + text + "\n"))
+
+
+def _print_calibration(seed: int, cal: Any) -> None:
+    if cal is None:
+        print(f"seed {seed}: uncalibrated priors", flush=True)
+        return
+    sd = np.sqrt(np.diag(np.asarray(cal.covariance)))
+    lam = "not calibrated" if cal.vo_scale is None else f"{100 * cal.vo_scale:+.3f} %"
+    print(
+        f"seed {seed}: calibration ({cal.reference}) r0 {cal.rolling_radius_left_m:.5f} / "
+        f"{cal.rolling_radius_right_m:.5f} m (sigma {100 * sd[0]:.3f} / {100 * sd[1]:.3f} %), "
+        f"VO scale {lam} (sigma {100 * sd[2]:.3f} %)",
+        flush=True,
+    )
 
 
 def _run_line(route: str, seed: int, rec: str, r: dict[str, Any]) -> str:

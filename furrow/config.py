@@ -651,7 +651,27 @@ class GraphConfig(_Model):
     wheel_yaw_sigma_frac: float = Field(
         0.3, gt=0, description="yaw-change error when the yaw comes from the wheels (no gyro)"
     )
-    attitude_sigma_deg: float = Field(1.0, gt=0, description="IMU orientation roll/pitch noise")
+    attitude_sigma_deg: Annotated[float, Field(gt=0)] | Literal["auto"] = Field(
+        "auto",
+        description=(
+            "IMU orientation roll/pitch noise (deg, 1 sigma) of the attitude factors; auto = "
+            "what the log's IMU reports, its sensor_msgs/Imu orientation_covariance (the roll "
+            "and pitch variances in the body frame, median over the samples: "
+            "furrow.graph.imu.orientation_sigma_from_log), else attitude_sigma_default_deg. "
+            "A fixed 1 deg was 5x furrow.sim's 0.2 deg and left the roll-pitch NEES/dof at "
+            "0.19-0.30 on bench/consistency_sim.py (target 0.5-2)"
+        ),
+    )
+    attitude_sigma_default_deg: float = Field(
+        1.0,
+        gt=0,
+        description=(
+            "attitude_sigma_deg under auto when the log gives no orientation covariance (none, "
+            "ROS's all-zero 'unknown', or only in some samples), deg: 1 deg, the loose end of "
+            "what MEMS AHRS units state for dynamic roll/pitch (0.2-1 deg), as an unknown "
+            "IMU's attitude is better too loose than too tight"
+        ),
+    )
     attitude_correlation_s: float = Field(
         5.0,
         ge=0,

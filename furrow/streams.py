@@ -136,12 +136,16 @@ class WheelData:
 @dataclass(frozen=True)
 class ImuData:
     """IMU samples in the IMU frame: gyro rad/s, accelerometer m/s^2 (gravity included,
-    +9.8 on z when level), optional orientation ``quat_wxyz`` (world from IMU)."""
+    +9.8 on z when level), optional orientation ``quat_wxyz`` (world from IMU) and its
+    covariance ``orientation_cov`` (N, 3, 3) in rad^2 about the IMU's x, y, z axes, as the
+    log reports it (sensor_msgs/Imu ``orientation_covariance``; None when the log gives no
+    orientation or an unknown covariance, ROS's all-zero matrix)."""
 
     t_ns: np.ndarray
     gyro_rad_s: np.ndarray
     accel_m_s2: np.ndarray
     quat_wxyz: np.ndarray | None = None
+    orientation_cov: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = _times("imu", self.t_ns)
@@ -163,6 +167,18 @@ class ImuData:
             if np.any(np.abs(norm - 1.0) > 1e-12):  # leave unit quaternions bit-exact
                 q = q / norm[:, None]
             object.__setattr__(self, "quat_wxyz", q)
+        if self.orientation_cov is not None:
+            if self.quat_wxyz is None:
+                raise DataError("imu: orientation_cov is given without an orientation (quat_wxyz)")
+            c = _values("imu", "orientation_cov", self.orientation_cov, t.size, (3, 3))
+            d = np.diagonal(c, axis1=1, axis2=2)
+            if np.any(d < 0):
+                i = int(np.flatnonzero(np.any(d < 0, axis=1))[0])
+                raise DataError(
+                    f"imu: orientation_cov at sample {i} has a negative variance; give None "
+                    "for an unknown covariance"
+                )
+            object.__setattr__(self, "orientation_cov", c)
 
     def __len__(self) -> int:
         return int(self.t_ns.size)

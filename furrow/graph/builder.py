@@ -38,6 +38,7 @@ from furrow.graph.gnssbias import ReceiverClass, gnss_receiver_summary, receiver
 from furrow.graph.imu import (
     AttitudeMeasurements,
     attitude_at_keyframes,
+    attitude_sigma,
     decorrelated_keyframes,
     integrate_gyro,
 )
@@ -468,13 +469,16 @@ def build_problem(
         spans.append((a, b))
 
     # --- attitude
-    att = None
+    att = att_sigma = None
     if run.imu is not None:
+        att_sigma = attitude_sigma(
+            gc.attitude_sigma_deg, gc.attitude_sigma_default_deg, run.imu, R_body_imu
+        )
         att = attitude_at_keyframes(
             run.imu,
             R_body_imu,
             t_kf,
-            math.radians(gc.attitude_sigma_deg),
+            math.radians(att_sigma.sigma_deg),
             math.radians(gc.accel_tilt_sigma_deg),
             gc.accel_dynamics_gain,
             speed.t_ns,
@@ -628,6 +632,10 @@ def build_problem(
         "wheel_source": speed.source,
         "rotation_source": rot_source,
         "attitude_source": None if att is None else att.source,
+        # the orientation's sigma and where it came from (only with an orientation)
+        "attitude_sigma": (
+            att_sigma.summary() if att is not None and att.source == "orientation" else None
+        ),
         "vo_factors": int(vo_idx.shape[0]),
         "vo_scale_estimated": vo_scale is not None and estimate_vo_scale,
         "radius_estimated": latent_radius,

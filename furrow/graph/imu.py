@@ -5,6 +5,9 @@
   and pitch; yaw free), from the IMU orientation when the log has one, else from the
   accelerometer's gravity direction corrected for the motion's own acceleration, with a noise
   that grows with the dynamics.
+- :func:`attitude_sigma`: the orientation's roll/pitch sigma the attitude factors use: the
+  setting, or under ``auto`` the log's own (:func:`orientation_sigma_from_log`, from the
+  sensor_msgs/Imu orientation_covariance), else the stated default; with a one-line note.
 - :func:`decorrelated_keyframes`: the keyframes that carry an attitude factor. An AHRS's
   roll/pitch error is time-correlated (an Xsens-class filter: a few tenths of a degree over
   about 10 s; furrow.sim's 0.2 deg, 10 s), a first-order Gauss-Markov process of std sigma and
@@ -29,9 +32,12 @@ from furrow.streams import ImuData
 
 __all__ = [
     "AttitudeMeasurements",
+    "AttitudeSigma",
     "attitude_at_keyframes",
+    "attitude_sigma",
     "decorrelated_keyframes",
     "integrate_gyro",
+    "orientation_sigma_from_log",
 ]
 
 G = 9.80665
@@ -80,6 +86,62 @@ class AttitudeMeasurements:
         """(N, 2) roll, pitch in rad implied by the up axis (Eq. 14 order)."""
         u = self.up_in_body
         return np.stack([np.arctan2(u[:, 1], u[:, 2]), np.arcsin(np.clip(-u[:, 0], -1, 1))], 1)
+
+
+def orientation_sigma_from_log(imu: ImuData, R_body_imu: np.ndarray) -> float | None:
+    """The roll/pitch sigma (rad) of the IMU's orientation as the log reports it: its
+    ``orientation_cov`` rotated into the body frame, R_body_imu C R_body_imu^T, the mean of
+    the roll (x) and pitch (y) variances, median over the samples, square-rooted; None when
+    the log gives no orientation or no covariance. (ROS leaves the covariance's frame open;
+    an AHRS reports it about its own axes or the world's, and the mean of the two tilt
+    variances is the same in both when they are equal, as the units' datasheets state.)"""
+    if imu.quat_wxyz is None or imu.orientation_cov is None:
+        return None
+    R = np.asarray(R_body_imu, np.float64)
+    c = R @ imu.orientation_cov @ R.T
+    var = 0.5 * (c[:, 0, 0] + c[:, 1, 1])
+    return float(np.sqrt(np.median(var)))
+
+
+@dataclass(frozen=True)
+class AttitudeSigma:
+    """The attitude factors' roll/pitch sigma (deg), where it came from (``log``: the IMU's
+    orientation_covariance; ``default``: graph.attitude_sigma_default_deg, the log giving
+    none; ``set``: graph.attitude_sigma_deg), and a one-line ``note`` for metrics.json."""
+
+    sigma_deg: float
+    source: str
+    note: str
+
+    def summary(self) -> dict[str, float | str]:
+        return {"sigma_deg": self.sigma_deg, "source": self.source, "note": self.note}
+
+
+def attitude_sigma(
+    setting: float | str, default_deg: float, imu: ImuData, R_body_imu: np.ndarray
+) -> AttitudeSigma:
+    """The roll/pitch sigma of the attitude factors: ``setting`` (graph.attitude_sigma_deg) when
+    a number; under ``auto`` the log's (:func:`orientation_sigma_from_log`), else
+    ``default_deg`` (graph.attitude_sigma_default_deg)."""
+    if setting != "auto":
+        sd = float(setting)
+        return AttitudeSigma(sd, "set", f"attitude sigma {sd:.2f} deg (graph.attitude_sigma_deg)")
+    log_rad = orientation_sigma_from_log(imu, R_body_imu)
+    if log_rad is not None and log_rad > 0:
+        sd = float(np.degrees(log_rad))
+        return AttitudeSigma(
+            sd,
+            "log",
+            f"attitude sigma {sd:.2f} deg roll/pitch from the IMU's orientation_covariance "
+            f"(median of {len(imu)} samples; graph.attitude_sigma_deg auto)",
+        )
+    why = "no orientation" if imu.quat_wxyz is None else "no orientation covariance"
+    return AttitudeSigma(
+        float(default_deg),
+        "default",
+        f"attitude sigma {default_deg:.2f} deg, graph.attitude_sigma_default_deg: the IMU log "
+        f"gives {why} (graph.attitude_sigma_deg auto)",
+    )
 
 
 def attitude_at_keyframes(

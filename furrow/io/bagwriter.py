@@ -16,14 +16,16 @@ calibration        /stereo/left/camera_info, /stereo/right/...     sensor_msgs/C
 
 Every message's header stamp and bag time are the sample's ``t_ns``. Conventions the reader
 undoes: an IMU without orientation has ``orientation_covariance[0] = -1`` and a zero
-quaternion; odometry without a pose has a zero quaternion; per-side wheel data (2 columns)
-goes on the joints :data:`~furrow.io.rosbag.SIDE_JOINT_NAMES`; GNSS ENU positions become
-latitude/longitude/altitude about ``gnss.origin_lla`` (in ENU as NavSatFix defines it)
-with each fix's NavSatStatus status and service and its covariance type, where the GnssData
-has them (else FIX, GPS and KNOWN), and the origin itself goes on ``<gnss topic>/enu_origin`` (one
-NavSatFix) so that the reader rebuilds the same local frame. Stereo pairs are encoded and
-written one at a time, so memory does not grow with the run. A ground truth, if the Run has
-one, goes to ``ground_truth.csv`` beside the bag (where the reader looks for it).
+quaternion, one with an orientation carries its ``orientation_cov`` (all zeros, ROS's
+"unknown", when the ImuData has none); odometry without a pose has a zero quaternion;
+per-side wheel data (2 columns) goes on the joints
+:data:`~furrow.io.rosbag.SIDE_JOINT_NAMES`; GNSS ENU positions become
+latitude/longitude/altitude about ``gnss.origin_lla`` (in ENU as NavSatFix defines it) with
+each fix's NavSatStatus status and service and its covariance type, where the GnssData has
+them (else FIX, GPS and KNOWN), and the origin itself goes on ``<gnss topic>/enu_origin``
+(one NavSatFix) so that the reader rebuilds the same local frame. Stereo pairs are encoded
+and written one at a time, so memory does not grow with the run. A ground truth, if the Run
+has one, goes to ``ground_truth.csv`` beside the bag (where the reader looks for it).
 """
 
 from __future__ import annotations
@@ -155,12 +157,16 @@ def _imu(run: Run, m: _Messages, topic: str, order: int) -> Iterator[_Item]:
     zeros9 = np.zeros(9)
     no_orient = np.zeros(9)
     no_orient[0] = -1.0
-    q = imu.quat_wxyz
+    q, q_cov = imu.quat_wxyz, imu.orientation_cov
     for i, t in enumerate(imu.t_ns.tolist()):
+        if q is None:
+            oc = no_orient
+        else:
+            oc = q_cov[i].reshape(9) if q_cov is not None else zeros9
         msg = T[IMU](
             header=m.header(t, FRAME_IDS["imu"]),
             orientation=m.quat(q[i] if q is not None else np.zeros(4)),
-            orientation_covariance=zeros9 if q is not None else no_orient,
+            orientation_covariance=oc,
             angular_velocity=m.vec3(imu.gyro_rad_s[i]),
             angular_velocity_covariance=zeros9,
             linear_acceleration=m.vec3(imu.accel_m_s2[i]),

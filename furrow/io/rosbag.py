@@ -581,15 +581,18 @@ class _ImuCollector(_Collector):
         g, a, q = msg.angular_velocity, msg.linear_acceleration, msg.orientation
         self.t.append(t_ns)
         self.rows.append(
-            (g.x, g.y, g.z, a.x, a.y, a.z, q.w, q.x, q.y, q.z, msg.orientation_covariance[0])
+            (g.x, g.y, g.z, a.x, a.y, a.z, q.w, q.x, q.y, q.z, *msg.orientation_covariance)
         )
 
     def build(self) -> ImuData:
-        arr = np.array(self.rows, dtype=np.float64).reshape(-1, 11)
+        arr = np.array(self.rows, dtype=np.float64).reshape(-1, 19)
         quat = arr[:, 6:10]
+        cov = arr[:, 10:19].reshape(-1, 3, 3)
         has_q = (arr[:, 10] != -1.0) & np.any(quat != 0.0, axis=1)
+        q_cov = None
         if has_q.all():
             q = quat
+            q_cov = _orientation_covariance(cov, self.topic)
         else:
             q = None
             if has_q.any():
@@ -604,7 +607,28 @@ class _ImuCollector(_Collector):
             gyro_rad_s=arr[:, 0:3],
             accel_m_s2=arr[:, 3:6],
             quat_wxyz=q,
+            orientation_cov=q_cov,
         )
+
+
+def _orientation_covariance(cov: np.ndarray, topic: str) -> np.ndarray | None:
+    """The Imu messages' orientation covariances (N, 3, 3), or None unless every one is a
+    covariance: finite with a positive diagonal. ROS gives an all-zero matrix for an unknown
+    covariance (and -1 in element 0 for no orientation, handled before); a log where only
+    some samples carry one is treated as giving none, with a warning."""
+    d = np.diagonal(cov, axis1=1, axis2=2)
+    valid = np.isfinite(cov).all(axis=(1, 2)) & (d > 0).all(axis=1)
+    if valid.all():
+        return cov
+    if valid.any():
+        log.warning(
+            "%s: orientation covariance in only %d of %d samples; ignoring it (the graph "
+            "uses graph.attitude_sigma_default_deg)",
+            topic,
+            int(valid.sum()),
+            len(valid),
+        )
+    return None
 
 
 class _WheelCollector(_Collector):

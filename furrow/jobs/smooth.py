@@ -69,6 +69,8 @@ def smooth_to_folder(
     }
     if result.stats.get("gnss_receiver") is not None:  # the receiver class and bias model
         metrics["gnss_receiver"] = dict(result.stats["gnss_receiver"])
+    if result.stats.get("attitude_sigma") is not None:  # the IMU orientation's sigma, whence
+        metrics["attitude_sigma"] = dict(result.stats["attitude_sigma"])
     if not np.isfinite(result.travel_reduction):  # VO-only graph: no wheel travel, no slip
         for name in [k for k in metrics if k.startswith(("travel_reduction", "slip_mean"))]:
             del metrics[name]

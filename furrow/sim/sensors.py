@@ -76,7 +76,25 @@ def imu_samples(
     )
     R_wi = rotation_rpy(motion.rpy_rad + err) @ R_body_imu
     t_ns = t0_ns + np.rint(motion.t_s * 1e9).astype(np.int64)
-    return ImuData(t_ns, gyro, accel, matrix_to_quat_wxyz(R_wi))
+    return ImuData(t_ns, gyro, accel, matrix_to_quat_wxyz(R_wi), orientation_covariance(s, R_ib, n))
+
+
+def orientation_covariance(s: SimSettings, R_imu_body: np.ndarray, n: int) -> np.ndarray | None:
+    """The orientation covariance an AHRS of these settings reports, (n, 3, 3) in rad^2 about
+    the IMU's axes, the same at each of the n samples: its roll, pitch and yaw error
+    variances (body axes) rotated into the IMU frame; None when a std is 0 (a perfect
+    orientation has no covariance to report: ROS's all-zero matrix means unknown)."""
+    sd = np.radians(
+        [
+            s.orientation_roll_pitch_std_deg,
+            s.orientation_roll_pitch_std_deg,
+            s.orientation_yaw_std_deg,
+        ]
+    )
+    if np.any(sd <= 0):
+        return None
+    c = R_imu_body @ np.diag(sd**2) @ R_imu_body.T
+    return np.repeat(c[None], n, axis=0)
 
 
 def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
