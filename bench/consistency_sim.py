@@ -25,9 +25,17 @@ mean square of the runs' ATEs):
 - the VO's relative-motion NEES (6 dof) against the simulator's exact poses, as reported and
   with the graph's ``vo_covariance_scale`` applied (issue 24, item 4).
 
+Each seed's runs are smoothed with the calibration a user makes first (``--calibration``,
+:func:`calibration`): ``furrow calibrate`` on the simulator's ``reference`` route, the same
+seed (the same vehicle), with its RTK fixes and, by default (``rtk+vo``), its rendered images,
+so that the rolling radii and the VO scale priors are the calibration's posterior as in a
+user's run; ``rtk`` calibrates without images (as ``furrow demo`` does: the VO scale keeps
+its uncalibrated 1 % prior), ``none`` leaves the uncalibrated priors.
+
 Run: ``.venv/bin/python bench/consistency_sim.py --cache /work/cache/consistency [--routes
-mixed,parcels] [--receivers none,rtk,sbas,consumer] [--seeds 1,2,3,4,5] [--out TABLE.txt]``
-(``--quick``: mixed, seed 1, the first 12 s at 160x120, receivers none and rtk)
+mixed,parcels] [--receivers none,rtk,sbas,consumer] [--seeds 1,2,3,4,5] [--calibration
+rtk+vo|rtk|none] [--out TABLE.txt]`` (``--quick``: mixed, seed 1, the first 12 s at 160x120,
+receivers none and rtk, calibration rtk)
 """
 
 from __future__ import annotations
@@ -533,7 +541,7 @@ def main() -> None:
     )
     ap.add_argument(
         "--calibration",
-        default="rtk",
+        default="rtk+vo",
         choices=CALIBRATIONS,
         help=(
             "the calibration each seed's runs are smoothed with (see calibration()): rtk, "
@@ -551,6 +559,7 @@ def main() -> None:
             "seeds": "1",
             "resolution": "160x120",
             "duration": 12.0,
+            "calibration": "rtk",
         },
     )
     resolution = tuple(int(v) for v in args.resolution.lower().split("x"))
