@@ -566,7 +566,10 @@ class GraphConfig(_Model):
             "the drift follows the scene (furrow.sim's parcels: 0.01-0.08 deg/m from one 10 m "
             "to the next); 0 keeps one drift for the whole run. On bench/consistency_sim.py's "
             "RTK runs (seeds 1-5), 0.0025: roll-pitch NEES/dof 0.55-0.59, mean roll +0.02 / "
-            "+0.03 deg (mixed / parcels); 0.005: 0.47-0.48, -0.01 / +0.02 deg"
+            "+0.03 deg (mixed / parcels); 0.005: 0.47-0.48, -0.01 / +0.02 deg (both with the "
+            "attitude sigma at 1 deg). With the sigma from the IMU's covariance (0.2 deg): "
+            "0.0025 gives 0.52 / 0.65, 0.001 0.54 / 0.69, 0.0005 and 0 0.55 / 0.69, mean roll "
+            "and pitch within 0.02 deg in each: the walk no longer sets the width"
         ),
     )
     keyframe_rate_hz: float = Field(
