@@ -198,7 +198,7 @@ def test_the_vos_tilt_drift_no_longer_rolls_the_body_in_turns():
     sim = build_run("parcels", seed=1, images=False)
     cfg = FurrowConfig.model_validate(sim.config.model_dump())
     g = cfg.graph
-    g.attitude_sigma_deg, g.attitude_correlation_s = 0.2, 10.0
+    g.attitude_correlation_s = 10.0  # the attitude sigma, 0.2 deg, comes from the IMU's covariance
     g.gyro_noise_rad_s_sqrt_hz = math.radians(0.03) * 1.5
     vo = vo_from_truth(sim.run, cfg, np.random.default_rng(1))
     drift = 0.040  # deg/m, pitch
@@ -215,6 +215,8 @@ def test_the_vos_tilt_drift_no_longer_rolls_the_body_in_turns():
     one = cfg.model_copy(deep=True)
     one.graph.vo_tilt_drift_walk_deg_per_m_sqrt_m = 0.0
     res = smooth(build_problem(sim.run, one, vo), one)
+    assert res.stats["attitude_sigma"]["source"] == "log"
+    assert res.stats["attitude_sigma"]["sigma_deg"] == pytest.approx(0.2)
     nb = nees_blocks(res, sim.run)
     # the default, a drift that may wander from node to node (5 m)
     nb_walk = nees_blocks(smooth(build_problem(sim.run, cfg, vo), cfg), sim.run)
