@@ -27,15 +27,16 @@ mean square of the runs' ATEs):
 
 Each seed's runs are smoothed with the calibration a user makes first (``--calibration``,
 :func:`calibration`): ``furrow calibrate`` on the simulator's ``reference`` route, the same
-seed (the same vehicle), with its RTK fixes and, by default (``rtk+vo``), its rendered images,
-so that the rolling radii and the VO scale priors are the calibration's posterior as in a
-user's run; ``rtk`` calibrates without images (as ``furrow demo`` does: the VO scale keeps
-its uncalibrated 1 % prior), ``none`` leaves the uncalibrated priors.
+seed (the same vehicle), with its RTK fixes: by default (``rtk``) without images, as ``furrow
+demo`` calibrates, so that the rolling radii's prior is the calibration's posterior and the
+VO scale keeps its uncalibrated 1 % prior; ``rtk+vo`` also renders the reference run and
+calibrates the VO scale on it (about 190 s per seed to render; not measured yet); ``none``
+leaves the uncalibrated priors.
 
 Run: ``.venv/bin/python bench/consistency_sim.py --cache /work/cache/consistency [--routes
 mixed,parcels] [--receivers none,rtk,sbas,consumer] [--seeds 1,2,3,4,5] [--calibration
-rtk+vo|rtk|none] [--out TABLE.txt]`` (``--quick``: mixed, seed 1, the first 12 s at 160x120,
-receivers none and rtk, calibration rtk)
+rtk|rtk+vo|none] [--out TABLE.txt]`` (``--quick``: mixed, seed 1, the first 12 s at 160x120,
+receivers none and rtk)
 """
 
 from __future__ import annotations
@@ -541,12 +542,13 @@ def main() -> None:
     )
     ap.add_argument(
         "--calibration",
-        default="rtk+vo",
+        default="rtk",
         choices=CALIBRATIONS,
         help=(
-            "the calibration each seed's runs are smoothed with (see calibration()): rtk, "
-            "furrow calibrate on the image-free reference run (as furrow demo); rtk+vo, on "
-            "the rendered reference run (the VO scale too); none, the uncalibrated priors"
+            "the calibration each seed's runs are smoothed with (see calibration()): rtk "
+            "(default), furrow calibrate on the image-free reference run (as furrow demo); "
+            "rtk+vo, on the rendered reference run (the VO scale too); none, the uncalibrated "
+            "priors"
         ),
     )
     ap.add_argument("--runs", action="store_true", help="print each run's figures too")
@@ -559,7 +561,6 @@ def main() -> None:
             "seeds": "1",
             "resolution": "160x120",
             "duration": 12.0,
-            "calibration": "rtk",
         },
     )
     resolution = tuple(int(v) for v in args.resolution.lower().split("x"))
