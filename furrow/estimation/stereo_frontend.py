@@ -382,53 +382,66 @@ def window_bias(img: np.ndarray, uv: np.ndarray, flow: np.ndarray, window_px: in
         return out
     h, w = img.shape
     r = window_px // 2
-    cu = np.clip(np.rint(uv[:, 0]).astype(int), r + 1, w - r - 2)
-    cv_ = np.clip(np.rint(uv[:, 1]).astype(int), r + 1, h - r - 2)
-    offs = np.arange(-r, r + 1)
-    ys = (cv_[:, None] + offs)[:, :, None]  # (N, k, 1)
-    xs = (cu[:, None] + offs)[:, None, :]  # (N, 1, k)
-    # central differences of the template, gathered in each point's window: (N, k, k)
-    y0, y1 = int(cv_.min()) - r - 1, int(cv_.max()) + r + 2  # rows the windows need
-    band = img[y0:y1]
-    gx = cv2.Sobel(band, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)[ys - y0, xs]
-    gy = cv2.Sobel(band, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)[ys - y0, xs]
-    kk = offs.size * offs.size
-    # window offsets from the point (a sub-pixel point inside its rounded window)
-    ox = np.broadcast_to(xs - uv[:, 0, None, None], gx.shape).astype(np.float32)
-    oy = np.broadcast_to(ys - uv[:, 1, None, None], gx.shape).astype(np.float32)
-    g3 = np.stack([gx * gx, gx * gy, gy * gy], -1).reshape(n, kk, 3)
-    w3 = np.stack([np.ones_like(ox), ox, oy], -1).reshape(n, kk, 3)
-    mom = (g3.transpose(0, 2, 1) @ w3).astype(np.float64)  # (N, [xx, xy, yy], [1, ox, oy])
-
-    def tensor(j):
-        return np.stack(
-            [
-                np.stack([mom[:, 0, j], mom[:, 1, j]], -1),
-                np.stack([mom[:, 1, j], mom[:, 2, j]], -1),
-            ],
-            -2,
-        )
-
-    M, Gx, Gy = tensor(0), tensor(1), tensor(2)  # sum G, sum G (x-x0)_u, sum G (x-x0)_v
-    # local affine fit flow = J (x - x_i) + c over the nearest matches
+    k = 2 * r + 1
+    cu = np.clip(np.rint(uv[:, 0]).astype(np.intp), r + 1, w - r - 2)
+    cv_ = np.clip(np.rint(uv[:, 1]).astype(np.intp), r + 1, h - r - 2)
+    # each point's window with a one-pixel margin, gathered once; central differences in it
+    # (only the N k^2 pixels the windows hold: cheaper than two Sobel passes over the image)
+    m = np.arange(-r - 1, r + 2)
+    img = np.ascontiguousarray(img)
+    at = (cv_ * w + cu)[:, None] + (m[:, None] * w + m[None, :]).ravel()
+    patch = np.take(img, at).reshape(n, k + 2, k + 2).astype(np.float32)
+    gx = 0.5 * (patch[:, 1:-1, 2:] - patch[:, 1:-1, :-2])
+    gy = 0.5 * (patch[:, 2:, 1:-1] - patch[:, :-2, 1:-1])
+    G = np.stack([gx * gx, gx * gy, gy * gy], 1)  # (N, [xx, xy, yy], rows v, columns u)
+    # moments of G over the window: sum G, sum G (x - x0)_u, sum G (x - x0)_v, with the
+    # offsets of a sub-pixel point from its rounded window's pixels (separable in u and v)
+    offs = np.arange(-r, r + 1, dtype=np.float32)
+    S = G.reshape(-1, k) @ np.stack([np.ones(k, np.float32), offs], 1)  # per row: sum, sum u
+    S = S.reshape(n, 3, k, 2).astype(np.float64)
+    tot = S[..., 0].sum(axis=2)  # (N, 3): M's [xx, xy, yy]
+    m_u = S[..., 1].sum(axis=2) + (cu - uv[:, 0])[:, None] * tot
+    m_v = S[..., 0] @ offs.astype(np.float64) + (cv_ - uv[:, 1])[:, None] * tot
+    # local affine fit flow = J (x - x_i) + c over the nearest matches (normal equations)
     _, nb = cKDTree(uv).query(uv, k=BIAS_NEIGHBOURS)
-    U = uv[nb, 0] - uv[:, None, 0]
-    V = uv[nb, 1] - uv[:, None, 1]
-    A = np.stack([U, V, np.ones_like(U)], axis=2)  # (N, k, 3)
-    Y = flow[nb]  # (N, k, 2)
-    AtA = A.transpose(0, 2, 1) @ A + 1e-6 * np.eye(3)
-    coef = np.linalg.solve(AtA, A.transpose(0, 2, 1) @ Y)  # (N, 3, 2): rows du, dv, c
-    res = Y - A @ coef
-    spread = np.sqrt((res * res).sum(axis=2).mean(axis=1))
-    J = coef[:, :2, :].transpose(0, 2, 1)  # (N, 2, 2): d flow_i / d x_j
-    # sum_x G(x) J (x - x0) = Gx J[:, :, 0] + Gy J[:, :, 1]
-    rhs = (Gx @ J[:, :, 0:1] + Gy @ J[:, :, 1:2])[:, :, 0]
-    det = M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] ** 2
+    uv64 = np.asarray(uv, np.float64)
+    U = uv64[nb, 0] - uv64[:, None, 0]
+    V = uv64[nb, 1] - uv64[:, None, 1]
+    f64 = np.asarray(flow, np.float64)
+    Y = f64[nb] - f64[:, None, :]  # (N, k, 2), relative to the point's own (same J, residuals)
+    a0, a1, a2 = (U * U).sum(1) + 1e-6, (U * V).sum(1), U.sum(1)
+    a3, a4, a5 = (V * V).sum(1) + 1e-6, V.sum(1), BIAS_NEIGHBOURS + 1e-6
+    b = np.stack([np.einsum("nk,nkc->nc", U, Y), np.einsum("nk,nkc->nc", V, Y), Y.sum(1)], 1)
+    # coef = AtA^-1 AtY by the adjugate of the symmetric 3x3 [[a0 a1 a2] [a1 a3 a4] [a2 a4 a5]]
+    c00, c01, c02 = a3 * a5 - a4 * a4, a2 * a4 - a1 * a5, a1 * a4 - a2 * a3
+    c11, c12, c22 = a0 * a5 - a2 * a2, a1 * a2 - a0 * a4, a0 * a3 - a1 * a1
+    idet = 1.0 / (a0 * c00 + a1 * c01 + a2 * c02)
+    coef = (
+        np.stack(
+            [
+                c00[:, None] * b[:, 0] + c01[:, None] * b[:, 1] + c02[:, None] * b[:, 2],
+                c01[:, None] * b[:, 0] + c11[:, None] * b[:, 1] + c12[:, None] * b[:, 2],
+                c02[:, None] * b[:, 0] + c12[:, None] * b[:, 1] + c22[:, None] * b[:, 2],
+            ],
+            1,
+        )
+        * idet[:, None, None]
+    )  # (N, 3, 2): rows d/du, d/dv, c; columns flow u, v
+    # residual sum of squares of the least-squares fit: sum Y^2 - coef . AtY
+    rss = (Y * Y).sum(axis=(1, 2)) - (coef * b).sum(axis=(1, 2))
+    spread = np.sqrt(np.maximum(rss, 0.0) / BIAS_NEIGHBOURS)
+    # sum_x G(x) J (x - x0) = G_u J[:, :, 0] + G_v J[:, :, 1], J[:, i, j] = coef[:, j, i]
+    (ju_u, ju_v), (jv_u, jv_v) = coef[:, 0].T, coef[:, 1].T  # d flow_(u, v) / d u, / d v
+    rhs_u = m_u[:, 0] * ju_u + m_u[:, 1] * ju_v + m_v[:, 0] * jv_u + m_v[:, 1] * jv_v
+    rhs_v = m_u[:, 1] * ju_u + m_u[:, 2] * ju_v + m_v[:, 1] * jv_u + m_v[:, 2] * jv_v
+    a, b, c = tot.T
+    det = a * c - b * b
     ok = (
-        (det > 1e-6 * np.maximum(M[:, 0, 0] + M[:, 1, 1], 1e-12) ** 2)
-        & (np.abs(J).max(axis=(1, 2)) <= BIAS_MAX_GRADIENT)
+        (det > 1e-6 * np.maximum(a + c, 1e-12) ** 2)
+        & (np.abs(coef[:, :2]).max(axis=(1, 2)) <= BIAS_MAX_GRADIENT)
         & (spread < 1.0)
     )
-    if ok.any():
-        out[ok] = np.linalg.solve(M[ok], rhs[ok][:, :, None])[:, :, 0]
+    det = np.where(ok, det, 1.0)  # M^-1 rhs by the 2x2 adjugate
+    out[:, 0] = np.where(ok, (c * rhs_u - b * rhs_v) / det, 0.0)
+    out[:, 1] = np.where(ok, (a * rhs_v - b * rhs_u) / det, 0.0)
     return out
