@@ -130,6 +130,75 @@ def test_disparity_offset_jacobians_match_numerical_derivatives():
     assert np.allclose(J_cur_p[:, :, 6], (r_cur_p - r_cur_m) / (2 * eps), atol=1e-6)
 
 
+def _full_jacobian_normal_equations(pb, T, X, active, iv):
+    """The normal equations and leverages as products of the full Jacobians (the reference
+    the 3x3-block formulas of _Problem must equal)."""
+    P, r_ref, r_cur = pb.residuals(T, X)
+    w_ref, w_cur = pb.weights(r_ref, r_cur, active, iv)
+    J_ref_X, J_cur_X, J_cur_p, J_ref_p = pb.jacobians(T, X, P, active)
+    n, dim = X.shape[0], pb.dim
+    if J_ref_p is None:
+        J_ref_p = np.zeros((n, 3, dim))
+    H_XX = np.einsum("nki,nk,nkj->nij", J_ref_X, w_ref, J_ref_X)
+    H_XX += np.einsum("nki,nk,nkj->nij", J_cur_X, w_cur, J_cur_X)
+    H_XX[~active] = np.eye(3)
+    H_pX = np.einsum("nki,nk,nkj->nij", J_cur_p, w_cur, J_cur_X)
+    H_pX += np.einsum("nki,nk,nkj->nij", J_ref_p, w_ref, J_ref_X)
+    H_pp = np.einsum("nki,nk,nkj->ij", J_cur_p, w_cur, J_cur_p)
+    H_pp += np.einsum("nki,nk,nkj->ij", J_ref_p, w_ref, J_ref_p)
+    g_p = np.einsum("nki,nk,nk->i", J_cur_p, w_cur, r_cur)
+    g_p += np.einsum("nki,nk,nk->i", J_ref_p, w_ref, r_ref)
+    g_X = np.einsum("nki,nk,nk->ni", J_ref_X, w_ref, r_ref)
+    g_X += np.einsum("nki,nk,nk->ni", J_cur_X, w_cur, r_cur)
+    if pb.est:
+        H_pp[6, 6] += pb.prior_iv
+        g_p[6] += pb.prior_iv * (pb.delta - pb.delta0)
+    # joint covariance of (pose block, point) and the leverage of each observation row
+    Hi = np.linalg.inv(H_XX)
+    S = H_pp - np.einsum("nij,njk,nlk->il", H_pX, Hi, H_pX)
+    S_inv = np.linalg.inv(S)
+    S_pX = -S_inv @ (H_pX @ Hi)
+    S_XX = Hi + (H_pX @ Hi).transpose(0, 2, 1) @ S_inv @ (H_pX @ Hi)
+    lev = []
+    for Jp, JX, w in ((J_ref_p, J_ref_X, w_ref), (J_cur_p, J_cur_X, w_cur)):
+        C = (
+            np.einsum("nki,ij,nkj->nk", Jp, S_inv, Jp)
+            + 2 * np.einsum("nki,nij,nkj->nk", Jp, S_pX, JX)
+            + np.einsum("nki,nij,nkj->nk", JX, S_XX, JX)
+        )
+        lev.append(C * w)
+    return (H_pp, H_pX, H_XX, g_p, g_X), lev
+
+
+@pytest.mark.parametrize("estimate_offset", [False, True])
+def test_normal_equations_and_leverages_equal_the_full_jacobian_products(estimate_offset):
+    """_Problem builds the normal equations and the leverages from the 3x3 blocks of each
+    observation (no (N, 3, 7) Jacobian): the same numbers as the products of the full
+    Jacobians, with inactive points, single-camera observations and Huber weights."""
+    rng = np.random.default_rng(12)
+    n = 60
+    X = _scene(rng, n)
+    T = se3_exp(np.array([0.02, -0.01, 0.03, 0.1, -0.05, 0.8]))
+    z_ref, z_cur = _observe(rng, X, T, 0.8, mono_every=3)
+    m_ref = np.column_stack([z_ref[:, 0], z_ref[:, 0] - z_ref[:, 1], z_ref[:, 2]])
+    m_cur = np.column_stack([z_cur[:, 0], z_cur[:, 0] - z_cur[:, 1], z_cur[:, 2]])
+    valid = np.ones((n, 3), bool)
+    valid[:, 1] = np.isfinite(m_cur[:, 1])
+    pb = _Problem(m_ref, m_cur, valid, K, 1.0, 0.2, estimate_offset, prior_iv=4.0)
+    pb.delta = 0.25
+    active = rng.random(n) > 0.2
+    iv = (11.0, 25.0, 9.0, 16.0, 44.0, 10.0)
+    X1 = X + rng.normal(0, 0.05, X.shape)  # off the solution: non-zero gradients
+    want, lev = _full_jacobian_normal_equations(pb, T, X1, active, iv)
+    for got, ref in zip(pb.normal_equations(T, X1, active, iv), want, strict=True):
+        assert np.allclose(got, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
+    comps = pb.variance_components(T, X1, active, iv)
+    a_ref, a_cur = pb.masks(active)
+    redundancy = [a_ref[:, k].sum() - lev[0][:, k].sum() for k in range(3)]
+    redundancy += [a_cur[:, k].sum() - lev[1][:, k].sum() for k in range(3)]
+    assert np.allclose([r for _, r in comps], redundancy, rtol=1e-9)
+
+
 def test_refinement_estimates_a_disparity_offset():
     """Disparities measured 0.3 px short (a stereo calibration error) bias the step's length;
     estimating the offset with the pose removes the bias and recovers the offset."""

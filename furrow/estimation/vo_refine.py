@@ -214,6 +214,23 @@ def _hess_grad(Z: np.ndarray, w: np.ndarray, r: np.ndarray, K: StereoIntrinsics)
     return H, g, c
 
 
+def _meas_leverage(Z: np.ndarray, C: np.ndarray, K: StereoIntrinsics) -> np.ndarray:
+    """``diag(J C J^T)`` (N, 3) for the ``(u_left, disparity, v)`` Jacobian ``J`` at points
+    ``Z`` (N, 3) and their covariances ``C`` (N, 3, 3)."""
+    iz = 1.0 / Z[:, 2]
+    iz2 = iz * iz
+    a, d = K.fx * iz, K.fy * iz
+    b, c, e = -K.fx * Z[:, 0] * iz2, -K.fx * K.baseline_m * iz2, -K.fy * Z[:, 1] * iz2
+    c22 = C[:, 2, 2]
+    return np.column_stack(
+        [
+            a * a * C[:, 0, 0] + 2.0 * a * b * C[:, 0, 2] + b * b * c22,
+            c * c * c22,
+            d * d * C[:, 1, 1] + 2.0 * d * e * C[:, 1, 2] + e * e * c22,
+        ]
+    )
+
+
 @dataclass(frozen=True)
 class TwoViewResult:
     """Outcome of :func:`refine_two_view`.
@@ -390,21 +407,29 @@ class _Problem:
         S_inv = np.linalg.inv(_schur(H_pp, H_pX, Hi))
         B = H_pX @ Hi  # (N,dim,3)
         S_pX = -S_inv @ B  # joint covariance blocks of (pose, point)
-        S_XX = Hi + B.transpose(0, 2, 1) @ S_inv @ B
-        J_ref_X, J_cur_X, J_cur_xi, J_ref_p = self.jacobians(T, X, P, active)
-        if J_ref_p is None:
-            lev_ref = np.einsum("nij,njk,nik->ni", J_ref_X, S_XX, J_ref_X) * w_ref
-        else:
-            JSr = J_ref_p @ S_inv + J_ref_X @ S_pX.transpose(0, 2, 1)
-            JXr = J_ref_p @ S_pX + J_ref_X @ S_XX
-            lev_ref = (
-                np.einsum("nij,nij->ni", JSr, J_ref_p) + np.einsum("nij,nij->ni", JXr, J_ref_X)
-            ) * w_ref
-        JS = J_cur_xi @ S_inv + J_cur_X @ S_pX.transpose(0, 2, 1)  # (N,3,6)
-        JX = J_cur_xi @ S_pX + J_cur_X @ S_XX  # (N,3,3)
-        lev_cur = (
-            np.einsum("nij,nij->ni", JS, J_cur_xi) + np.einsum("nij,nij->ni", JX, J_cur_X)
-        ) * w_cur
+        S_XX = Hi - B.transpose(0, 2, 1) @ S_pX  # Hi + B^T S_inv B
+        # leverages w_k J_k Sigma J_k^T of each observation row k, through the covariance
+        # of the point in each camera: X (reference) and P = R^T (X - t) (current frame),
+        # dP = L dxi + R^T dX with L = [skew(P), -I]; J = J_meas(point) d(point) plus, on
+        # the disparity row, -d delta when the offset is estimated
+        R = T[:3, :3]
+        n = X.shape[0]
+        L = np.concatenate([_skew(P), np.broadcast_to(-np.eye(3), (n, 3, 3))], axis=2)
+        LpX = L @ S_pX[:, :6, :] @ R  # Cov(L dxi, R^T dX)
+        C_cur = L @ S_inv[:6, :6] @ L.transpose(0, 2, 1) + LpX + LpX.transpose(0, 2, 1)
+        C_cur += R.T @ S_XX @ R
+        lev_ref = _meas_leverage(X, S_XX, self.K)
+        lev_cur = _meas_leverage(P, C_cur, self.K)
+        if self.est:
+            dd = S_inv[6, 6]
+            c_ref = -self.K.fx * self.K.baseline_m / X[:, 2] ** 2  # d disparity / d z
+            c_cur = -self.K.fx * self.K.baseline_m / P[:, 2] ** 2
+            x_d = S_pX[:, 6, :]  # Cov(dX, d delta)
+            p_d = L @ S_inv[:6, 6] + x_d @ R  # Cov(dP, d delta)
+            lev_ref[:, 1] += dd - 2.0 * c_ref * x_d[:, 2]
+            lev_cur[:, 1] += dd - 2.0 * c_cur * p_d[:, 2]
+        lev_ref *= w_ref
+        lev_cur *= w_cur
         out = []
         for h, r, lev, mask in ((h_ref, r_ref, lev_ref, a_ref), (h_cur, r_cur, lev_cur, a_cur)):
             c = h * r * r
