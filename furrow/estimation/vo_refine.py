@@ -173,9 +173,11 @@ def triangulate(u_left: np.ndarray, u_right: np.ndarray, v: np.ndarray, K: Stere
 def _meas(P: np.ndarray, K: StereoIntrinsics) -> np.ndarray:
     """(N, 3) points -> (N, 3) ``u_left, disparity, v`` px (the refinement's residual space)."""
     iz = 1.0 / P[:, 2]
-    return np.column_stack(
-        [K.fx * P[:, 0] * iz + K.cx, K.fx * K.baseline_m * iz, K.fy * P[:, 1] * iz + K.cy]
-    )
+    out = np.empty((P.shape[0], 3))
+    out[:, 0] = K.fx * P[:, 0] * iz + K.cx
+    out[:, 1] = K.fx * K.baseline_m * iz
+    out[:, 2] = K.fy * P[:, 1] * iz + K.cy
+    return out
 
 
 def _meas_jacobian(P: np.ndarray, K: StereoIntrinsics) -> np.ndarray:
@@ -372,7 +374,8 @@ class _Problem:
         H_pp[3:6, :3] = cross.T
         H_pp[3:6, 3:6] = H_cur.sum(axis=0)
         g_p = np.empty(self.dim)
-        g_p[:3] = -np.cross(P, g_cur).sum(axis=0)
+        i, j = [1, 2, 0], [2, 0, 1]  # -sum P x g (np.cross is slow on small stacks)
+        g_p[:3] = (P[:, j] * g_cur[:, i]).sum(axis=0) - (P[:, i] * g_cur[:, j]).sum(axis=0)
         g_p[3:6] = -g_cur.sum(axis=0)
         if self.est:  # every measured disparity depends on the offset (d/d delta = -1)
             wc, wr = w_cur[:, 1], w_ref[:, 1]
