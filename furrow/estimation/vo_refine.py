@@ -173,9 +173,11 @@ def triangulate(u_left: np.ndarray, u_right: np.ndarray, v: np.ndarray, K: Stere
 def _meas(P: np.ndarray, K: StereoIntrinsics) -> np.ndarray:
     """(N, 3) points -> (N, 3) ``u_left, disparity, v`` px (the refinement's residual space)."""
     iz = 1.0 / P[:, 2]
-    return np.column_stack(
-        [K.fx * P[:, 0] * iz + K.cx, K.fx * K.baseline_m * iz, K.fy * P[:, 1] * iz + K.cy]
-    )
+    out = np.empty((P.shape[0], 3))
+    out[:, 0] = K.fx * P[:, 0] * iz + K.cx
+    out[:, 1] = K.fx * K.baseline_m * iz
+    out[:, 2] = K.fy * P[:, 1] * iz + K.cy
+    return out
 
 
 def _meas_jacobian(P: np.ndarray, K: StereoIntrinsics) -> np.ndarray:
@@ -190,6 +192,45 @@ def _meas_jacobian(P: np.ndarray, K: StereoIntrinsics) -> np.ndarray:
     J[:, 2, 1] = K.fy * iz
     J[:, 2, 2] = -K.fy * y * iz2
     return J
+
+
+def _hess_grad(Z: np.ndarray, w: np.ndarray, r: np.ndarray, K: StereoIntrinsics):
+    """``J^T W J`` (N, 3, 3) and ``J^T W r`` (N, 3) of the ``(u_left, disparity, v)``
+    observations of points ``Z`` (N, 3) with per-row weights ``w`` and residuals ``r``
+    (N, 3), ``J`` = :func:`_meas_jacobian` (five non-zeros), and the disparity row's
+    ``d/dz`` (N,)."""
+    iz = 1.0 / Z[:, 2]
+    iz2 = iz * iz
+    a, d = K.fx * iz, K.fy * iz
+    b, c, e = -K.fx * Z[:, 0] * iz2, -K.fx * K.baseline_m * iz2, -K.fy * Z[:, 1] * iz2
+    w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
+    H = np.empty((Z.shape[0], 3, 3))
+    H[:, 0, 0] = w0 * a * a
+    H[:, 0, 1] = H[:, 1, 0] = 0.0
+    H[:, 0, 2] = H[:, 2, 0] = w0 * a * b
+    H[:, 1, 1] = w2 * d * d
+    H[:, 1, 2] = H[:, 2, 1] = w2 * d * e
+    H[:, 2, 2] = w0 * b * b + w1 * c * c + w2 * e * e
+    wr = w * r
+    g = np.column_stack([a * wr[:, 0], d * wr[:, 2], b * wr[:, 0] + c * wr[:, 1] + e * wr[:, 2]])
+    return H, g, c
+
+
+def _meas_leverage(Z: np.ndarray, C: np.ndarray, K: StereoIntrinsics) -> np.ndarray:
+    """``diag(J C J^T)`` (N, 3) for the ``(u_left, disparity, v)`` Jacobian ``J`` at points
+    ``Z`` (N, 3) and their covariances ``C`` (N, 3, 3)."""
+    iz = 1.0 / Z[:, 2]
+    iz2 = iz * iz
+    a, d = K.fx * iz, K.fy * iz
+    b, c, e = -K.fx * Z[:, 0] * iz2, -K.fx * K.baseline_m * iz2, -K.fy * Z[:, 1] * iz2
+    c22 = C[:, 2, 2]
+    return np.column_stack(
+        [
+            a * a * C[:, 0, 0] + 2.0 * a * b * C[:, 0, 2] + b * b * c22,
+            c * c * c22,
+            d * d * C[:, 1, 1] + 2.0 * d * e * C[:, 1, 2] + e * e * c22,
+        ]
+    )
 
 
 @dataclass(frozen=True)
@@ -276,13 +317,15 @@ class _Problem:
             (r_ref, a_ref, np.asarray(iv[:3])),
             (r_cur, a_cur, np.asarray(iv[3:])),
         ):
-            n = np.sqrt(np.where(mask, r * r, 0.0).sum(axis=1))
+            rr = np.where(mask, r * r, 0.0)
+            n2 = rr.sum(axis=1)
+            n = np.sqrt(n2)
             rho_over_n2 = np.where(
                 n <= self.huber_px,
                 0.5,
-                self.huber_px * (n - 0.5 * self.huber_px) / np.maximum(n * n, 1e-24),
+                self.huber_px * (n - 0.5 * self.huber_px) / np.maximum(n2, 1e-24),
             )
-            out += float((rho_over_n2[:, None] * np.where(mask, r * r, 0.0) * ivr).sum())
+            out += float(rho_over_n2 @ (rr @ ivr))
         return out
 
     def jacobians(self, T, X, P, active):
@@ -303,25 +346,47 @@ class _Problem:
 
     def normal_equations(self, T, X, active, iv):
         """H_pp (dim,dim), H_pX (N,dim,3), H_XX (N,3,3), g_p (dim,), g_X (N,3); inactive
-        points get zero rows and identity H_XX blocks."""
+        points get zero rows and identity H_XX blocks.
+
+        Built from the 3x3 blocks ``J^T W J`` of each observation (:func:`_hess_grad`): the
+        current frame's point and pose Jacobians are that block's ``J`` times ``R^T`` and
+        ``[skew(P), -I]`` (the disparity offset's column a constant on the disparity row),
+        so no (N, 3, dim) Jacobian is formed (the same sums as the products of the full
+        Jacobians, to rounding; 1.3x faster on KITTI's 500 points)."""
         P, r_ref, r_cur = self.residuals(T, X)
         w_ref, w_cur = self.weights(r_ref, r_cur, active, iv)
-        J_ref_X, J_cur_X, J_cur_xi, J_ref_p = self.jacobians(T, X, P, active)
-        Wr = J_ref_X.transpose(0, 2, 1) * w_ref[:, None, :]
-        Wc_X = J_cur_X.transpose(0, 2, 1) * w_cur[:, None, :]
-        Wc_p = J_cur_xi.transpose(0, 2, 1) * w_cur[:, None, :]
-        H_XX = Wr @ J_ref_X + Wc_X @ J_cur_X
+        H_ref, g_ref, c_ref = _hess_grad(X, w_ref, r_ref, self.K)
+        H_cur, g_cur, c_cur = _hess_grad(P, w_cur, r_cur, self.K)
+        R = T[:3, :3]
+        Q = H_cur @ R.T  # J_P^T W J_X of the current frame
+        H_XX = H_ref + R @ Q
         H_XX[~active] = np.eye(3)
-        H_pX = Wc_p @ J_cur_X
-        H_pp = (Wc_p @ J_cur_xi).sum(axis=0)
-        g_X = (Wr @ r_ref[:, :, None] + Wc_X @ r_cur[:, :, None])[:, :, 0]
-        g_p = (Wc_p @ r_cur[:, :, None]).sum(axis=0)[:, 0]
-        if J_ref_p is not None:  # the reference disparities depend on the offset too
-            Wr_p = J_ref_p.transpose(0, 2, 1) * w_ref[:, None, :]
-            H_pX = H_pX + Wr_p @ J_ref_X
-            H_pp = H_pp + (Wr_p @ J_ref_p).sum(axis=0)
-            g_p = g_p + (Wr_p @ r_ref[:, :, None]).sum(axis=0)[:, 0]
-            H_pp[6, 6] += self.prior_iv
+        g_X = g_ref + g_cur @ R.T
+        S = _skew(P)
+        M = S @ H_cur
+        H_pX = np.empty((X.shape[0], self.dim, 3))
+        H_pX[:, :3] = -(S @ Q)
+        H_pX[:, 3:6] = -Q
+        H_pp = np.empty((self.dim, self.dim))
+        cross = M.sum(axis=0)
+        H_pp[:3, :3] = -(M @ S).sum(axis=0)
+        H_pp[:3, 3:6] = cross
+        H_pp[3:6, :3] = cross.T
+        H_pp[3:6, 3:6] = H_cur.sum(axis=0)
+        g_p = np.empty(self.dim)
+        i, j = [1, 2, 0], [2, 0, 1]  # -sum P x g (np.cross is slow on small stacks)
+        g_p[:3] = (P[:, j] * g_cur[:, i]).sum(axis=0) - (P[:, i] * g_cur[:, j]).sum(axis=0)
+        g_p[3:6] = -g_cur.sum(axis=0)
+        if self.est:  # every measured disparity depends on the offset (d/d delta = -1)
+            wc, wr = w_cur[:, 1], w_ref[:, 1]
+            k = wc * c_cur  # the disparity row of J_P (0, 0, c) against [skew(P), -I]
+            H_pX[:, 6, :] = -k[:, None] * R[:, 2][None, :]
+            H_pX[:, 6, 2] -= wr * c_ref
+            row = np.array([(k * P[:, 1]).sum(), -(k * P[:, 0]).sum(), 0.0, 0.0, 0.0, k.sum()])
+            H_pp[6, :6] = row
+            H_pp[:6, 6] = row
+            H_pp[6, 6] = wc.sum() + wr.sum() + self.prior_iv
+            g_p[6] = -(wc * r_cur[:, 1]).sum() - (wr * r_ref[:, 1]).sum()
             g_p[6] += self.prior_iv * (self.delta - self.delta0)
         return H_pp, H_pX, H_XX, g_p, g_X
 
@@ -345,21 +410,29 @@ class _Problem:
         S_inv = np.linalg.inv(_schur(H_pp, H_pX, Hi))
         B = H_pX @ Hi  # (N,dim,3)
         S_pX = -S_inv @ B  # joint covariance blocks of (pose, point)
-        S_XX = Hi + B.transpose(0, 2, 1) @ S_inv @ B
-        J_ref_X, J_cur_X, J_cur_xi, J_ref_p = self.jacobians(T, X, P, active)
-        if J_ref_p is None:
-            lev_ref = np.einsum("nij,njk,nik->ni", J_ref_X, S_XX, J_ref_X) * w_ref
-        else:
-            JSr = J_ref_p @ S_inv + J_ref_X @ S_pX.transpose(0, 2, 1)
-            JXr = J_ref_p @ S_pX + J_ref_X @ S_XX
-            lev_ref = (
-                np.einsum("nij,nij->ni", JSr, J_ref_p) + np.einsum("nij,nij->ni", JXr, J_ref_X)
-            ) * w_ref
-        JS = J_cur_xi @ S_inv + J_cur_X @ S_pX.transpose(0, 2, 1)  # (N,3,6)
-        JX = J_cur_xi @ S_pX + J_cur_X @ S_XX  # (N,3,3)
-        lev_cur = (
-            np.einsum("nij,nij->ni", JS, J_cur_xi) + np.einsum("nij,nij->ni", JX, J_cur_X)
-        ) * w_cur
+        S_XX = Hi - B.transpose(0, 2, 1) @ S_pX  # Hi + B^T S_inv B
+        # leverages w_k J_k Sigma J_k^T of each observation row k, through the covariance
+        # of the point in each camera: X (reference) and P = R^T (X - t) (current frame),
+        # dP = L dxi + R^T dX with L = [skew(P), -I]; J = J_meas(point) d(point) plus, on
+        # the disparity row, -d delta when the offset is estimated
+        R = T[:3, :3]
+        n = X.shape[0]
+        L = np.concatenate([_skew(P), np.broadcast_to(-np.eye(3), (n, 3, 3))], axis=2)
+        LpX = L @ S_pX[:, :6, :] @ R  # Cov(L dxi, R^T dX)
+        C_cur = L @ S_inv[:6, :6] @ L.transpose(0, 2, 1) + LpX + LpX.transpose(0, 2, 1)
+        C_cur += R.T @ S_XX @ R
+        lev_ref = _meas_leverage(X, S_XX, self.K)
+        lev_cur = _meas_leverage(P, C_cur, self.K)
+        if self.est:
+            dd = S_inv[6, 6]
+            c_ref = -self.K.fx * self.K.baseline_m / X[:, 2] ** 2  # d disparity / d z
+            c_cur = -self.K.fx * self.K.baseline_m / P[:, 2] ** 2
+            x_d = S_pX[:, 6, :]  # Cov(dX, d delta)
+            p_d = L @ S_inv[:6, 6] + x_d @ R  # Cov(dP, d delta)
+            lev_ref[:, 1] += dd - 2.0 * c_ref * x_d[:, 2]
+            lev_cur[:, 1] += dd - 2.0 * c_cur * p_d[:, 2]
+        lev_ref *= w_ref
+        lev_cur *= w_cur
         out = []
         for h, r, lev, mask in ((h_ref, r_ref, lev_ref, a_ref), (h_cur, r_cur, lev_cur, a_cur)):
             c = h * r * r
