@@ -320,6 +320,17 @@ class VOConfig(_Model):
             "gradient (estimation.stereo_frontend.window_bias)"
         ),
     )
+    track_affine: bool = Field(
+        True,
+        description=(
+            "refine each track under the local affine warp of the neighbouring tracks' flow "
+            "(estimation.affine_track.refine_affine; replaces track_bias_correction when on): "
+            "tracked from the keyframe the ground's image expands, and LK's single shift came "
+            "out short by 0.14 % of the flow after the first-order correction on the simulated "
+            "ploughed run, 0.08 % after this refinement (VO scale error with the true disparity "
+            "offset, seed 1, full run: see the issue-26 note)"
+        ),
+    )
     stereo_window_px: int = Field(9, ge=5, description="LK window of the left-right matches")
     stereo_levels: int = Field(4, ge=0, description="pyramid levels for unguided matches")
     stereo_max_dy_px: float = Field(1.0, gt=0, description="max distance to the epipolar line")

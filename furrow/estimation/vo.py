@@ -60,6 +60,7 @@ import numpy as np
 
 from furrow.config import VOConfig
 from furrow.errors import DataError
+from furrow.estimation.affine_track import AFFINE_NEIGHBOURS, refine_affine
 from furrow.estimation.stereo_frontend import (
     Rectifier,
     detect_bucketed,
@@ -377,7 +378,11 @@ class StereoVO:
             levels=c.klt_levels,
             max_error=c.klt_max_error,
         )
-        if c.track_bias_correction and ok.sum() >= 12:
+        if c.track_affine and ok.sum() >= AFFINE_NEIGHBOURS:
+            k = np.flatnonzero(ok)
+            dst[k], done = refine_affine(src_img, dst_img, src[k], dst[k], c.klt_window_px)
+            ok[k] = done
+        elif c.track_bias_correction and ok.sum() >= 12:
             k = np.flatnonzero(ok)
             dst[k] -= window_bias(src_img, src[k], dst[k] - src[k], c.klt_window_px)
         return dst, ok
