@@ -35,7 +35,7 @@ AFFINE_MIN_KEPT = 6
 """Fewest neighbours (the point included) a fit must keep to be used."""
 AFFINE_MAX_SHIFT_PX = 1.0
 """Refinements moving a track by more than this (px) from LK's result are not taken."""
-AFFINE_ITERATIONS = 6
+AFFINE_ITERATIONS = 8
 AFFINE_EPS_PX = 1e-4
 
 
@@ -79,16 +79,19 @@ def local_flow_gradient(uv: np.ndarray, flow: np.ndarray, k: int = AFFINE_NEIGHB
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``img`` (H, W) float at (x, y) (any shape), exact bilinear weights, clamped inside."""
-    h, w = img.shape
+    """``img`` (H, W) or (H, W, C) float at (x, y) (any shape; C channels last), exact
+    bilinear weights, clamped inside."""
+    h, w = img.shape[:2]
     x = np.clip(x, 0.0, w - 1.000001)
     y = np.clip(y, 0.0, h - 1.000001)
     x0 = x.astype(np.intp)
     y0 = y.astype(np.intp)
-    fx = x - x0
-    fy = y - y0
+    fx = (x - x0).astype(np.float32)
+    fy = (y - y0).astype(np.float32)
     i = y0 * w + x0
-    f = img.ravel()
+    f = img.reshape(h * w, -1) if img.ndim == 3 else img.ravel()
+    if img.ndim == 3:
+        fx, fy = fx[..., None], fy[..., None]
     top = f[i] + (f[i + 1] - f[i]) * fx
     bot = f[i + w] + (f[i + w + 1] - f[i + w]) * fx
     return top + (bot - top) * fy
@@ -122,39 +125,47 @@ def refine_affine(
         return out, done
     I0 = np.asarray(src_img, np.float32)
     I1 = np.asarray(dst_img, np.float32)
-    gx = np.zeros_like(I1)
-    gy = np.zeros_like(I1)
-    gx[:, 1:-1] = 0.5 * (I1[:, 2:] - I1[:, :-2])
-    gy[1:-1, :] = 0.5 * (I1[2:, :] - I1[:-2, :])
+    gx = np.zeros_like(I0)
+    gy = np.zeros_like(I0)
+    gx[:, 1:-1] = 0.5 * (I0[:, 2:] - I0[:, :-2])
+    gy[1:-1, :] = 0.5 * (I0[2:, :] - I0[:-2, :])
     r = window_px // 2
     oy, ox = np.mgrid[-r : r + 1, -r : r + 1]
     o = np.stack([ox.ravel(), oy.ravel()], -1).astype(float)  # (K, 2)
     s = src[idx]
-    tmpl = _bilinear(I0, s[:, None, 0] + o[None, :, 0], s[:, None, 1] + o[None, :, 1])
-    woff = o[None] + np.einsum("nab,kb->nka", J[idx], o)  # (M, K, 2)
+    xs, ys = s[:, None, 0] + o[None, :, 0], s[:, None, 1] + o[None, :, 1]
+    tmpl, tx, ty = np.moveaxis(_bilinear(np.dstack([I0, gx, gy]), xs, ys), -1, 0)
+    # the frame's gradient at the warped window, from the template's: I1(q + A o) = T(o)
+    # gives grad I1 = A^-T grad T (A = I + J), so the normal matrix is computed once
+    A = np.eye(2)[None] + J[idx]
+    Ainv = np.linalg.inv(A)
+    Gx = Ainv[:, 0, 0, None] * tx + Ainv[:, 1, 0, None] * ty
+    Gy = Ainv[:, 0, 1, None] * tx + Ainv[:, 1, 1, None] * ty
+    a = (Gx * Gx).sum(1)
+    b = (Gx * Gy).sum(1)
+    c = (Gy * Gy).sum(1)
+    det = a * c - b * b
+    good = det > 1e-9 * np.maximum(a + c, 1e-12) ** 2
+    det = np.where(good, det, 1.0)
+    # the warped window's offsets (M, K): A o
+    wx = A[:, 0, 0, None] * o[None, :, 0] + A[:, 0, 1, None] * o[None, :, 1]
+    wy = A[:, 1, 0, None] * o[None, :, 0] + A[:, 1, 1, None] * o[None, :, 1]
     q0 = out[idx].copy()
     q = q0.copy()
-    good = np.ones(idx.size, bool)
+    act = np.flatnonzero(good)
     for _ in range(iterations):
-        X = q[:, None, 0] + woff[..., 0]
-        Y = q[:, None, 1] + woff[..., 1]
-        e = _bilinear(I1, X, Y) - tmpl
-        Gx = _bilinear(gx, X, Y)
-        Gy = _bilinear(gy, X, Y)
-        a = (Gx * Gx).sum(1)
-        b = (Gx * Gy).sum(1)
-        c = (Gy * Gy).sum(1)
-        ex = (Gx * e).sum(1)
-        ey = (Gy * e).sum(1)
-        det = a * c - b * b
-        good &= det > 1e-9 * np.maximum(a + c, 1e-12) ** 2
-        det = np.where(good, det, 1.0)
-        du = -(c * ex - b * ey) / det
-        dv = -(a * ey - b * ex) / det
-        step = np.where(good[:, None], np.column_stack([du, dv]), 0.0)
-        q += step
-        if np.abs(step).max(initial=0.0) < AFFINE_EPS_PX:
+        if act.size == 0:
             break
+        qa = q[act]
+        e = _bilinear(I1, qa[:, None, 0] + wx[act], qa[:, None, 1] + wy[act])
+        e -= tmpl[act]
+        ex = (Gx[act] * e).sum(1)
+        ey = (Gy[act] * e).sum(1)
+        du = -(c[act] * ex - b[act] * ey) / det[act]
+        dv = -(a[act] * ey - b[act] * ex) / det[act]
+        q[act, 0] += du
+        q[act, 1] += dv
+        act = act[np.maximum(np.abs(du), np.abs(dv)) >= AFFINE_EPS_PX]
     good &= np.all(np.isfinite(q), axis=1) & (np.linalg.norm(q - q0, axis=1) <= AFFINE_MAX_SHIFT_PX)
     out[idx[good]] = q[good]
     done[idx[good]] = True
