@@ -20,13 +20,19 @@ presets and the ``reference`` run on concrete, whose VO scale the calibration ca
   by more than 1 px that the checks let through (repeated texture along furrows), before and
   after the refinement; the tracked positions in the current frame against their true
   projection (KLT bias);
-- keyframes: the scale error under other ``min_keyframe_motion_m``.
+- keyframes: the scale error under other ``min_keyframe_motion_m``;
+- substitution: at sampled keyframe steps, the refinement solved again with the frame's
+  tracks, the keyframe's disparities or the frame's disparities replaced by their truth
+  (the offset fixed at its truth): the measurement whose truth removes the scale error
+  carries it (on ploughed it was the tracks: LK's shift came out short under the ground's
+  expansion, estimation/affine_track.py).
 
 Renders are cached (``--cache``: ``renders/`` as bench/calibration_sim.py keeps them, so the two
 share them).
 
 Run: ``.venv/bin/python bench/vo_scale_sim.py [--seeds 1] [--terrains train-dirt-road,...]
-[--resolution 320x240] [--duration S] [--keyframe-m 0.1,0.2,0.4] [--cache DIR]``
+[--resolution 320x240] [--duration S] [--keyframe-m 0.1,0.2,0.4] [--cache DIR]
+[--set FIELD=VALUE ...]``
 (``--quick``: 5 s of dirt road and ploughed, seed 1, no keyframe variants)
 """
 
@@ -40,6 +46,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import yaml
 from _common import cache_dir, parse_args
 from _render_cache import cached_stereo
 
@@ -174,6 +181,79 @@ def matcher_figures(sim, res, caps, truth, K, n_samples: int) -> dict[str, np.nd
     return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
 
 
+def substitution_figures(sim, res, caps, truth, K, n_samples: int) -> dict[str, float]:
+    """Which measurement carries the scale error: at a sample of keyframe steps, the
+    refinement solved again on its inliers with the offset fixed at its truth and one kind of
+    observation replaced by its truth from the renderer's depth map (``tracks``: the frame's
+    left positions, keeping each point's measured disparity; ``ref disparity``: the
+    keyframe's; ``cur disparity``: the frame's), and with all of them (``all true``, which
+    must give 0); returns the scale error (summed step lengths over the truth's, over the
+    baseline's ratio, minus 1) per variant."""
+    T_bc = sim.config.sensors.T_body_cam()
+    fxb = K.fx * truth.baseline_true_m
+    off = truth.disparity_offset_px
+    base = truth.baseline_nominal_m / truth.baseline_true_m
+    motions = res.motions
+    pick = np.unique(np.linspace(0, len(motions) - 1, min(n_samples, len(motions))).astype(int))
+    names = ("measured", "tracks", "ref disparity", "cur disparity", "all true")
+    num = dict.fromkeys(names, 0.0)
+    den = 0.0
+    for k in pick:
+        m = motions[k]
+        fr, fc = int(res.frame_index[m.from_keyframe]), int(res.frame_index[m.to_keyframe])
+        cap = caps.get(fc)
+        if cap is None:
+            continue
+        r = cap.result
+        a = r.inliers & np.isfinite(cap.args[1][:, 1])
+        z_ref, z_cur = cap.args[0][a], cap.args[1][a]
+        Twr = sim.T_world_body(float(sim.camera_t_s[fr])) @ T_bc
+        Twc = sim.T_world_body(float(sim.camera_t_s[fc])) @ T_bc
+        Zr = _sample(
+            sim.renderer.depth(sim.T_world_body(float(sim.camera_t_s[fr])), 0), z_ref[:, [0, 2]]
+        )
+        X = np.column_stack(
+            [(z_ref[:, 0] - K.cx) * Zr / K.fx, (z_ref[:, 2] - K.cy) * Zr / K.fy, Zr]
+        )
+        T = se3_inverse(Twr) @ Twc
+        P = (X - T[:3, 3]) @ T[:3, :3]
+        ok = np.isfinite(P[:, 2]) & (P[:, 2] > 0.3)
+        if ok.sum() < 20:
+            continue
+        z_ref, z_cur, P, Zr = z_ref[ok], z_cur[ok], P[ok], Zr[ok]
+        uv_t = np.column_stack([K.fx * P[:, 0] / P[:, 2] + K.cx, K.fy * P[:, 1] / P[:, 2] + K.cy])
+        d_ref, d_cur = fxb / Zr + off, fxb / P[:, 2] + off
+
+        def with_(z, u=None, d=None):
+            z = z.copy()
+            dm = z[:, 0] - z[:, 1]
+            if u is not None:
+                z[:, 0], z[:, 2] = u[:, 0], u[:, 1]
+            z[:, 1] = z[:, 0] - (dm if d is None else d)
+            return z
+
+        variants = {
+            "measured": (z_ref, z_cur),
+            "tracks": (z_ref, with_(z_cur, u=uv_t)),
+            "ref disparity": (with_(z_ref, d=d_ref), z_cur),
+            "cur disparity": (z_ref, with_(z_cur, d=d_cur)),
+            "all true": (with_(z_ref, d=d_ref), with_(z_cur, u=uv_t, d=d_cur)),
+        }
+        kw = dict(cap.kwargs)
+        kw.update(
+            estimate_disparity_offset=False,
+            disparity_offset_px=-off,
+            sigmas_px=r.sigmas_px,
+            sigmas_init_px=None,
+        )
+        X0 = r.points_ref[a][ok]
+        den += float(np.linalg.norm(T[:3, 3]))
+        for name, (zr, zc) in variants.items():
+            rb = refine_two_view(zr, zc, X0, r.T_ref_cur, K, **kw)
+            num[name] += float(np.linalg.norm(rb.T_ref_cur[:3, 3]))
+    return {n: (num[n] / den / base - 1.0 if den > 0 else float("nan")) for n in names}
+
+
 def print_matcher(f: dict[str, np.ndarray], bands) -> None:
     e = f["d_meas"] - f["d_true"]
     ok = np.isfinite(e)
@@ -234,6 +314,13 @@ def main() -> None:
     ap.add_argument("--keyframe-m", default="0.1,0.4", help="other min_keyframe_motion_m")
     ap.add_argument("--depth-samples", type=int, default=DEPTH_SAMPLES)
     ap.add_argument("--cache", default=str(cache_dir("furrow_calibration_sim")))
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a VO setting for every run (vo.FIELD, e.g. track_affine=false); repeatable",
+    )
     args = parse_args(
         ap,
         {
@@ -253,7 +340,13 @@ def main() -> None:
         if "-" not in args.seeds
         else list(range(int(args.seeds.split("-")[0]), int(args.seeds.split("-")[1]) + 1))
     )
+    overrides = {}
+    for item in args.set:
+        key, _, val = item.partition("=")
+        overrides[key.removeprefix("vo.")] = yaml.safe_load(val)
     print(f"load average at start: {open('/proc/loadavg').read().split()[0]}")
+    if overrides:
+        print(f"VO settings changed: {overrides}")
     summary = []
     for seed in seeds:
         for route in args.terrains.split(","):
@@ -261,7 +354,7 @@ def main() -> None:
             sim = build_run(route, seed, args.duration, res_px, images=True)
             stereo = cached_stereo(sim, route, seed, res_px, args.duration, Path(args.cache))
             truth = sim.truth
-            cfg = sim.config.vo
+            cfg = sim.config.vo.model_validate({**sim.config.vo.model_dump(), **overrides})
             res, caps = run_vo_captured(stereo, cfg)
             t_vo = time.perf_counter() - t0
             K = vo_mod.Rectifier.from_calibration(stereo.calibration).intrinsics
@@ -329,6 +422,12 @@ def main() -> None:
                 )
             f = matcher_figures(sim, res, caps, truth, K, args.depth_samples)
             print_matcher(f, bands)
+            sub = substitution_figures(sim, res, caps, truth, K, args.depth_samples)
+            print(
+                "    scale error with one kind of observation from the truth (offset at its "
+                "truth, sampled steps): "
+                + ", ".join(f"{k} {100 * v:+.3f} %" for k, v in sub.items())
+            )
             print(
                 f"    ({time.perf_counter() - t0:.0f} s, VO {t_vo:.0f} s incl. rendering when not "
                 "cached)",
