@@ -323,12 +323,16 @@ class VOConfig(_Model):
     track_affine: bool = Field(
         True,
         description=(
-            "refine each track under the local affine warp of the neighbouring tracks' flow "
-            "(estimation.affine_track.refine_affine; replaces track_bias_correction when on): "
-            "tracked from the keyframe the ground's image expands, and LK's single shift came "
-            "out short by 0.14 % of the flow after the first-order correction on the simulated "
-            "ploughed run, 0.08 % after this refinement (VO scale error with the true disparity "
-            "offset, seed 1, full run: see the issue-26 note)"
+            "refine each track under the local affine warp of its neighbours' flow and drop "
+            "the tracks that cannot be (estimation.affine_track.refine_affine; replaces "
+            "track_bias_correction when on): tracked from the keyframe the ground's image "
+            "expands, and LK's single shift came out short (simulated ploughed, a 0.2 m step: "
+            "-0.29 % of the flow with the window-bias correction, -0.03 % refined). VO scale "
+            "error with the true disparity offset, seed 1, full runs, concrete / dirt road / "
+            "unploughed / gravel / ploughed: off +0.015 / -0.021 / -0.037 / -0.035 / -0.249 %, "
+            "on -0.004 / -0.043 / -0.007 / -0.010 / -0.014 % (bench/vo_scale_sim.py); KITTI "
+            "drift 0.617 % (0.639 % off); it costs tracking time (the fit and 81 bilinear "
+            "samples per track and iteration)"
         ),
     )
     stereo_window_px: int = Field(9, ge=5, description="LK window of the left-right matches")

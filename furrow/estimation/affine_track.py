@@ -8,13 +8,22 @@ term (:func:`furrow.estimation.stereo_frontend.window_bias`) the template's chan
 biases the shift again. On the simulated ploughed run (seed 1, 6 s, tracks against the
 renderer's true flow) the tracks came out short by 0.33 % of their flow raw, 0.14 % after the
 first-order correction, and 0.03-0.05 % when the frame was sampled under the true local
-affine warp (or the true per-pixel flow): the short tracks were the VO's -0.3 % scale error
-there (true tracks in the refinement: -0.39 % -> +0.01 %).
+affine warp (or the true per-pixel flow); with the frame's tracks replaced by their truth the
+refinement's scale error went from -0.39 % to +0.01 % (its disparities from their truth:
+-0.36 % / -0.42 %), so the short tracks were the VO's scale error there. Tracked frame to
+frame, or with keyframes 0.1 m apart (smaller expansion), the error was about half; with a
+15 px window larger; LK's convergence threshold and pyramid made no difference. The full
+ploughed run (seed 1, offset at its truth): -0.249 % -> -0.014 %.
 
 :func:`refine_affine` takes LK's result, fits the flow's local affine gradient ``J`` over
 each point's nearest tracked neighbours (a plane in space moves affinely, to first order)
 and solves for the shift again by Gauss-Newton on the window sampled at ``p + (I + J) o``
-(``o`` the window's offsets), with exact bilinear interpolation.
+(``o`` the window's offsets), with exact bilinear interpolation and the frame's gradient taken
+from the template's through the warp (the normal matrix is formed once). Tracks whose fit
+does not hold, or whose refinement moves them more than :data:`AFFINE_MAX_SHIFT_PX`, come
+back as not refined and the VO drops them: kept, they carried LK's whole bias (6 s of
+ploughed, offset at its truth: refinement alone -0.26 %, with the drop 0.00 %; the drop with
+the first-order correction instead -0.30 %).
 """
 
 from __future__ import annotations
