@@ -805,7 +805,7 @@ class ClassifierConfig(_Model):
             "run no longer outvotes the others of its class); class totals are kept"
         ),
     )
-    fusion: Literal["stack", "concat"] = Field(
+    fusion: Literal["late", "stack", "concat"] = Field(
         "stack",
         description=(
             "several feature sets: stack = the per-set sub-models and the joint one pooled by a "

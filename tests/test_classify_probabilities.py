@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 from furrow.classify import UNKNOWN, TerrainClassifier, cross_validate, holdout, run_weights
+from furrow.classify.sets import spec_name
 from furrow.config import ClassifierConfig
 from furrow.errors import ClassifierError
 from furrow.eval.classifier import cv_accuracies, report_from_predictions
@@ -200,3 +201,60 @@ def test_a_candidate_replaces_the_joint_svm_only_when_significantly_better():
         mixed[runs == r] = True
     assert mixed.mean() > joint.mean()
     assert _significantly_better({"j": joint, "m": mixed}, "j", runs) == "j"
+
+
+def _acc(model, test):
+    return float((model.predict(test)["predicted_label"] == test["label"]).mean())
+
+
+def test_late_fusion_does_not_fall_below_its_best_member_with_two_runs_per_class():
+    # proprio separates the classes within a run but not across runs; two runs per class, as
+    # the demo's out-and-back training: the stack does not engage, the late fusion does
+    kw = dict(run_offset=8.0, proprio_sep=3.0, sep=2.0, runs_per_class=2, n_per_run=30)
+    train, test = table(seed=0, **kw), table(seed=5, **kw)
+    late = TerrainClassifier("colour+proprio", fusion="late").fit(train)
+    concat = TerrainClassifier("colour+proprio", fusion="concat").fit(train)
+    colour = TerrainClassifier("colour").fit(train)
+    pool = late.pools_[("colour", "proprio")]
+    assert [spec_name(m) for m in pool.members] == ["colour", "proprio", "colour+proprio"]
+    assert pool.weights[0] > 0 and pool.weights[1] == 0.0  # proprio does not transfer
+    assert pool.cv_accuracy["pool"] >= max(v for k, v in pool.cv_accuracy.items() if k != "pool")
+    assert _acc(late, test) >= _acc(colour, test) - 0.02
+    assert _acc(late, test) > _acc(concat, test) + 0.2
+    s = late.predict(test)[[f"score_{c}" for c in CLASSES]].to_numpy()
+    assert np.allclose(s.sum(axis=1), 1.0)
+
+
+def test_late_fusion_uses_both_modalities_when_both_transfer():
+    train, test = table(seed=0, sep=1.0, proprio_sep=1.0), table(seed=3, sep=1.0, proprio_sep=1.0)
+    late = TerrainClassifier("colour+proprio", fusion="late").fit(train)
+    pool = late.pools_[("colour", "proprio")]
+    assert pool.weights[0] > 0 and pool.weights[1] > 0
+    best = max(_acc(TerrainClassifier(s).fit(train), test) for s in ("colour", "proprio"))
+    assert _acc(late, test) > best + 0.03
+
+
+def test_late_fusion_needs_two_runs_per_class():
+    t = table(runs_per_class=1, run_offset=3.0)
+    late = TerrainClassifier("colour+proprio", fusion="late").fit(t)
+    concat = TerrainClassifier("colour+proprio", fusion="concat").fit(t)
+    assert late.pools_ == {}
+    assert late.predict(t)["predicted_label"].equals(concat.predict(t)["predicted_label"])
+
+
+def test_pool_weights_drop_a_member_that_is_confidently_wrong():
+    from furrow.classify.model import pool_weights, pooled_log_proba
+
+    rng = np.random.default_rng(0)
+    n, k = 300, 3
+    y = rng.integers(0, k, n)
+    good = np.full((n, k), 0.15)
+    good[np.arange(n), y] = 0.7  # right, moderately sure
+    bad = np.full((n, k), 0.01)
+    bad[np.arange(n), rng.integers(0, k, n)] = 0.98  # at chance, always sure
+    logp = np.log(np.stack([good, bad]))
+    w, acc, loss = pool_weights(logp, y)
+    assert w[1] == 0.0 and w[0] > 0
+    assert acc["pool"] == pytest.approx(1.0) and loss["pool"] <= loss["0"] + 1e-12
+    p = np.exp(pooled_log_proba(logp, np.array([0.0, 0.0])))  # no weight: uniform
+    assert np.allclose(p, 1 / k)

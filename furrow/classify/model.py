@@ -67,7 +67,17 @@ from furrow.errors import ClassifierError, DataError
 from furrow.features.table import set_available, set_columns
 from furrow.metrics.classifier import UNKNOWN
 
-__all__ = ["UNKNOWN", "Stack", "SubModel", "TerrainClassifier", "make_svm_pipeline", "run_weights"]
+__all__ = [
+    "UNKNOWN",
+    "Pool",
+    "Stack",
+    "pool_weights",
+    "pooled_log_proba",
+    "SubModel",
+    "TerrainClassifier",
+    "make_svm_pipeline",
+    "run_weights",
+]
 
 log = logging.getLogger(__name__)
 
@@ -143,6 +153,24 @@ class Stack:
 
 
 @dataclass
+class Pool:
+    """The late fusion of a combination of two or more feature sets (``fusion="late"``,
+    module docstring): log p(c | x) = sum_m w_m log p_m(c | x) + const over its members'
+    calibrated probabilities p_m.
+
+    ``members``: the combinations pooled (each set alone, then the joint one); ``weights``:
+    w_m, chosen on grouped-by-run out-of-fold probabilities (:func:`pool_weights`);
+    ``cv_accuracy`` and ``cv_log_loss``: out of fold, each member alone and ``"pool"``;
+    ``protocol``: ``"grouped"``."""
+
+    members: list[tuple[str, ...]]
+    weights: list[float]
+    cv_accuracy: dict[str, float]
+    cv_log_loss: dict[str, float]
+    protocol: str
+
+
+@dataclass
 class SubModel:
     """One fitted pipeline for one combination of feature sets."""
 
@@ -157,6 +185,13 @@ class SubModel:
     def name(self) -> str:
         return spec_name(self.sets)
 
+
+FUSIONS = ("late", "stack", "concat")
+
+MIN_RUNS_PER_CLASS_FOR_POOL = 2
+"""Runs of every class the late fusion needs: each grouped fold then keeps a run of every
+class on either side, so each member is judged on runs under a light and direction it did
+not see."""
 
 MIN_RUNS_PER_CLASS_FOR_STACK = 3
 """Runs of every class a stack needs: with two, each grouped fold trains on one run per class,
@@ -185,6 +220,71 @@ def _significantly_better(right: dict[str, np.ndarray], joint: str, runs: np.nda
         if gain > MARGIN_SE * se and gain > best:
             chosen, best = name, gain
     return chosen
+
+
+P_FLOOR = 1e-3
+"""Probabilities are floored here before their logarithm: one member's calibrated zero
+cannot veto a class the others are sure of."""
+
+POOL_GRID_STEP = 0.1
+"""Step of the weight grid :func:`pool_weights` searches (each w_m in 0..1); with four or
+more members it is 0.25 (the grid grows as 1/step to the number of members)."""
+
+
+def pooled_log_proba(logp: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(N, K) normalised log-probabilities of the weighted log-linear pool of (M, N, K)
+    member log-probabilities: log p = sum_m w_m log p_m - log Z. All weights zero give the
+    uniform distribution."""
+    z = np.tensordot(np.asarray(weights, np.float64), logp, axes=1)
+    z -= z.max(axis=1, keepdims=True)
+    return z - np.log(np.exp(z).sum(axis=1, keepdims=True))
+
+
+def pool_weights(
+    logp: np.ndarray, y: np.ndarray, sample_weight: np.ndarray | None = None
+) -> tuple[np.ndarray, dict[str, float], dict[str, float]]:
+    """Weights of a log-linear pool of M members (:func:`pooled_log_proba`) from their
+    out-of-fold log-probabilities ``logp`` (M, N, K) and the true class indices ``y`` (N,):
+    the grid point (each w_m in 0..1, :data:`POOL_GRID_STEP`) with the lowest weighted log
+    loss, a proper score, so a member that is confidently wrong on runs it did not see gets a
+    small weight or none. Should the pool's weighted accuracy fall below that of its best
+    member alone, that member alone is taken (weight 1, the others 0): out of fold the pool is
+    never below its best member. Returns (weights, accuracy, log loss), the last two keyed by
+    member index as a string and ``"pool"``."""
+    m, n, _ = logp.shape
+    sw = np.ones(n) if sample_weight is None else np.asarray(sample_weight, np.float64)
+    sw = sw / sw.sum()
+    step = POOL_GRID_STEP if m <= 3 else 0.25
+    axis = np.round(np.arange(0.0, 1.0 + 1e-9, step), 6)
+    grid = np.stack(np.meshgrid(*([axis] * m), indexing="ij"), -1).reshape(-1, m)
+    grid = grid[grid.sum(axis=1) > 0]
+    rows = np.arange(n)
+
+    def score(w: np.ndarray) -> tuple[float, float]:
+        lp = pooled_log_proba(logp, w)
+        return float(-(sw * lp[rows, y]).sum()), float((sw * (lp.argmax(1) == y)).sum())
+
+    best_w, best_ll = grid[0], np.inf
+    for w in grid:
+        ll, _ = score(w)
+        if ll < best_ll - 1e-12:
+            best_w, best_ll = w, ll
+    acc: dict[str, float] = {}
+    loss: dict[str, float] = {}
+    for k in range(m):
+        loss[str(k)], acc[str(k)] = score(np.eye(m)[k])
+    loss["pool"], acc["pool"] = score(best_w)
+    k_best = max(range(m), key=lambda k: acc[str(k)])
+    if acc["pool"] < acc[str(k_best)]:
+        best_w = np.eye(m)[k_best]
+        loss["pool"], acc["pool"] = loss[str(k_best)], acc[str(k_best)]
+    return best_w, acc, loss
+
+
+def _floored_log(p: np.ndarray) -> np.ndarray:
+    """log of probabilities floored at :data:`P_FLOOR` and renormalised per row."""
+    q = np.maximum(np.asarray(p, np.float64), P_FLOOR)
+    return np.log(q / q.sum(axis=1, keepdims=True))
 
 
 def _sw(w: np.ndarray | None, rows: np.ndarray | None) -> dict:
@@ -223,8 +323,8 @@ class TerrainClassifier:
     ) -> None:
         if flagged not in ("route", "drop"):
             raise ClassifierError(f"flagged policy must be 'route' or 'drop', got {flagged!r}")
-        if fusion not in ("stack", "concat"):
-            raise ClassifierError(f"fusion must be 'stack' or 'concat', got {fusion!r}")
+        if fusion not in FUSIONS:
+            raise ClassifierError(f"fusion must be one of {', '.join(FUSIONS)}, got {fusion!r}")
         if reject_below is not None and not 0 < reject_below < 1:
             raise ClassifierError(f"reject_below must lie in (0, 1), got {reject_below}")
         self.features = features
@@ -241,6 +341,7 @@ class TerrainClassifier:
         self.classes_: list[str] = []
         self.submodels_: dict[tuple[str, ...], SubModel] = {}
         self.stacks_: dict[tuple[str, ...], Stack] = {}
+        self.pools_: dict[tuple[str, ...], Pool] = {}
         self.members_: dict[tuple[str, ...], SubModel] = {}
         """Sub-models only stacks use (a set alone under the ``drop`` policy)."""
 
@@ -300,8 +401,9 @@ class TerrainClassifier:
             table["run"].astype(str).to_numpy() if "run" in table else np.zeros(len(table), str)
         )
         combos = set_combinations(self.sets) if self.flagged == "route" else [self.sets]
-        extra = [(s,) for s in self.sets if (s,) not in combos] * (self.fusion == "stack")
-        self.submodels_, self.stacks_, self.members_ = {}, {}, {}
+        pooled = self.fusion in ("stack", "late")
+        extra = [(s,) for s in self.sets if (s,) not in combos] * pooled
+        self.submodels_, self.stacks_, self.pools_, self.members_ = {}, {}, {}, {}
         for combo in [*combos, *extra]:  # extra: members of a stack that route to no patch
             rows = labelled & np.logical_and.reduce([avail[s] for s in combo])
             w = self._weights(y_all[rows], runs_all[rows])
@@ -314,6 +416,12 @@ class TerrainClassifier:
                 stack = self._fit_stack(combo, table.loc[rows], y_all[rows], runs_all[rows])
                 if stack is not None:
                     self.stacks_[combo] = stack
+        if self.fusion == "late":
+            for combo in [c for c in combos if len(c) > 1 and c in self.submodels_]:
+                rows = labelled & np.logical_and.reduce([avail[s] for s in combo])
+                pool = self._fit_pool(combo, table.loc[rows], y_all[rows], runs_all[rows])
+                if pool is not None:
+                    self.pools_[combo] = pool
         if self.sets not in self.submodels_:
             n_full = int((labelled & np.logical_and.reduce([avail[s] for s in self.sets])).sum())
             raise ClassifierError(
@@ -441,6 +549,51 @@ class TerrainClassifier:
         )
         return Stack(members, stacker, chosen, acc, protocol)
 
+    def _fit_pool(
+        self, combo: tuple[str, ...], rows: pd.DataFrame, y: np.ndarray, runs: np.ndarray
+    ) -> Pool | None:
+        """The late fusion of ``combo`` (:class:`Pool`) on its patches ``rows``: every member
+        refitted, calibration included, on the training side of each grouped-by-run fold and
+        its probabilities taken on the other side; the weights from those
+        (:func:`pool_weights`). None (the joint SVM classifies alone) when a class has fewer
+        than :data:`MIN_RUNS_PER_CLASS_FOR_POOL` runs."""
+        members = [(s,) for s in combo if self._sub((s,)) is not None] + [combo]
+        per_class = pd.Series(runs).groupby(pd.Series(y)).nunique()
+        if len(members) < 2 or int(per_class.min()) < MIN_RUNS_PER_CLASS_FOR_POOL:
+            log.info(
+                "%s: a class has fewer than %d runs, too few to weigh the sets by a grouped "
+                "CV: the joint SVM classifies",
+                spec_name(combo),
+                MIN_RUNS_PER_CLASS_FOR_POOL,
+            )
+            return None
+        n = min(self.n_splits, int(per_class.min()))
+        cv = StratifiedGroupKFold(n, shuffle=True, random_state=self.random_state)
+        folds = list(cv.split(np.zeros(len(y)), y, groups=runs))
+        classes = self.classes_
+        logp = np.full((len(members), len(y), len(classes)), np.log(1.0 / len(classes)))
+        for tr, te in folds:
+            if len(set(y[tr])) < 2:
+                continue
+            w = self._weights(y[tr], runs[tr])
+            for m, combo_m in enumerate(members):
+                sub = self._fit_one(combo_m, rows.iloc[tr], y[tr], w)
+                X = rows.iloc[te][sub.columns].to_numpy(np.float64)
+                pred = sub.pipeline.predict(X).astype(str).astype(object)
+                logp[m, te] = _floored_log(self._scores(sub, X, pred))
+        y_idx = np.array([classes.index(c) for c in y])
+        weights, acc, loss = pool_weights(logp, y_idx, self._weights(y, runs))
+        names = [spec_name(m) for m in members]
+        acc = {names[int(k)] if k != "pool" else k: v for k, v in acc.items()}
+        loss = {names[int(k)] if k != "pool" else k: v for k, v in loss.items()}
+        log.info(
+            "%s: late fusion, weights %s; grouped out-of-fold accuracy %s",
+            spec_name(combo),
+            ", ".join(f"{nm} {wt:.1f}" for nm, wt in zip(names, weights, strict=True)),
+            ", ".join(f"{nm} {100 * a:.1f} %" for nm, a in acc.items()),
+        )
+        return Pool(members, [float(v) for v in weights], acc, loss, "grouped")
+
     def _sub(self, combo: tuple[str, ...]) -> SubModel | None:
         return self.submodels_.get(combo) or getattr(self, "members_", {}).get(combo)
 
@@ -530,6 +683,19 @@ class TerrainClassifier:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Labels (object) and class scores (n, C) of ``rows`` (which have every set of
         ``combo``) by the combination's stack when it has one, else its sub-model."""
+        pool = getattr(self, "pools_", {}).get(combo)
+        if pool is not None:
+            live = [(m, w) for m, w in zip(pool.members, pool.weights, strict=True) if w > 0]
+            if len(live) == 1 and live[0][1] == 1.0:  # one member alone: its own vote
+                return self._predict_sub(self._sub(live[0][0]), rows)
+            logp = []
+            for m, _ in live:
+                sub = self._sub(m)
+                X = rows[sub.columns].to_numpy(np.float64)
+                pred = sub.pipeline.predict(X).astype(str).astype(object)
+                logp.append(_floored_log(self._scores(sub, X, pred)))
+            p = np.exp(pooled_log_proba(np.stack(logp), np.array([w for _, w in live])))
+            return np.asarray(self.classes_, object)[p.argmax(axis=1)], p
         stack = getattr(self, "stacks_", {}).get(combo)
         if stack is not None and stack.chosen != "stack":
             combo = next(m for m in stack.members if spec_name(m) == stack.chosen)
@@ -546,7 +712,9 @@ class TerrainClassifier:
             own = [str(c) for c in stack.stacker.classes_]
             p[:, [self.classes_.index(c) for c in own]] = stack.stacker.predict_proba(Z)
             return np.asarray(self.classes_, object)[p.argmax(axis=1)], p
-        sub = self._sub(combo)
+        return self._predict_sub(self._sub(combo), rows)
+
+    def _predict_sub(self, sub: SubModel, rows: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
         X = rows[sub.columns].to_numpy(dtype=np.float64)
         label = sub.pipeline.predict(X).astype(str).astype(object)
         return label, self._scores(sub, X, label)
