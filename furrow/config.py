@@ -736,6 +736,18 @@ class FeatureConfig(_Model):
             "furrow.features.proprio)"
         ),
     )
+    standing_excluded: bool = Field(
+        True,
+        description=(
+            "in a travel patch, the f_r, current, a_z and vibration-band statistics leave out "
+            "the samples where the vehicle stands (mean wheel speed below "
+            "patches.still_speed_m_s): a stop inside a patch otherwise dilutes its vibration "
+            "energy with seconds of none and its f_r with a standing current, and the patch "
+            "looks like smoother ground (the demo's test route: its one patch with the 3 s "
+            "stop, 9.6 s long against 1.4 s, was called ploughed by the fused sets; training "
+            "runs have no stop). False: every sample, as before issue 25"
+        ),
+    )
     tilt_lowpass_hz: float = Field(
         0.5,
         ge=0,
@@ -777,14 +789,15 @@ class ClassifierConfig(_Model):
     """Terrain classifier (furrow.classify)."""
 
     features: str = Field(
-        "colour+proprio_ext",
+        "colour+colour_inv+proprio_ext",
         description=(
             "feature sets: colour, colour_ext, colour_inv, geometric, proprio, proprio_ext, "
-            "proprio_dist, all, a+b. The default is the paper's 12 colour moments with the "
-            "extended proprio set: on parcels runs never seen in training (bench/far_range.py's "
-            "runs, the demo's out-and-back training) it labelled 94.9 / 92.3 / 92.3 % of the "
-            "patches against 73.1 / 71.8 / 42.3 % for the paper's colour+proprio, whose three "
-            "a_z/f_r features follow the driving direction across furrows (issue 25)"
+            "proprio_dist, all, a+b. The default adds the light-invariant colour_inv to the "
+            "paper's 12 colour moments and the extended proprio set: on the demo's test route "
+            "(8 out-and-back training runs, late fusion) 96.8 % of the patches against 80.6 % "
+            "for colour+proprio_ext (issue 25, README 'Terrain classifier'); the paper's "
+            "colour+proprio, whose three a_z/f_r features follow the driving direction across "
+            "furrows, stays available by name"
         ),
     )
     C: float = Field(1.0, gt=0, description="linear SVM regularisation")
@@ -806,12 +819,15 @@ class ClassifierConfig(_Model):
         ),
     )
     fusion: Literal["late", "stack", "concat"] = Field(
-        "stack",
+        "late",
         description=(
-            "several feature sets: stack = the per-set sub-models and the joint one pooled by a "
-            "logistic regression fitted on their grouped-by-run out-of-fold scores, or the best "
-            "of them alone when that scores higher out of fold (the fusion never falls below its "
-            "best member there; needs two runs of every class, else the joint SVM); concat = one "
+            "several feature sets: late = a log-linear pool of the per-set sub-models' and the "
+            "joint SVM's calibrated probabilities, weighted by their grouped-by-run out-of-fold "
+            "log loss (a set that does not transfer between the training runs gets a small "
+            "weight or none; out of fold the pool is never below its best member; needs two "
+            "classes with two runs, else the joint SVM); stack = a logistic regression on their "
+            "out-of-fold decision values, used only when more than 2 standard errors better "
+            "(three runs of every class; it never engaged on the data measured); concat = one "
             "SVM on all the columns (the paper's)"
         ),
     )

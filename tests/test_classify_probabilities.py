@@ -234,7 +234,7 @@ def test_late_fusion_uses_both_modalities_when_both_transfer():
     assert _acc(late, test) > best + 0.03
 
 
-def test_late_fusion_needs_two_runs_per_class():
+def test_late_fusion_needs_two_classes_with_two_runs():
     t = table(runs_per_class=1, run_offset=3.0)
     late = TerrainClassifier("colour+proprio", fusion="late").fit(t)
     concat = TerrainClassifier("colour+proprio", fusion="concat").fit(t)

@@ -299,3 +299,27 @@ def test_patch_slip_from_the_factor_graph_within_two_sigma():
     z = np.abs(t["slip_mean"] - truth) / t["slip_sigma_mean"]
     assert len(t) > 40
     assert np.mean(z < 2.0) >= 0.9
+
+
+def test_a_stop_inside_a_patch_does_not_dilute_its_vibration():
+    # 0.5 m/s with a 5 Hz vibration felt only while rolling, and a 3 s stop at 3.85 m (in the
+    # sixth 0.7 m patch): its band energy and f_r should be those of the patches around it
+    run = synthetic_run(duration_s=17.1, vib_amp=0.2, vib_hz=5.0)
+    t_w = run.wheels.t_ns * 1e-9
+    t_i = run.imu.t_ns * 1e-9
+    stop = (7.7, 10.7)
+    run.wheels.omega_rad_s[(t_w >= stop[0]) & (t_w < stop[1])] = 0.0
+    still = (t_i >= stop[0]) & (t_i < stop[1])
+    run.imu.accel_m_s2[still] = run.imu.accel_m_s2[still].mean(axis=0)  # the bare tilt
+    rows = {}
+    for excluded in (True, False):
+        t = proprio_feature_table(run, cfg_with(standing_excluded=excluded, az_lowpass_hz=0.0))
+        dur = (t["t_end_ns"] - t["t_start_ns"]) * 1e-9
+        k = int(dur.to_numpy().argmax())
+        assert dur[k] > 4.0  # the patch with the stop
+        rows[excluded] = (t.loc[k, "az_band2_log"], t.loc[[k - 1, k + 1], "az_band2_log"].mean())
+        rows[excluded] += (t.loc[k, "fr"], t.loc[[k - 1, k + 1], "fr"].mean())
+    e_stop, e_near, fr_stop, fr_near = rows[True]
+    assert abs(e_stop - e_near) < 0.05 and abs(fr_stop - fr_near) < 0.02 * fr_near
+    e_stop, e_near, _, _ = rows[False]  # all samples: diluted by the standing seconds
+    assert e_near - e_stop > 0.3

@@ -189,9 +189,10 @@ class SubModel:
 FUSIONS = ("late", "stack", "concat")
 
 MIN_RUNS_PER_CLASS_FOR_POOL = 2
-"""Runs of every class the late fusion needs: each grouped fold then keeps a run of every
-class on either side, so each member is judged on runs under a light and direction it did
-not see."""
+"""Runs a class needs for the late fusion to judge the members on it: each grouped fold then
+keeps a run of the class on either side, so each member is judged on runs under a light and a
+direction it did not see. Classes with fewer stay on the training side of every fold; at least
+two classes must be judged, else the joint SVM classifies."""
 
 MIN_RUNS_PER_CLASS_FOR_STACK = 3
 """Runs of every class a stack needs: with two, each grouped fold trains on one run per class,
@@ -559,17 +560,24 @@ class TerrainClassifier:
         than :data:`MIN_RUNS_PER_CLASS_FOR_POOL` runs."""
         members = [(s,) for s in combo if self._sub((s,)) is not None] + [combo]
         per_class = pd.Series(runs).groupby(pd.Series(y)).nunique()
-        if len(members) < 2 or int(per_class.min()) < MIN_RUNS_PER_CLASS_FOR_POOL:
+        judged = per_class[per_class >= MIN_RUNS_PER_CLASS_FOR_POOL]
+        if len(members) < 2 or len(judged) < 2:
             log.info(
-                "%s: a class has fewer than %d runs, too few to weigh the sets by a grouped "
-                "CV: the joint SVM classifies",
+                "%s: fewer than two classes have %d runs, too few to weigh the sets by a "
+                "grouped CV: the joint SVM classifies",
                 spec_name(combo),
                 MIN_RUNS_PER_CLASS_FOR_POOL,
             )
             return None
-        n = min(self.n_splits, int(per_class.min()))
+        # classes with one run stay on the training side of every fold, unjudged
+        ev = np.flatnonzero(np.isin(y, judged.index.to_numpy()))
+        always = np.flatnonzero(~np.isin(y, judged.index.to_numpy()))
+        n = min(self.n_splits, int(judged.min()))
         cv = StratifiedGroupKFold(n, shuffle=True, random_state=self.random_state)
-        folds = list(cv.split(np.zeros(len(y)), y, groups=runs))
+        folds = [
+            (np.sort(np.r_[ev[tr], always]), ev[te])
+            for tr, te in cv.split(np.zeros(len(ev)), y[ev], groups=runs[ev])
+        ]
         classes = self.classes_
         logp = np.full((len(members), len(y), len(classes)), np.log(1.0 / len(classes)))
         for tr, te in folds:
@@ -581,8 +589,9 @@ class TerrainClassifier:
                 X = rows.iloc[te][sub.columns].to_numpy(np.float64)
                 pred = sub.pipeline.predict(X).astype(str).astype(object)
                 logp[m, te] = _floored_log(self._scores(sub, X, pred))
-        y_idx = np.array([classes.index(c) for c in y])
-        weights, acc, loss = pool_weights(logp, y_idx, self._weights(y, runs))
+        y_idx = np.array([classes.index(c) for c in y[ev]])
+        w_ev = self._weights(y[ev], runs[ev])
+        weights, acc, loss = pool_weights(logp[:, ev], y_idx, w_ev)
         names = [spec_name(m) for m in members]
         acc = {names[int(k)] if k != "pool" else k: v for k, v in acc.items()}
         loss = {names[int(k)] if k != "pool" else k: v for k, v in loss.items()}

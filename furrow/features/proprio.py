@@ -531,6 +531,11 @@ def proprio_feature_table(
         for kind in sorted(set(spans.kind))
     }
     side_speed = np.abs(wheels.side_omega_rad_s()) * veh.wheel_radius_m
+    # samples where the vehicle stands: left out of a travel patch's statistics
+    still_w = side_speed.mean(axis=1) < pcfg.still_speed_m_s
+    still_i = _interp(imu.t_ns, wheels.t_ns, still_w.astype(np.float64)) > 0.5
+    if not fcfg.standing_excluded:
+        still_w[:], still_i[:] = False, False
 
     feats: dict[str, np.ndarray] = {}
     n_imu = np.zeros(n_p, np.int64)
@@ -540,7 +545,11 @@ def proprio_feature_table(
         a, b = spans.t_start_ns[rows], spans.t_end_ns[rows]
         gi, gw = interval_index(imu.t_ns, a, b), interval_index(wheels.t_ns, a, b)
         m = rows.size
-        part = _aggregate_motion_resistance(series[kind], gw, m)
+        # the samples of the statistics: in a travel patch, those where the vehicle moves
+        gi_s, gw_s = gi, gw
+        if kind != "time":
+            gi_s, gw_s = _moving_only(gi, still_i, m), _moving_only(gw, still_w, m)
+        part = _aggregate_motion_resistance(series[kind], gw_s, m)
         # turning: the mean body yaw rate (gyro z) over the row (deg/s)
         part["turn_rate_deg_s"] = np.degrees(grouped_stats(gyro[:, 2], gi, m)["mean"])
         if kind == "time":
@@ -553,10 +562,10 @@ def proprio_feature_table(
             part.update({k: np.full(m, np.nan) for k in slip})  # slip needs travel
         else:
             part.update(_slip_features(imu.t_ns, states, gi, m, fcfg.joint_patch_slip_sigma))
-        st = grouped_stats(az_lp, gi, m)
+        st = grouped_stats(az_lp, gi_s, m)
         part["az_rms_m_s2"], part["az_std_m_s2"] = st["rms"], st["std"]
         for name, energy in bands.items():
-            part[name] = np.log10(np.maximum(grouped_stats(energy, gi, m)["mean"], 1e-15))
+            part[name] = np.log10(np.maximum(grouped_stats(energy, gi_s, m)["mean"], 1e-15))
         for name, v in part.items():
             feats.setdefault(name, np.full(n_p, np.nan))[rows] = v
         n_imu[rows] = np.bincount(gi[gi >= 0], minlength=m)
@@ -587,6 +596,18 @@ def proprio_feature_table(
     table["label"] = span_labels(run, spans)
     log.debug("run %r: %d proprio patches, %d flagged", run.name, n_p, int((~enough).sum()))
     return finalize_table(table)
+
+
+def _moving_only(group: np.ndarray, still: np.ndarray, n_p: int) -> np.ndarray:
+    """``group`` (each sample's patch or -1) with the ``still`` samples set to -1, except in
+    a patch that would keep fewer than 2 samples (it keeps them all)."""
+    out = np.where(still, -1, group)
+    kept = np.bincount(out[out >= 0], minlength=n_p)
+    thin = np.flatnonzero(kept < 2)
+    if thin.size:
+        back = np.isin(group, thin)
+        out[back] = group[back]
+    return out
 
 
 def _distance_bands(

@@ -100,7 +100,7 @@ class DemoSettings:
     image_format: str = "jpeg"
     seed: int = 0
     workers: int = 2
-    features: str = "colour+proprio_ext"
+    features: str = "colour+colour_inv+proprio_ext"
     realism: bool = True
     calibrate: bool = True
 
