@@ -225,6 +225,21 @@ def test_late_fusion_does_not_fall_below_its_best_member_with_two_runs_per_class
     assert np.allclose(s.sum(axis=1), 1.0)
 
 
+def test_late_fusion_round_trips_with_its_weights_in_the_sidecar(tmp_path):
+    import json
+
+    from furrow.classify import load_model, save_model
+
+    train, test = table(seed=0, sep=1.0, proprio_sep=1.0), table(seed=3, sep=1.0, proprio_sep=1.0)
+    late = TerrainClassifier("colour+proprio", fusion="late").fit(train)
+    d = save_model(late, tmp_path / "m")
+    (pool,) = json.loads((d / "model.json").read_text())["pools"]
+    assert pool["members"] == ["colour", "proprio", "colour+proprio"]
+    assert pool["weights"] == late.pools_[("colour", "proprio")].weights
+    loaded, _ = load_model(d)
+    pd.testing.assert_frame_equal(loaded.predict(test), late.predict(test))
+
+
 def test_late_fusion_uses_both_modalities_when_both_transfer():
     train, test = table(seed=0, sep=1.0, proprio_sep=1.0), table(seed=3, sep=1.0, proprio_sep=1.0)
     late = TerrainClassifier("colour+proprio", fusion="late").fit(train)

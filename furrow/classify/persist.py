@@ -1,8 +1,8 @@
 """Saving and loading trained terrain models: ``model.joblib`` (the pipelines with their
-score calibration and stacks) plus a JSON sidecar ``model.json`` (feature sets and names,
-classes, sub-models and how their scores are calibrated, the stacks' out-of-fold accuracies,
-the training's cross-validated accuracy, config hash, versions) that can be read without
-unpickling anything."""
+score calibration, stacks and pools) plus a JSON sidecar ``model.json`` (feature sets and
+names, classes, sub-models and how their scores are calibrated, the stacks' out-of-fold
+accuracies, the late fusion's weights with theirs, the training's cross-validated accuracy,
+config hash, versions) that can be read without unpickling anything."""
 
 from __future__ import annotations
 
@@ -67,6 +67,17 @@ def _sidecar(model: TerrainClassifier, config_hash: str | None, extra: dict[str,
                 "cv_accuracy": st.cv_accuracy,
             }
             for combo, st in getattr(model, "stacks_", {}).items()
+        ],
+        "pools": [
+            {
+                "sets": list(combo),
+                "members": ["+".join(m) for m in pool.members],
+                "weights": pool.weights,
+                "cv_protocol": pool.protocol,
+                "cv_accuracy": pool.cv_accuracy,
+                "cv_log_loss": pool.cv_log_loss,
+            }
+            for combo, pool in getattr(model, "pools_", {}).items()
         ],
         **extra,
     }
