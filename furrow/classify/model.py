@@ -417,12 +417,13 @@ class TerrainClassifier:
                 stack = self._fit_stack(combo, table.loc[rows], y_all[rows], runs_all[rows])
                 if stack is not None:
                     self.stacks_[combo] = stack
-        if self.fusion == "late":
-            for combo in [c for c in combos if len(c) > 1 and c in self.submodels_]:
+        if self.fusion == "late":  # the full combination; patches missing a set: joint SVMs
+            for combo in [c for c in combos[:1] if len(c) > 1 and c in self.submodels_]:
                 rows = labelled & np.logical_and.reduce([avail[s] for s in combo])
                 pool = self._fit_pool(combo, table.loc[rows], y_all[rows], runs_all[rows])
                 if pool is not None:
                     self.pools_[combo] = pool
+        self.__dict__.pop("_oof_cache", None)
         if self.sets not in self.submodels_:
             n_full = int((labelled & np.logical_and.reduce([avail[s] for s in self.sets])).sum())
             raise ClassifierError(
@@ -579,16 +580,7 @@ class TerrainClassifier:
             for tr, te in cv.split(np.zeros(len(ev)), y[ev], groups=runs[ev])
         ]
         classes = self.classes_
-        logp = np.full((len(members), len(y), len(classes)), np.log(1.0 / len(classes)))
-        for tr, te in folds:
-            if len(set(y[tr])) < 2:
-                continue
-            w = self._weights(y[tr], runs[tr])
-            for m, combo_m in enumerate(members):
-                sub = self._fit_one(combo_m, rows.iloc[tr], y[tr], w)
-                X = rows.iloc[te][sub.columns].to_numpy(np.float64)
-                pred = sub.pipeline.predict(X).astype(str).astype(object)
-                logp[m, te] = _floored_log(self._scores(sub, X, pred))
+        logp = np.stack([self._oof_log_proba(m, rows, y, runs, folds) for m in members])
         y_idx = np.array([classes.index(c) for c in y[ev]])
         w_ev = self._weights(y[ev], runs[ev])
         weights, acc, loss = pool_weights(logp[:, ev], y_idx, w_ev)
@@ -602,6 +594,34 @@ class TerrainClassifier:
             ", ".join(f"{nm} {100 * a:.1f} %" for nm, a in acc.items()),
         )
         return Pool(members, [float(v) for v in weights], acc, loss, "grouped")
+
+    def _oof_log_proba(
+        self,
+        combo: tuple[str, ...],
+        rows: pd.DataFrame,
+        y: np.ndarray,
+        runs: np.ndarray,
+        folds: list[tuple[np.ndarray, np.ndarray]],
+    ) -> np.ndarray:
+        """(N, K) out-of-fold log-probabilities of the sub-model of ``combo`` on ``rows``,
+        refitted (calibration included) on each fold's training side; uniform where no fold
+        predicts. Kept for the rest of :meth:`fit`: the pools of a model share their
+        per-set members, and the same rows give the same folds."""
+        key = (combo, rows.index.to_numpy().tobytes())
+        cache = self.__dict__.setdefault("_oof_cache", {})
+        if key in cache:
+            return cache[key]
+        k = len(self.classes_)
+        out = np.full((len(y), k), np.log(1.0 / k))
+        for tr, te in folds:
+            if len(set(y[tr])) < 2:
+                continue
+            sub = self._fit_one(combo, rows.iloc[tr], y[tr], self._weights(y[tr], runs[tr]))
+            X = rows.iloc[te][sub.columns].to_numpy(np.float64)
+            pred = sub.pipeline.predict(X).astype(str).astype(object)
+            out[te] = _floored_log(self._scores(sub, X, pred))
+        cache[key] = out
+        return out
 
     def _sub(self, combo: tuple[str, ...]) -> SubModel | None:
         return self.submodels_.get(combo) or getattr(self, "members_", {}).get(combo)
