@@ -794,8 +794,9 @@ class ClassifierConfig(_Model):
             "feature sets: colour, colour_ext, colour_inv, geometric, proprio, proprio_ext, "
             "proprio_dist, all, a+b. The default adds the light-invariant colour_inv to the "
             "paper's 12 colour moments and the extended proprio set: on the demo's test route "
-            "(8 out-and-back training runs, late fusion) 96.8 % of the patches against 80.6 % "
-            "for colour+proprio_ext (issue 25, README 'Terrain classifier'); the paper's "
+            "(8 out-and-back training runs, held out, late fusion) 93.5 % of the patches "
+            "against 80.6 % for colour+proprio_ext (issue 25, README 'Terrain classifier'); "
+            "the paper's "
             "colour+proprio, whose three a_z/f_r features follow the driving direction across "
             "furrows, stays available by name"
         ),
