@@ -107,9 +107,10 @@ def _patch_table(d: Path) -> pd.DataFrame:
         ) from None
     if "slip_mean" not in df.columns or not np.isfinite(df["slip_mean"]).any():
         raise UnusableRunError(f"{f}: no slip_mean; the run had no slip estimate", "no slip")
-    # one copy with both columns: a table of many feature columns warns as fragmented
-    # when columns are inserted one at a time
-    return df.assign(run=d.name, calibration=_calibration_of(d))
+    # joined in one concat: read_csv gives a wide table one block per column, and inserting
+    # columns into it (assign included) warns of a fragmented frame
+    extra = pd.DataFrame({"run": d.name, "calibration": _calibration_of(d)}, index=df.index)
+    return pd.concat([df.drop(columns=extra.columns, errors="ignore"), extra], axis=1)
 
 
 def cluster_bootstrap_ci(
