@@ -1,5 +1,6 @@
 """What the benches share (not a bench itself: tests/test_benches.py runs every other script
-here): the ``--quick`` flag, the real-data folder and the cache folder.
+here): the ``--quick`` flag, the real-data folder, the cache folder and ``--set`` for VO
+settings.
 
 ``--quick`` is each bench at its smallest (one seed, the smallest size, inputs cached on disk):
 the same code and the same kind of figures, in seconds, so that tests/test_benches.py can run
@@ -29,6 +30,30 @@ def parse_args(ap: argparse.ArgumentParser, quick: dict[str, Any], argv=None) ->
     if known.quick:
         ap.set_defaults(**quick)
     return ap.parse_args(argv)
+
+
+def add_vo_set_option(ap: argparse.ArgumentParser) -> None:
+    """``--set FIELD=VALUE`` (repeatable): a VO setting for every run of the bench."""
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a VO setting for every run (vo.FIELD, e.g. track_affine=false); repeatable",
+    )
+
+
+def vo_overrides(items: list[str]) -> dict[str, Any]:
+    """``--set`` items as VOConfig field -> value (the value read as YAML: false, 0.5, [1, 2])."""
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, eq, val = item.partition("=")
+        if not eq:
+            raise SystemExit(f"--set {item!r}: give FIELD=VALUE, e.g. track_affine=false")
+        out[key.removeprefix("vo.")] = yaml.safe_load(val)
+    return out
 
 
 def _text(v: Any) -> str:

@@ -9,9 +9,9 @@ rotations of the ground truth against furrow's VO and against an independent mon
 five-point estimate (SIFT + RANSAC essential matrix, no stereo), because the ground truth's
 rotation is constant over the first frames of this excerpt.
 
-Run: ``.venv/bin/python bench/vo_kitti.py [--data ../shared/data] [--repeat 3] [--pairs N]``
-(``--pairs``: the first N pairs only; ``--quick``: 18 pairs, one timed run, the band check
-on 6)
+Run: ``.venv/bin/python bench/vo_kitti.py [--data ../shared/data] [--repeat 3] [--pairs N]
+[--set FIELD=VALUE ...]`` (``--pairs``: the first N pairs only; ``--set``: a VO setting, e.g.
+``track_affine=false``; ``--quick``: 18 pairs, one timed run, the band check on 6)
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from _common import data_default, parse_args, real_data
+from _common import add_vo_set_option, data_default, parse_args, real_data, vo_overrides
 
 from furrow.config import VOConfig
 from furrow.estimation.vo import STAGES, run_vo
@@ -148,6 +148,7 @@ def main() -> None:
     ap.add_argument(
         "--scale-pairs", type=int, default=0, help="pairs of the disparity-band check (0: all)"
     )
+    add_vo_set_option(ap)
     args = parse_args(ap, {"repeat": 1, "pairs": FIRST + 6, "scale_pairs": 6})
     run = read_run(real_data("kitti_stereo_seq1", root=args.data))
     gt = Trajectory.from_ground_truth(run.ground_truth)
@@ -157,7 +158,7 @@ def main() -> None:
             run, stereo=dataclasses.replace(run.stereo, t_ns=run.stereo.t_ns[:n_pairs])
         )
         gt = gt.select(slice(0, n_pairs))
-    cfg = VOConfig()
+    cfg = VOConfig.model_validate(vo_overrides(args.set))
     w, h = run.stereo.calibration.width, run.stereo.calibration.height
     print(f"KITTI excerpt: {len(run.stereo)} pairs {w}x{h}, {gt.path_length_m():.1f} m")
     print(f"load average before (1, 5, 15 min): {os.getloadavg()}")

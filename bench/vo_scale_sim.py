@@ -46,8 +46,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
-from _common import cache_dir, parse_args
+from _common import add_vo_set_option, cache_dir, parse_args, vo_overrides
 from _render_cache import cached_stereo
 
 import furrow.estimation.vo as vo_mod
@@ -314,13 +313,7 @@ def main() -> None:
     ap.add_argument("--keyframe-m", default="0.1,0.4", help="other min_keyframe_motion_m")
     ap.add_argument("--depth-samples", type=int, default=DEPTH_SAMPLES)
     ap.add_argument("--cache", default=str(cache_dir("furrow_calibration_sim")))
-    ap.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="a VO setting for every run (vo.FIELD, e.g. track_affine=false); repeatable",
-    )
+    add_vo_set_option(ap)
     args = parse_args(
         ap,
         {
@@ -340,10 +333,7 @@ def main() -> None:
         if "-" not in args.seeds
         else list(range(int(args.seeds.split("-")[0]), int(args.seeds.split("-")[1]) + 1))
     )
-    overrides = {}
-    for item in args.set:
-        key, _, val = item.partition("=")
-        overrides[key.removeprefix("vo.")] = yaml.safe_load(val)
+    overrides = vo_overrides(args.set)
     print(f"load average at start: {open('/proc/loadavg').read().split()[0]}")
     if overrides:
         print(f"VO settings changed: {overrides}")

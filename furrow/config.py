@@ -331,8 +331,9 @@ class VOConfig(_Model):
             "error with the true disparity offset, seed 1, full runs, concrete / dirt road / "
             "unploughed / gravel / ploughed: off +0.015 / -0.021 / -0.037 / -0.035 / -0.249 %, "
             "on -0.004 / -0.043 / -0.007 / -0.010 / -0.014 % (bench/vo_scale_sim.py); KITTI "
-            "drift 0.617 % (0.639 % off); it costs tracking time (the fit and 81 bilinear "
-            "samples per track and iteration)"
+            "drift 0.621 % (0.635 % off), 21.3 pairs/s (20.8 off; bench/vo_kitti.py, the tracking "
+            "stage 10.7 ms per pair against 5.6 off: the fit and 81 bilinear samples per track "
+            "and iteration)"
         ),
     )
     stereo_window_px: int = Field(9, ge=5, description="LK window of the left-right matches")

@@ -526,3 +526,27 @@ def test_covariance_scale_multiplies_every_reported_covariance(frames):
     for a, b in zip(base.motions, scaled.motions, strict=True):
         np.testing.assert_array_equal(a.T_from_to, b.T_from_to)  # the motion is not touched
         np.testing.assert_allclose(b.cov_6x6, 2.5 * a.cov_6x6, rtol=1e-12)
+
+
+def test_vo_runs_with_one_blas_thread_and_restores_the_pool(frames, monkeypatch):
+    """OpenBLAS's idle threads spin against the VO's small products (2 threads: KITTI 15.1
+    pairs/s, 1: 21.5): run_vo holds BLAS to VO_BLAS_THREADS while it runs, then gives the
+    caller's pool back."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import furrow.estimation.vo as vo_mod
+
+    _, calib, pairs = frames
+    seen: list[int] = []
+    process = vo_mod.StereoVO.process
+
+    def spy(self, *args, **kwargs):
+        seen.append(max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"))
+        return process(self, *args, **kwargs)
+
+    monkeypatch.setattr(vo_mod.StereoVO, "process", spy)
+    with threadpool_limits(limits=2, user_api="blas"):
+        run_vo(_seq(calib, pairs[:3]), VOConfig())
+        after = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    assert seen and set(seen) == {vo_mod.VO_BLAS_THREADS}
+    assert after and set(after) == {2}

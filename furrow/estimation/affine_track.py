@@ -88,8 +88,9 @@ def local_flow_gradient(uv: np.ndarray, flow: np.ndarray, k: int = AFFINE_NEIGHB
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``img`` (H, W) or (H, W, C) float at (x, y) (any shape; C channels last), exact
-    bilinear weights, clamped inside."""
+    """``img`` (H, W) or (H, W, C) at (x, y) (any shape; C channels last) as float32, exact
+    bilinear weights, clamped inside (any dtype: the four neighbours are cast before they are
+    mixed, so a uint8 frame is sampled without a float copy of it)."""
     h, w = img.shape[:2]
     x = np.clip(x, 0.0, w - 1.000001)
     y = np.clip(y, 0.0, h - 1.000001)
@@ -101,8 +102,10 @@ def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     f = img.reshape(h * w, -1) if img.ndim == 3 else img.ravel()
     if img.ndim == 3:
         fx, fy = fx[..., None], fy[..., None]
-    top = f[i] + (f[i + 1] - f[i]) * fx
-    bot = f[i + w] + (f[i + w + 1] - f[i + w]) * fx
+    f00, f01 = f[i].astype(np.float32), f[i + 1].astype(np.float32)
+    f10, f11 = f[i + w].astype(np.float32), f[i + w + 1].astype(np.float32)
+    top = f00 + (f01 - f00) * fx
+    bot = f10 + (f11 - f10) * fx
     return top + (bot - top) * fy
 
 
@@ -132,18 +135,24 @@ def refine_affine(
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return out, done
-    I0 = np.asarray(src_img, np.float32)
     I1 = np.asarray(dst_img, np.float32)
-    gx = np.zeros_like(I0)
-    gy = np.zeros_like(I0)
-    gx[:, 1:-1] = 0.5 * (I0[:, 2:] - I0[:, :-2])
-    gy[1:-1, :] = 0.5 * (I0[2:, :] - I0[:-2, :])
     r = window_px // 2
     oy, ox = np.mgrid[-r : r + 1, -r : r + 1]
     o = np.stack([ox.ravel(), oy.ravel()], -1).astype(float)  # (K, 2)
+    # the template and its central-difference gradient from the window and a 1-px rim
+    # sampled in the frame: bilinear sampling commutes with whole-pixel differences, so this
+    # equals the image gradient interpolated (away from the border) without a gradient image
     s = src[idx]
-    xs, ys = s[:, None, 0] + o[None, :, 0], s[:, None, 1] + o[None, :, 1]
-    tmpl, tx, ty = np.moveaxis(_bilinear(np.dstack([I0, gx, gy]), xs, ys), -1, 0)
+    g = np.arange(-r - 1, r + 2, dtype=float)
+    rim = _bilinear(
+        np.asarray(src_img),
+        s[:, None, None, 0] + g[None, None, :],
+        s[:, None, None, 1] + g[None, :, None],
+    )  # (M, 2r + 3, 2r + 3), rows y, columns x
+    m = idx.size
+    tmpl = rim[:, 1:-1, 1:-1].reshape(m, -1)
+    tx = (0.5 * (rim[:, 1:-1, 2:] - rim[:, 1:-1, :-2])).reshape(m, -1)
+    ty = (0.5 * (rim[:, 2:, 1:-1] - rim[:, :-2, 1:-1])).reshape(m, -1)
     # the frame's gradient at the warped window, from the template's: I1(q + A o) = T(o)
     # gives grad I1 = A^-T grad T (A = I + J), so the normal matrix is computed once
     A = np.eye(2)[None] + J[idx]

@@ -57,6 +57,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from furrow.config import VOConfig
 from furrow.errors import DataError
@@ -750,6 +751,15 @@ def iter_prefetched(stereo: StereoSequence, timing: dict[str, float]) -> Iterato
         th.join(timeout=5.0)
 
 
+VO_BLAS_THREADS = 1
+"""BLAS threads while :func:`run_vo` runs (numpy's OpenBLAS and OpenCV's, via threadpoolctl).
+The VO's products are a few hundred rows by 3-7 columns: OpenBLAS splits them over its
+threads and its idle threads spin, so on 2 cores the default 2 threads made every stage
+slower, and most of all the affine track refinement's (KITTI, bench/vo_kitti.py: 15.1 pairs/s
+with 2 threads, 21.5 with 1; the tracking stage 15.0 -> 10.5 ms, the refinement 21.1 ->
+13.8 ms)."""
+
+
 def run_vo(
     stereo: StereoSequence, config: VOConfig | None = None, *, prefetch: bool = False
 ) -> VOResult:
@@ -769,8 +779,11 @@ def run_vo(
         raise DataError("stereo: the sequence has no pairs")
     vo = StereoVO(stereo.calibration, config)
     pairs = iter_prefetched if prefetch else iter_timed
-    for t_ns, left, right in pairs(stereo, vo.timing):
-        vo.process(t_ns, left, right)
+    # one BLAS thread (VO_BLAS_THREADS): the VO's matrices are small, and OpenBLAS's second
+    # thread only spins against the one doing the work
+    with threadpool_limits(limits=VO_BLAS_THREADS, user_api="blas"):
+        for t_ns, left, right in pairs(stereo, vo.timing):
+            vo.process(t_ns, left, right)
     res = vo.result()
     log.info("VO: %d pairs, %d keyframes, %d failed", len(res.quality), len(res), res.n_failed)
     return res
