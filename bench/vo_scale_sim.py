@@ -140,21 +140,27 @@ def _sample(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return cv2.remap(img, m[..., 0], m[..., 1], cv2.INTER_LINEAR).ravel()
 
 
+def _sampled_steps(res, caps, n_samples: int):
+    """(keyframe frame, current frame, captured refinement) of up to ``n_samples`` keyframe
+    steps spread evenly over the run, those whose refinement was captured."""
+    motions = res.motions
+    pick = np.unique(np.linspace(0, len(motions) - 1, min(n_samples, len(motions))).astype(int))
+    for k in pick:
+        m = motions[k]
+        fr, fc = int(res.frame_index[m.from_keyframe]), int(res.frame_index[m.to_keyframe])
+        cap = caps.get(fc)
+        if cap is not None:
+            yield fr, fc, cap
+
+
 def matcher_figures(sim, res, caps, truth, K, n_samples: int) -> dict[str, np.ndarray]:
     """Measured minus true disparity of the keyframes' points (reference side of each step and
     current side), the track errors, from the renderer's depth maps at a sample of steps."""
     T_bc = sim.config.sensors.T_body_cam()
     fxb = K.fx * truth.baseline_true_m
     off = truth.disparity_offset_px
-    motions = res.motions
-    pick = np.unique(np.linspace(0, len(motions) - 1, min(n_samples, len(motions))).astype(int))
     out: dict[str, list] = {k: [] for k in ("d_meas", "d_true", "inlier", "track_err", "cur_err")}
-    for k in pick:
-        m = motions[k]
-        fr, fc = int(res.frame_index[m.from_keyframe]), int(res.frame_index[m.to_keyframe])
-        cap = caps.get(fc)
-        if cap is None:
-            continue
+    for fr, fc, cap in _sampled_steps(res, caps, n_samples):
         z_ref, z_cur = cap.args[0], cap.args[1]
         Twr = sim.T_world_body(float(sim.camera_t_s[fr]))
         Twc = sim.T_world_body(float(sim.camera_t_s[fc]))
@@ -192,17 +198,10 @@ def substitution_figures(sim, res, caps, truth, K, n_samples: int) -> dict[str, 
     fxb = K.fx * truth.baseline_true_m
     off = truth.disparity_offset_px
     base = truth.baseline_nominal_m / truth.baseline_true_m
-    motions = res.motions
-    pick = np.unique(np.linspace(0, len(motions) - 1, min(n_samples, len(motions))).astype(int))
     names = ("measured", "tracks", "ref disparity", "cur disparity", "all true")
     num = dict.fromkeys(names, 0.0)
     den = 0.0
-    for k in pick:
-        m = motions[k]
-        fr, fc = int(res.frame_index[m.from_keyframe]), int(res.frame_index[m.to_keyframe])
-        cap = caps.get(fc)
-        if cap is None:
-            continue
+    for fr, fc, cap in _sampled_steps(res, caps, n_samples):
         r = cap.result
         a = r.inliers & np.isfinite(cap.args[1][:, 1])
         z_ref, z_cur = cap.args[0][a], cap.args[1][a]
