@@ -213,8 +213,9 @@ def _env(tmp: Path, data: Path | None) -> dict[str, str]:
         # the figures of a quick run are not timings to trust; one OpenMP thread keeps
         # scikit-learn's gradient boosting from spinning against the other bench and the
         # benches' own workers (a far-range model fit took 35 s instead of 1 s on a loaded
-        # 2-core machine)
+        # 2-core machine); one BLAS thread does the same for OpenBLAS
         "OMP_NUM_THREADS": "1",
+        "OPENBLAS_NUM_THREADS": "1",
         "COLUMNS": "200",
     }
     if data is not None:
