@@ -48,34 +48,40 @@ AFFINE_ITERATIONS = 8
 AFFINE_EPS_PX = 1e-4
 
 
-def local_flow_gradient(uv: np.ndarray, flow: np.ndarray, k: int = AFFINE_NEIGHBOURS):
+def local_flow_gradient(
+    uv: np.ndarray, flow: np.ndarray, k: int = AFFINE_NEIGHBOURS, *, robust: bool = True
+):
     """Per point, the gradient ``J`` (N, 2, 2) (``J[i, a, b] = d flow_a / d x_b``) of an
-    affine fit of ``flow`` (N, 2) px over its ``k`` nearest points in ``uv`` (N, 2) px, and
+    affine fit of ``flow`` (N, 2) over its ``k`` nearest points in ``uv`` (N, 2) px, and
     an ok mask (gradient within :data:`AFFINE_MAX_GRADIENT`, RMS residual of the kept
     neighbours below :data:`AFFINE_MAX_SPREAD_PX`, at least :data:`AFFINE_MIN_KEPT` kept).
+    The one local fit of the flow furrow's VO makes (the tracks here, the stereo matches'
+    disparities in :func:`furrow.estimation.stereo_frontend.window_bias`).
 
-    The fit is made twice: the second time without the neighbours whose residual exceeds
-    :data:`AFFINE_OUTLIER_PX` or three times the median residual (a wrong track among the
-    neighbours; with the plain fit 7 % of the ploughed run's tracks lost their correction
-    and kept LK's bias, -0.29 % instead of -0.08 % scale error on its keyframe steps)."""
+    With ``robust`` the fit is made twice: the second time without the neighbours whose
+    residual exceeds :data:`AFFINE_OUTLIER_PX` or three times the median residual (a wrong
+    track among the neighbours; with the plain fit 7 % of the ploughed run's tracks lost their
+    correction and kept LK's bias, -0.29 % instead of -0.08 % scale error on its keyframe
+    steps)."""
     from scipy.spatial import cKDTree
 
     n = uv.shape[0]
     if n < k:
         return np.zeros((n, 2, 2)), np.zeros(n, bool)
+    uv = np.asarray(uv, np.float64)
+    flow = np.asarray(flow, np.float64)
     _, nb = cKDTree(uv).query(uv, k=k)
     U = uv[nb, 0] - uv[:, None, 0]
     V = uv[nb, 1] - uv[:, None, 1]
-    A = np.stack([U, V, np.ones_like(U)], axis=2)  # (N, k, 3)
     Y = flow[nb]  # (N, k, 2)
     w = np.ones(U.shape)
-    for _ in range(2):
-        Aw = A * w[:, :, None]
-        AtA = Aw.transpose(0, 2, 1) @ A + 1e-6 * np.eye(3)
-        coef = np.linalg.solve(AtA, Aw.transpose(0, 2, 1) @ Y)  # (N, 3, 2)
-        res = np.linalg.norm(Y - A @ coef, axis=2)  # (N, k)
-        thr = np.maximum(3.0 * np.median(res, axis=1, keepdims=True), 1e-3)
-        w = ((res <= thr) & (res <= AFFINE_OUTLIER_PX)).astype(float)
+    for _ in range(2 if robust else 1):
+        coef = _weighted_affine_fit(U, V, Y, w)
+        fit = U[..., None] * coef[:, None, 0] + V[..., None] * coef[:, None, 1] + coef[:, None, 2]
+        res = np.linalg.norm(Y - fit, axis=2)  # (N, k)
+        if robust:
+            thr = np.maximum(3.0 * np.median(res, axis=1, keepdims=True), 1e-3)
+            w = ((res <= thr) & (res <= AFFINE_OUTLIER_PX)).astype(float)
     kept = w.sum(axis=1)
     spread = np.sqrt((w * res * res).sum(axis=1) / np.maximum(kept, 1.0))
     J = coef[:, :2, :].transpose(0, 2, 1)
@@ -85,6 +91,33 @@ def local_flow_gradient(uv: np.ndarray, flow: np.ndarray, k: int = AFFINE_NEIGHB
         & (kept >= AFFINE_MIN_KEPT)
     )
     return J, ok
+
+
+def _weighted_affine_fit(U: np.ndarray, V: np.ndarray, Y: np.ndarray, w: np.ndarray):
+    """(N, 3, 2) coefficients (rows d/du, d/dv, constant; columns the flow's u, v) of the
+    weighted least-squares fits ``Y ~ [U, V, 1] coef`` over each point's neighbours (all
+    (N, k); Y (N, k, 2)): the 3x3 normal equations (1e-6 on their diagonal) solved by their
+    adjugate."""
+    wU, wV = w * U, w * V
+    a0, a1, a2 = (wU * U).sum(1) + 1e-6, (wU * V).sum(1), wU.sum(1)
+    a3, a4, a5 = (wV * V).sum(1) + 1e-6, wV.sum(1), w.sum(1) + 1e-6
+    b = np.stack(
+        [
+            np.einsum("nk,nkc->nc", wU, Y),
+            np.einsum("nk,nkc->nc", wV, Y),
+            np.einsum("nk,nkc->nc", w, Y),
+        ],
+        1,
+    )
+    # the adjugate of the symmetric [[a0 a1 a2] [a1 a3 a4] [a2 a4 a5]]
+    c00, c01, c02 = a3 * a5 - a4 * a4, a2 * a4 - a1 * a5, a1 * a4 - a2 * a3
+    c11, c12, c22 = a0 * a5 - a2 * a2, a1 * a2 - a0 * a4, a0 * a3 - a1 * a1
+    idet = 1.0 / (a0 * c00 + a1 * c01 + a2 * c02)
+    adj = np.stack(
+        [np.stack([c00, c01, c02], 1), np.stack([c01, c11, c12], 1), np.stack([c02, c12, c22], 1)],
+        1,
+    )
+    return (adj @ b) * idet[:, None, None]
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from furrow.errors import DataError
+from furrow.estimation.affine_track import AFFINE_NEIGHBOURS, local_flow_gradient
 from furrow.estimation.vo_refine import StereoIntrinsics
 from furrow.streams import StereoCalibration
 
@@ -351,10 +352,8 @@ def match_stereo(
     return u_r, ok
 
 
-BIAS_NEIGHBOURS = 12
+BIAS_NEIGHBOURS = AFFINE_NEIGHBOURS
 """Matches in the local affine fit of the disparity (the point itself included)."""
-BIAS_MAX_GRADIENT = 1.0
-"""Disparity gradients (px/px) beyond this are not trusted (a depth edge, a wrong match)."""
 
 
 def window_bias(img: np.ndarray, uv: np.ndarray, flow: np.ndarray, window_px: int) -> np.ndarray:
@@ -371,11 +370,10 @@ def window_bias(img: np.ndarray, uv: np.ndarray, flow: np.ndarray, window_px: in
     mip-mapping leave the window's near rows the texture; it passes for a disparity offset
     and moves the VO's scale with the ground's texture. ``J`` is a local affine fit of the
     matched ``flow`` (N, 2) (a plane in space moves affinely, to first order) over the
-    :data:`BIAS_NEIGHBOURS` nearest matches; fits that do not hold (a depth edge, wrong
-    matches: residual spread >= 1 px or a gradient beyond :data:`BIAS_MAX_GRADIENT`) give no
-    correction."""
-    from scipy.spatial import cKDTree
-
+    :data:`BIAS_NEIGHBOURS` nearest matches (one pass of
+    :func:`furrow.estimation.affine_track.local_flow_gradient`); fits that do not hold (a
+    depth edge, wrong matches: a residual spread or a gradient beyond that function's limits)
+    give no correction."""
     n = uv.shape[0]
     out = np.zeros((n, 2))
     if n < BIAS_NEIGHBOURS:
@@ -402,45 +400,15 @@ def window_bias(img: np.ndarray, uv: np.ndarray, flow: np.ndarray, window_px: in
     tot = S[..., 0].sum(axis=2)  # (N, 3): M's [xx, xy, yy]
     m_u = S[..., 1].sum(axis=2) + (cu - uv[:, 0])[:, None] * tot
     m_v = S[..., 0] @ offs.astype(np.float64) + (cv_ - uv[:, 1])[:, None] * tot
-    # local affine fit flow = J (x - x_i) + c over the nearest matches (normal equations)
-    _, nb = cKDTree(uv).query(uv, k=BIAS_NEIGHBOURS)
-    uv64 = np.asarray(uv, np.float64)
-    U = uv64[nb, 0] - uv64[:, None, 0]
-    V = uv64[nb, 1] - uv64[:, None, 1]
-    f64 = np.asarray(flow, np.float64)
-    Y = f64[nb] - f64[:, None, :]  # (N, k, 2), relative to the point's own (same J, residuals)
-    a0, a1, a2 = (U * U).sum(1) + 1e-6, (U * V).sum(1), U.sum(1)
-    a3, a4, a5 = (V * V).sum(1) + 1e-6, V.sum(1), BIAS_NEIGHBOURS + 1e-6
-    b = np.stack([np.einsum("nk,nkc->nc", U, Y), np.einsum("nk,nkc->nc", V, Y), Y.sum(1)], 1)
-    # coef = AtA^-1 AtY by the adjugate of the symmetric 3x3 [[a0 a1 a2] [a1 a3 a4] [a2 a4 a5]]
-    c00, c01, c02 = a3 * a5 - a4 * a4, a2 * a4 - a1 * a5, a1 * a4 - a2 * a3
-    c11, c12, c22 = a0 * a5 - a2 * a2, a1 * a2 - a0 * a4, a0 * a3 - a1 * a1
-    idet = 1.0 / (a0 * c00 + a1 * c01 + a2 * c02)
-    coef = (
-        np.stack(
-            [
-                c00[:, None] * b[:, 0] + c01[:, None] * b[:, 1] + c02[:, None] * b[:, 2],
-                c01[:, None] * b[:, 0] + c11[:, None] * b[:, 1] + c12[:, None] * b[:, 2],
-                c02[:, None] * b[:, 0] + c12[:, None] * b[:, 1] + c22[:, None] * b[:, 2],
-            ],
-            1,
-        )
-        * idet[:, None, None]
-    )  # (N, 3, 2): rows d/du, d/dv, c; columns flow u, v
-    # residual sum of squares of the least-squares fit: sum Y^2 - coef . AtY
-    rss = (Y * Y).sum(axis=(1, 2)) - (coef * b).sum(axis=(1, 2))
-    spread = np.sqrt(np.maximum(rss, 0.0) / BIAS_NEIGHBOURS)
-    # sum_x G(x) J (x - x0) = G_u J[:, :, 0] + G_v J[:, :, 1], J[:, i, j] = coef[:, j, i]
-    (ju_u, ju_v), (jv_u, jv_v) = coef[:, 0].T, coef[:, 1].T  # d flow_(u, v) / d u, / d v
+    # J: the local affine fit of the matched flow over the nearest matches
+    J, fit_ok = local_flow_gradient(uv, flow, BIAS_NEIGHBOURS, robust=False)
+    # sum_x G(x) J (x - x0) = G_u J[:, :, 0] + G_v J[:, :, 1]
+    ju_u, ju_v, jv_u, jv_v = J[:, 0, 0], J[:, 1, 0], J[:, 0, 1], J[:, 1, 1]
     rhs_u = m_u[:, 0] * ju_u + m_u[:, 1] * ju_v + m_v[:, 0] * jv_u + m_v[:, 1] * jv_v
     rhs_v = m_u[:, 1] * ju_u + m_u[:, 2] * ju_v + m_v[:, 1] * jv_u + m_v[:, 2] * jv_v
     a, b, c = tot.T
     det = a * c - b * b
-    ok = (
-        (det > 1e-6 * np.maximum(a + c, 1e-12) ** 2)
-        & (np.abs(coef[:, :2]).max(axis=(1, 2)) <= BIAS_MAX_GRADIENT)
-        & (spread < 1.0)
-    )
+    ok = (det > 1e-6 * np.maximum(a + c, 1e-12) ** 2) & fit_ok
     det = np.where(ok, det, 1.0)  # M^-1 rhs by the 2x2 adjugate
     out[:, 0] = np.where(ok, (c * rhs_u - b * rhs_v) / det, 0.0)
     out[:, 1] = np.where(ok, (a * rhs_v - b * rhs_u) / det, 0.0)

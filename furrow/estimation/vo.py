@@ -379,13 +379,12 @@ class StereoVO:
             levels=c.klt_levels,
             max_error=c.klt_max_error,
         )
-        if c.track_affine and ok.sum() >= AFFINE_NEIGHBOURS:
-            k = np.flatnonzero(ok)
-            dst[k], done = refine_affine(src_img, dst_img, src[k], dst[k], c.klt_window_px)
-            ok[k] = done
-        elif c.track_bias_correction and ok.sum() >= 12:
-            k = np.flatnonzero(ok)
-            dst[k] -= window_bias(src_img, src[k], dst[k] - src[k], c.klt_window_px)
+        if (c.track_affine or c.track_bias_correction) and ok.sum() >= AFFINE_NEIGHBOURS:
+            k = np.flatnonzero(ok)  # both fit the flow over its AFFINE_NEIGHBOURS nearest
+            if c.track_affine:
+                dst[k], ok[k] = refine_affine(src_img, dst_img, src[k], dst[k], c.klt_window_px)
+            else:
+                dst[k] -= window_bias(src_img, src[k], dst[k] - src[k], c.klt_window_px)
         return dst, ok
 
     def _track_right(
