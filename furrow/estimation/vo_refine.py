@@ -180,17 +180,22 @@ def _meas(P: np.ndarray, K: StereoIntrinsics) -> np.ndarray:
     return out
 
 
+def _meas_jacobian_entries(P: np.ndarray, K: StereoIntrinsics):
+    """The five non-zeros (each (N,)) of d(u_left, disparity, v) / d(x, y, z) at points
+    ``P`` (N, 3): ``a`` = du/dx, ``b`` = du/dz, ``c`` = d disparity/dz, ``d`` = dv/dy,
+    ``e`` = dv/dz."""
+    iz = 1.0 / P[:, 2]
+    iz2 = iz * iz
+    a, d = K.fx * iz, K.fy * iz
+    b, c, e = -K.fx * P[:, 0] * iz2, -K.fx * K.baseline_m * iz2, -K.fy * P[:, 1] * iz2
+    return a, b, c, d, e
+
+
 def _meas_jacobian(P: np.ndarray, K: StereoIntrinsics) -> np.ndarray:
     """(N, 3, 3) d(u_left, disparity, v) / d(x, y, z)."""
-    x, y, z = P[:, 0], P[:, 1], P[:, 2]
-    iz = 1.0 / z
-    iz2 = iz * iz
+    a, b, c, d, e = _meas_jacobian_entries(P, K)
     J = np.zeros((P.shape[0], 3, 3))
-    J[:, 0, 0] = K.fx * iz
-    J[:, 0, 2] = -K.fx * x * iz2
-    J[:, 1, 2] = -K.fx * K.baseline_m * iz2
-    J[:, 2, 1] = K.fy * iz
-    J[:, 2, 2] = -K.fy * y * iz2
+    J[:, 0, 0], J[:, 0, 2], J[:, 1, 2], J[:, 2, 1], J[:, 2, 2] = a, b, c, d, e
     return J
 
 
@@ -198,11 +203,8 @@ def _hess_grad(Z: np.ndarray, w: np.ndarray, r: np.ndarray, K: StereoIntrinsics)
     """``J^T W J`` (N, 3, 3) and ``J^T W r`` (N, 3) of the ``(u_left, disparity, v)``
     observations of points ``Z`` (N, 3) with per-row weights ``w`` and residuals ``r``
     (N, 3), ``J`` = :func:`_meas_jacobian` (five non-zeros), and the disparity row's
-    ``d/dz`` (N,)."""
-    iz = 1.0 / Z[:, 2]
-    iz2 = iz * iz
-    a, d = K.fx * iz, K.fy * iz
-    b, c, e = -K.fx * Z[:, 0] * iz2, -K.fx * K.baseline_m * iz2, -K.fy * Z[:, 1] * iz2
+    ``d/dz`` (N,), ``c`` of :func:`_meas_jacobian_entries`."""
+    a, b, c, d, e = _meas_jacobian_entries(Z, K)
     w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
     H = np.empty((Z.shape[0], 3, 3))
     H[:, 0, 0] = w0 * a * a
@@ -219,10 +221,7 @@ def _hess_grad(Z: np.ndarray, w: np.ndarray, r: np.ndarray, K: StereoIntrinsics)
 def _meas_leverage(Z: np.ndarray, C: np.ndarray, K: StereoIntrinsics) -> np.ndarray:
     """``diag(J C J^T)`` (N, 3) for the ``(u_left, disparity, v)`` Jacobian ``J`` at points
     ``Z`` (N, 3) and their covariances ``C`` (N, 3, 3)."""
-    iz = 1.0 / Z[:, 2]
-    iz2 = iz * iz
-    a, d = K.fx * iz, K.fy * iz
-    b, c, e = -K.fx * Z[:, 0] * iz2, -K.fx * K.baseline_m * iz2, -K.fy * Z[:, 1] * iz2
+    a, b, c, d, e = _meas_jacobian_entries(Z, K)
     c22 = C[:, 2, 2]
     return np.column_stack(
         [
@@ -329,7 +328,10 @@ class _Problem:
         return out
 
     def jacobians(self, T, X, P, active):
-        """J_ref_X, J_cur_X (N,3,3), J_cur_p (N,3,dim) and J_ref_p (N,3,dim) or None."""
+        """J_ref_X, J_cur_X (N,3,3), J_cur_p (N,3,dim) and J_ref_p (N,3,dim) or None: the
+        full Jacobians, which the solve no longer forms (:meth:`normal_equations` and the
+        leverages work from 3x3 blocks); tests/test_vo.py checks them against numerical
+        derivatives and the block formulas against their products."""
         a_ref, a_cur = self.masks(active)
         J_ref_X = _meas_jacobian(X, self.K)
         Jp = _meas_jacobian(P, self.K) * a_cur[:, :, None]
@@ -425,8 +427,8 @@ class _Problem:
         lev_cur = _meas_leverage(P, C_cur, self.K)
         if self.est:
             dd = S_inv[6, 6]
-            c_ref = -self.K.fx * self.K.baseline_m / X[:, 2] ** 2  # d disparity / d z
-            c_cur = -self.K.fx * self.K.baseline_m / P[:, 2] ** 2
+            c_ref = _meas_jacobian_entries(X, self.K)[2]  # d disparity / d z
+            c_cur = _meas_jacobian_entries(P, self.K)[2]
             x_d = S_pX[:, 6, :]  # Cov(dX, d delta)
             p_d = L @ S_inv[:6, 6] + x_d @ R  # Cov(dP, d delta)
             lev_ref[:, 1] += dd - 2.0 * c_ref * x_d[:, 2]
