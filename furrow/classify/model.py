@@ -261,13 +261,16 @@ def pool_weights(
     grid = grid[grid.sum(axis=1) > 0]
     rows = np.arange(n)
 
+    def loss_of(lp: np.ndarray) -> float:
+        return float(-(sw * lp[rows, y]).sum())
+
     def score(w: np.ndarray) -> tuple[float, float]:
         lp = pooled_log_proba(logp, w)
-        return float(-(sw * lp[rows, y]).sum()), float((sw * (lp.argmax(1) == y)).sum())
+        return loss_of(lp), float((sw * (lp.argmax(1) == y)).sum())
 
     best_w, best_ll = grid[0], np.inf
-    for w in grid:
-        ll, _ = score(w)
+    for w in grid:  # the log loss alone: the accuracy only for the chosen point
+        ll = loss_of(pooled_log_proba(logp, w))
         if ll < best_ll - 1e-12:
             best_w, best_ll = w, ll
     acc: dict[str, float] = {}
@@ -417,13 +420,12 @@ class TerrainClassifier:
                 stack = self._fit_stack(combo, table.loc[rows], y_all[rows], runs_all[rows])
                 if stack is not None:
                     self.stacks_[combo] = stack
-        if self.fusion == "late":  # the full combination; patches missing a set: joint SVMs
-            for combo in [c for c in combos[:1] if len(c) > 1 and c in self.submodels_]:
-                rows = labelled & np.logical_and.reduce([avail[s] for s in combo])
-                pool = self._fit_pool(combo, table.loc[rows], y_all[rows], runs_all[rows])
-                if pool is not None:
-                    self.pools_[combo] = pool
-        self.__dict__.pop("_oof_cache", None)
+        # late fusion: the full combination only (patches missing a set: the joint SVMs)
+        if self.fusion == "late" and len(self.sets) > 1 and self.sets in self.submodels_:
+            rows = labelled & np.logical_and.reduce([avail[s] for s in self.sets])
+            pool = self._fit_pool(self.sets, table.loc[rows], y_all[rows], runs_all[rows])
+            if pool is not None:
+                self.pools_[self.sets] = pool
         if self.sets not in self.submodels_:
             n_full = int((labelled & np.logical_and.reduce([avail[s] for s in self.sets])).sum())
             raise ClassifierError(
@@ -605,22 +607,14 @@ class TerrainClassifier:
     ) -> np.ndarray:
         """(N, K) out-of-fold log-probabilities of the sub-model of ``combo`` on ``rows``,
         refitted (calibration included) on each fold's training side; uniform where no fold
-        predicts. Kept for the rest of :meth:`fit`: the pools of a model share their
-        per-set members, and the same rows give the same folds."""
-        key = (combo, rows.index.to_numpy().tobytes())
-        cache = self.__dict__.setdefault("_oof_cache", {})
-        if key in cache:
-            return cache[key]
+        predicts."""
         k = len(self.classes_)
         out = np.full((len(y), k), np.log(1.0 / k))
         for tr, te in folds:
             if len(set(y[tr])) < 2:
                 continue
             sub = self._fit_one(combo, rows.iloc[tr], y[tr], self._weights(y[tr], runs[tr]))
-            X = rows.iloc[te][sub.columns].to_numpy(np.float64)
-            pred = sub.pipeline.predict(X).astype(str).astype(object)
-            out[te] = _floored_log(self._scores(sub, X, pred))
-        cache[key] = out
+            out[te] = _floored_log(self._predict_sub(sub, rows.iloc[te])[1])
         return out
 
     def _sub(self, combo: tuple[str, ...]) -> SubModel | None:
@@ -717,12 +711,7 @@ class TerrainClassifier:
             live = [(m, w) for m, w in zip(pool.members, pool.weights, strict=True) if w > 0]
             if len(live) == 1 and live[0][1] == 1.0:  # one member alone: its own vote
                 return self._predict_sub(self._sub(live[0][0]), rows)
-            logp = []
-            for m, _ in live:
-                sub = self._sub(m)
-                X = rows[sub.columns].to_numpy(np.float64)
-                pred = sub.pipeline.predict(X).astype(str).astype(object)
-                logp.append(_floored_log(self._scores(sub, X, pred)))
+            logp = [_floored_log(self._predict_sub(self._sub(m), rows)[1]) for m, _ in live]
             p = np.exp(pooled_log_proba(np.stack(logp), np.array([w for _, w in live])))
             return np.asarray(self.classes_, object)[p.argmax(axis=1)], p
         stack = getattr(self, "stacks_", {}).get(combo)

@@ -18,6 +18,7 @@ import sklearn
 
 from furrow import __version__
 from furrow.classify.model import TerrainClassifier
+from furrow.classify.sets import spec_name
 from furrow.errors import ClassifierError, WriterError
 
 __all__ = ["MODEL_FILE", "SIDECAR_FILE", "load_model", "read_sidecar", "save_model"]
@@ -61,7 +62,7 @@ def _sidecar(model: TerrainClassifier, config_hash: str | None, extra: dict[str,
         "stacks": [
             {
                 "sets": list(combo),
-                "members": ["+".join(m) for m in st.members],
+                "members": [spec_name(m) for m in st.members],
                 "chosen": st.chosen,
                 "cv_protocol": st.protocol,
                 "cv_accuracy": st.cv_accuracy,
@@ -71,7 +72,7 @@ def _sidecar(model: TerrainClassifier, config_hash: str | None, extra: dict[str,
         "pools": [
             {
                 "sets": list(combo),
-                "members": ["+".join(m) for m in pool.members],
+                "members": [spec_name(m) for m in pool.members],
                 "weights": pool.weights,
                 "cv_protocol": pool.protocol,
                 "cv_accuracy": pool.cv_accuracy,
