@@ -532,10 +532,10 @@ def proprio_feature_table(
     }
     side_speed = np.abs(wheels.side_omega_rad_s()) * veh.wheel_radius_m
     # samples where the vehicle stands: left out of a travel patch's statistics
-    still_w = side_speed.mean(axis=1) < pcfg.still_speed_m_s
-    still_i = _interp(imu.t_ns, wheels.t_ns, still_w.astype(np.float64)) > 0.5
-    if not fcfg.standing_excluded:
-        still_w[:], still_i[:] = False, False
+    still_w = still_i = None
+    if fcfg.standing_excluded:
+        still_w = side_speed.mean(axis=1) < pcfg.still_speed_m_s
+        still_i = _interp(imu.t_ns, wheels.t_ns, still_w.astype(np.float64)) > 0.5
 
     feats: dict[str, np.ndarray] = {}
     n_imu = np.zeros(n_p, np.int64)
@@ -547,7 +547,7 @@ def proprio_feature_table(
         m = rows.size
         # the samples of the statistics: in a travel patch, those where the vehicle moves
         gi_s, gw_s = gi, gw
-        if kind != "time":
+        if kind != "time" and still_w is not None:
             gi_s, gw_s = _moving_only(gi, still_i, m), _moving_only(gw, still_w, m)
         part = _aggregate_motion_resistance(series[kind], gw_s, m)
         # turning: the mean body yaw rate (gyro z) over the row (deg/s)

@@ -64,6 +64,12 @@ def forward_speed_m_s(t_ns: np.ndarray, T: np.ndarray) -> np.ndarray:
     return np.einsum("nj,nj->n", T[:, :3, 0], v_world)
 
 
+NOTED_STATS = ("gnss_receiver", "attitude_sigma")
+"""``SmoothedRun.stats`` entries that explain a choice the smoothing made from the log (the
+GNSS receiver class and its bias model; the IMU orientation's sigma and where it came from),
+each a dict with a one-line ``note``, in this order in metrics.json's notes."""
+
+
 @dataclass
 class SmoothedRun:
     """A smoothed run: per keyframe k (N of them), all in SI units.
@@ -104,6 +110,11 @@ class SmoothedRun:
     travel_reduction_std_stat: float | None = None
     travel_reduction_std_sys: float | None = None
     calibrated: bool = False
+
+    def noted_stats(self) -> dict[str, dict[str, Any]]:
+        """The :data:`NOTED_STATS` entries of ``stats`` the smoothing made (copies), each a
+        dict with a one-line ``note``: what metrics.json keeps and its notes list."""
+        return {k: dict(self.stats[k]) for k in NOTED_STATS if self.stats.get(k) is not None}
 
     def __len__(self) -> int:
         return int(self.t_ns.size)

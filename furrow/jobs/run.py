@@ -108,15 +108,8 @@ def run_pipeline(
         metrics["config_hash"] = config_hash(cfg)
         metrics["input_checksum"] = input_checksum(src)
         metrics["input"] = str(src)
-        gnss_note = [metrics["gnss_receiver"]["note"]] if "gnss_receiver" in metrics else []
-        att_note = [metrics["attitude_sigma"]["note"]] if "attitude_sigma" in metrics else []
-        metrics["notes"] = [
-            *preset_note,
-            *gnss_note,
-            *att_note,
-            *feature_notes,
-            *map_files.notes,
-        ]
+        graph_notes = [s["note"] for s in smoothed.noted_stats().values()]
+        metrics["notes"] = [*preset_note, *graph_notes, *feature_notes, *map_files.notes]
         with clock("report"):
             files["report"] = tmp / "report.html"
             _write_report(tmp, run, smoothed, layers, patches, map_files, metrics, cfg, far)
@@ -502,10 +495,7 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
     }
     if vo is not None:
         m["vo"] = {"keyframes": len(vo), "failed_pairs": vo.n_failed, "pairs": len(vo.quality)}
-    if smoothed.stats.get("gnss_receiver") is not None:  # the receiver class and bias model
-        m["gnss_receiver"] = dict(smoothed.stats["gnss_receiver"])
-    if smoothed.stats.get("attitude_sigma") is not None:  # the IMU orientation's sigma, whence
-        m["attitude_sigma"] = dict(smoothed.stats["attitude_sigma"])
+    m.update(smoothed.noted_stats())  # the receiver class, the orientation's sigma
     truth = evaluate_against_truth(smoothed, run)
     from furrow.graph.api import nees_blocks
 

@@ -67,10 +67,7 @@ def smooth_to_folder(
         "stats": {k: v for k, v in result.stats.items() if isinstance(v, int | float | str)},
         **evaluate_against_truth(result, run),
     }
-    if result.stats.get("gnss_receiver") is not None:  # the receiver class and bias model
-        metrics["gnss_receiver"] = dict(result.stats["gnss_receiver"])
-    if result.stats.get("attitude_sigma") is not None:  # the IMU orientation's sigma, whence
-        metrics["attitude_sigma"] = dict(result.stats["attitude_sigma"])
+    metrics.update(result.noted_stats())  # the receiver class, the orientation's sigma
     if not np.isfinite(result.travel_reduction):  # VO-only graph: no wheel travel, no slip
         for name in [k for k in metrics if k.startswith(("travel_reduction", "slip_mean"))]:
             del metrics[name]
