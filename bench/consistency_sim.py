@@ -312,25 +312,19 @@ def slip_sigma_parts(res: Any, run: Run) -> dict[str, float]:
 CALIBRATIONS = ("rtk", "rtk+vo", "none")
 
 
-class _VOPath:
-    """The part of a VOResult furrow's calibrate job reads (keyframe times and poses),
-    chained from the cached RelativeMotions (a failed step repeats the pose before it)."""
+def _vo_path(vo: RelativeMotions) -> Any:
+    """The cached RelativeMotions as the VOResult furrow's calibrate job reads (keyframe
+    times and poses, one segment): the valid steps chained (a failed step is left out, so the
+    pose before it stands for it)."""
+    from furrow.estimation.vo import VOResult
+    from furrow.graph.lie import compose_chain
 
-    def __init__(self, vo: RelativeMotions) -> None:
-        v = vo.subset(vo.valid)
-        t = [int(v.t0_ns[0])] if len(v) else []
-        T = [np.eye(4)] if len(v) else []
-        for t1, Tr in zip(v.t1_ns, v.T_rel, strict=True):
-            t.append(int(t1))
-            T.append(T[-1] @ Tr)
-        self.t_ns = np.array(t, np.int64)
-        self.T_world_cam = np.array(T).reshape(-1, 4, 4)
-
-    def T_world_body(self, T_body_cam: np.ndarray) -> np.ndarray:  # noqa: N802, N803
-        from furrow.estimation.vo_refine import se3_inverse
-
-        T_bc = np.asarray(T_body_cam, float)
-        return T_bc @ self.T_world_cam @ se3_inverse(T_bc)
+    v = vo.subset(vo.valid)
+    if len(v) == 0:
+        t, T = np.zeros(0, np.int64), np.zeros((0, 4, 4))
+    else:
+        t, T = np.r_[v.t0_ns[:1], v.t1_ns].astype(np.int64), compose_chain(np.eye(4), v.T_rel)
+    return VOResult(t, T, np.zeros(len(t), int), np.arange(len(t)), [], [])
 
 
 def calibration(
@@ -354,7 +348,7 @@ def calibration(
         data = vo_steps("reference", seed, cache, resolution, None)
         if not _same_streams(sim.run, data["render"]["run"]):
             raise SystemExit(f"reference seed {seed}: the image-free run differs from the render")
-        vo = _VOPath(data["vo"])
+        vo = _vo_path(data["vo"])
     return calibrate([sim.run], cfg, vo_results=[vo]).calibration
 
 

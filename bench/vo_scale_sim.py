@@ -153,6 +153,21 @@ def _sampled_steps(res, caps, n_samples: int):
             yield fr, fc, cap
 
 
+def _true_reprojection(sim, K, T_bc, z_ref: np.ndarray, fr: int, fc: int):
+    """The keyframe ``fr``'s observations ``z_ref`` (u_left, u_right, v) under the truth:
+    their depth from the renderer's depth map ``Zr``, the true camera motion ``T`` from frame
+    ``fr`` to ``fc``, the points in frame ``fc``'s camera ``P`` and their projection there
+    ``uv_t`` (where a perfect track would put them)."""
+    Twr = sim.T_world_body(float(sim.camera_t_s[fr]))
+    Twc = sim.T_world_body(float(sim.camera_t_s[fc]))
+    Zr = _sample(sim.renderer.depth(Twr, 0), z_ref[:, [0, 2]])
+    X = np.column_stack([(z_ref[:, 0] - K.cx) * Zr / K.fx, (z_ref[:, 2] - K.cy) * Zr / K.fy, Zr])
+    T = se3_inverse(Twr @ T_bc) @ (Twc @ T_bc)
+    P = (X - T[:3, 3]) @ T[:3, :3]
+    uv_t = np.column_stack([K.fx * P[:, 0] / P[:, 2] + K.cx, K.fy * P[:, 1] / P[:, 2] + K.cy])
+    return Zr, T, P, uv_t
+
+
 def matcher_figures(sim, res, caps, truth, K, n_samples: int) -> dict[str, np.ndarray]:
     """Measured minus true disparity of the keyframes' points (reference side of each step and
     current side), the track errors, from the renderer's depth maps at a sample of steps."""
@@ -162,22 +177,14 @@ def matcher_figures(sim, res, caps, truth, K, n_samples: int) -> dict[str, np.nd
     out: dict[str, list] = {k: [] for k in ("d_meas", "d_true", "inlier", "track_err", "cur_err")}
     for fr, fc, cap in _sampled_steps(res, caps, n_samples):
         z_ref, z_cur = cap.args[0], cap.args[1]
-        Twr = sim.T_world_body(float(sim.camera_t_s[fr]))
-        Twc = sim.T_world_body(float(sim.camera_t_s[fc]))
-        Zr = _sample(sim.renderer.depth(Twr, 0), z_ref[:, [0, 2]])
+        Zr, _, P, uv_t = _true_reprojection(sim, K, T_bc, z_ref, fr, fc)
         dt = fxb / Zr + off
         dm = z_ref[:, 0] - z_ref[:, 1]
         out["d_meas"].append(dm)
         out["d_true"].append(dt)
         out["inlier"].append(cap.result.inliers)
-        # true projection of the reference point into the current frame
-        X = np.column_stack(
-            [(z_ref[:, 0] - K.cx) * Zr / K.fx, (z_ref[:, 2] - K.cy) * Zr / K.fy, Zr]
-        )
-        T = se3_inverse(Twr @ T_bc) @ (Twc @ T_bc)
-        P = (X - T[:3, 3]) @ T[:3, :3]
-        uv_t = np.column_stack([K.fx * P[:, 0] / P[:, 2] + K.cx, K.fy * P[:, 1] / P[:, 2] + K.cy])
         out["track_err"].append(z_cur[:, [0, 2]] - uv_t)
+        Twc = sim.T_world_body(float(sim.camera_t_s[fc]))
         Zc = _sample(sim.renderer.depth(Twc, 0), z_cur[:, [0, 2]])
         ok = np.isfinite(z_cur[:, 1])
         e = np.full(len(Zc), np.nan)
@@ -205,21 +212,11 @@ def substitution_figures(sim, res, caps, truth, K, n_samples: int) -> dict[str, 
         r = cap.result
         a = r.inliers & np.isfinite(cap.args[1][:, 1])
         z_ref, z_cur = cap.args[0][a], cap.args[1][a]
-        Twr = sim.T_world_body(float(sim.camera_t_s[fr])) @ T_bc
-        Twc = sim.T_world_body(float(sim.camera_t_s[fc])) @ T_bc
-        Zr = _sample(
-            sim.renderer.depth(sim.T_world_body(float(sim.camera_t_s[fr])), 0), z_ref[:, [0, 2]]
-        )
-        X = np.column_stack(
-            [(z_ref[:, 0] - K.cx) * Zr / K.fx, (z_ref[:, 2] - K.cy) * Zr / K.fy, Zr]
-        )
-        T = se3_inverse(Twr) @ Twc
-        P = (X - T[:3, 3]) @ T[:3, :3]
+        Zr, T, P, uv_t = _true_reprojection(sim, K, T_bc, z_ref, fr, fc)
         ok = np.isfinite(P[:, 2]) & (P[:, 2] > 0.3)
         if ok.sum() < 20:
             continue
-        z_ref, z_cur, P, Zr = z_ref[ok], z_cur[ok], P[ok], Zr[ok]
-        uv_t = np.column_stack([K.fx * P[:, 0] / P[:, 2] + K.cx, K.fy * P[:, 1] / P[:, 2] + K.cy])
+        z_ref, z_cur, P, Zr, uv_t = z_ref[ok], z_cur[ok], P[ok], Zr[ok], uv_t[ok]
         d_ref, d_cur = fxb / Zr + off, fxb / P[:, 2] + off
 
         def with_(z, u=None, d=None):
