@@ -499,6 +499,18 @@ class GraphConfig(_Model):
             "in the random-walk noise; 0 follows the level alone"
         ),
     )
+    slip_level_passes: int = Field(
+        2,
+        ge=1,
+        le=5,
+        description=(
+            "level_adaptive: passes whose walk follows the level, each taking the level from "
+            "the pass before (the first from the run-wide walk's pass). That pass's slip is "
+            "noisy (0.27 %% rms off the truth on furrow.sim's mixed seed 1 under RTK, 0.09 %% "
+            "after): its level and jumps made the walk 1.4x the truth's, the walk the truth's "
+            "slip gives; a second level pass takes it to 1.0x and a third changes it by 2 %%"
+        ).replace("%%", "%"),
+    )
     slip_random_walk_kernel: Literal["none", "huber", "cauchy"] = Field(
         "none",
         description=(
@@ -641,12 +653,18 @@ class GraphConfig(_Model):
         ),
     )
     wheel_travel_sigma_frac: float = Field(
-        0.01,
+        0.002,
         gt=0,
         description=(
-            "accumulating error of the wheel travel per keyframe step (fraction): uneven "
-            "ground, tyre deflection, rate noise"
-        ),
+            "accumulating error of the wheel travel per keyframe step (fraction): the "
+            "encoders' rate noise and the sides' counts; tyre deflection and uneven ground are "
+            "part of the travel reduction itself (zero-condition radius), which the slip's walk "
+            "follows. 0.01 until issue 24, a first guess: on furrow.sim's runs the travel "
+            "against (1 - true TR) x the true path, less the latch jitter, wanders by "
+            "0.25-0.33 %% per 0.05 m step, most of it the true slip's own short-scale change, "
+            "and 1 %% made the slip sigma 1.6x its error (99.8-100 %% of keyframes within 2 "
+            "sigma with RTK; 98.5-98.8 %% at 0.2 %%, bench/consistency_sim.py)"
+        ).replace("%%", "%"),
     )
     wheel_count_jitter_s: float = Field(
         0.001,

@@ -361,6 +361,35 @@ def test_level_adaptive_two_passes_batch_and_fixed_lag_agree(mixed):
     assert np.all(np.isfinite(fl.slip_std)) and np.all(np.isfinite(batch.slip_std))
 
 
+def test_level_passes_take_the_walk_to_the_truths_on_firm_ground():
+    """On firm ground (0.3 % slip) the run-wide walk's slip is as noisy as the slip itself,
+    so the walk its level and jumps give is several times the one the true slip gives; each
+    level pass takes the level from a less noisy slip (graph.slip_level_passes)."""
+    from furrow.graph import smooth
+    from furrow.graph.smoothers import level_adaptive_slip_sigmas
+
+    syn = synthetic_run(60.0, seed=4, terrain="firm")
+    cfg = FurrowConfig()
+    problem = build_problem(syn.run, cfg, syn.vo)
+    truth = level_adaptive_slip_sigmas(problem, syn.slip_true, cfg)
+
+    def walk_over_truth(slip: np.ndarray) -> float:
+        return float(np.median(level_adaptive_slip_sigmas(problem, slip, cfg) / truth))
+
+    ratios, rmse = [walk_over_truth(batch_smooth(problem, cfg).slip)], []
+    for passes in (1, 2):
+        c = cfg.model_copy(deep=True)
+        c.graph.slip_level_passes = passes
+        res = smooth(problem, c)
+        assert res.stats["slip_level_passes"] == passes
+        ratios.append(walk_over_truth(res.slip))
+        rmse.append(float(np.sqrt(np.mean((res.slip - syn.slip_true) ** 2))))
+    assert ratios[0] > 2.5  # the first pass's noise: 3.6x
+    assert ratios[0] > ratios[1] > ratios[2]  # 1.8x, then 1.5x
+    assert ratios[2] < 0.5 * ratios[0]
+    assert rmse[1] < 0.8 * rmse[0]
+
+
 def test_slip_weighted_sum_std_matches_the_joint_marginal(linearised):
     import gtsam
 

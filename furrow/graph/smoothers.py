@@ -950,10 +950,10 @@ def level_adaptive_slip_sigmas(
 def smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> SmoothedRun:
     """Run the smoother the config names (``graph.smoother``: batch or fixed_lag).
 
-    With ``graph.slip_process = "level_adaptive"`` (the default) it runs twice: a first pass
-    with the run-wide random walk (two iterations, no covariances) gives the slip's local
-    level, then the reported pass, warm-started from the first, uses
-    :func:`level_adaptive_slip_sigmas`.
+    With ``graph.slip_process = "level_adaptive"`` (the default) a first pass with the
+    run-wide random walk (two iterations, no covariances) gives the slip's local level, then
+    ``graph.slip_level_passes`` passes, each warm-started from the one before, use
+    :func:`level_adaptive_slip_sigmas` of the slip before them; the last is the reported one.
     """
     cfg = config or FurrowConfig()
     once = fixed_lag_smooth if cfg.graph.smoother == "fixed_lag" else batch_smooth
@@ -966,17 +966,18 @@ def smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> Smoothe
     # second-pass slip as thirty; the second pass then iterates to convergence
     first_cfg.graph.max_iterations = min(cfg.graph.max_iterations, 2)
     first = once(problem, first_cfg)
-    sig = level_adaptive_slip_sigmas(problem, first.slip, cfg)
-    second = problem.with_slip_walk(sig, cfg.graph.slip_random_walk_kernel)
-    res = once(
-        second.warm_started(
-            first.T_world_body,
-            first.latent_z,
-            first.stats.get("vo_scale_departure"),
-        ),
-        cfg,
-    )
+    res = first
+    for i in range(cfg.graph.slip_level_passes):
+        sig = level_adaptive_slip_sigmas(problem, res.slip, cfg)
+        level = problem.with_slip_walk(sig, cfg.graph.slip_random_walk_kernel)
+        # only the reported pass needs the covariances
+        pass_cfg = cfg if i == cfg.graph.slip_level_passes - 1 else first_cfg
+        res = once(
+            level.warm_started(res.T_world_body, res.latent_z, res.stats.get("vo_scale_departure")),
+            pass_cfg,
+        )
     res.stats["first_pass_s"] = float(first.stats.get("optimise_s", 0.0))
     res.stats["first_pass_iterations"] = first.stats.get("iterations")
+    res.stats["slip_level_passes"] = cfg.graph.slip_level_passes
     res.stats["smooth_s"] = time.perf_counter() - t0
     return res

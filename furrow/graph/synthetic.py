@@ -51,10 +51,11 @@ def terrain_slip_profile(
     """Terrain segments (start_m, end_m, slip) covering [0, length_m].
 
     ``mixed``: 4-15 m segments drawn from dirt (0.02), grass (0.06), gravel (0.10), ploughed
-    (0.16); ``high_slip``: alternating 10 m segments of 0.05 and 0.30; ``constant``: 0.05.
+    (0.16); ``high_slip``: alternating 10 m segments of 0.05 and 0.30; ``constant``: 0.05;
+    ``firm``: 0.003 (concrete or a dry track, where the VO's noise is as large as the slip).
     """
-    if kind == "constant":
-        return [(0.0, float(length_m), 0.05)]
+    if kind in ("constant", "firm"):
+        return [(0.0, float(length_m), 0.05 if kind == "constant" else 0.003)]
     segs = []
     s = 0.0
     i = 0
