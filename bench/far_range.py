@@ -5,7 +5,8 @@ out and back under two lights (``furrow.jobs.demo.training_routes``; ``--train-p
 presets alone, one light each, the training before issue 25), cut to ``--train-duration`` s and
 rendered at ``--resolution``, each go through ``furrow run`` (which
 writes the run's far-range tiles, ``far_range_tiles.npz``), and ``furrow train`` fits the
-colour+proprio patch classifier and the far-range appearance model on them. Test: the
+patch classifier (``--features``; the config's default sets, as the demo trains, unless given)
+and the far-range appearance model on them. Test: the
 ``parcels`` preset (fields, a yard and a headland beside and across the route, so most of what
 the camera sees is ground the vehicle never touches) with ``--seeds``, each through
 ``furrow run`` with the model; the run refits the far-range model with its own near-range
@@ -78,6 +79,11 @@ def simulated(route_name: str, seed: int, duration_s, resolution, cache: Path, r
         _simulate_task(route, key, folder, FurrowConfig())
         print(f"  simulated {folder.name} in {time.perf_counter() - t0:.0f} s", flush=True)
     return folder
+
+
+def test_dir(cache: Path, spec: str, seed: int) -> Path:
+    """The output of the parcels run ``seed`` labelled by the ``spec`` patch classifier."""
+    return cache / "test" / spec / f"parcels-{seed}"
 
 
 def processed(sim: Path, out: Path, cfg: FurrowConfig, model: Path | None = None) -> dict:
@@ -297,6 +303,11 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         help="runs per training preset: 2 out and back under two lights (the demo's), 1 the preset",
     )
     ap.add_argument("--test-duration", type=float, default=None, help="cut the parcels runs (s)")
+    ap.add_argument(
+        "--features",
+        default=None,
+        help="the patch classifier's sets (default: classifier.features, as furrow demo trains)",
+    )
     ap.add_argument("--cache", type=Path, default=cache_dir("furrow_far_range"))
 
 
@@ -311,13 +322,14 @@ def prepare(args: argparse.Namespace, cfg: FurrowConfig) -> tuple[Path, dict[int
         sim = simulated(name, 100 + i, args.train_duration, res, cache, route)
         processed(sim, cache / "runs" / name, cfg)
         runs.append(cache / "runs" / name)
-    model = cache / "model"
+    spec = args.features or cfg.classifier.features
+    model = cache / f"model-{spec}"
     stamp = model / "model.json"
     if not stamp.is_file() or any(
         (r / "metrics.json").stat().st_mtime > stamp.stat().st_mtime for r in runs
     ):
         t0 = time.perf_counter()
-        trained = train_model(runs, model, "colour+proprio", cfg)
+        trained = train_model(runs, model, spec, cfg)
         print(
             f"  furrow train: {trained.features} on {trained.n_patches} patches, "
             f"{trained.far_range_tiles} far-range tiles, in {time.perf_counter() - t0:.0f} s",
@@ -326,7 +338,7 @@ def prepare(args: argparse.Namespace, cfg: FurrowConfig) -> tuple[Path, dict[int
     tests = {}
     for seed in seeds:
         sim = simulated("parcels", seed, args.test_duration, res, cache)
-        tests[seed] = processed(sim, cache / "test" / f"parcels-{seed}", cfg, model)
+        tests[seed] = processed(sim, test_dir(cache, spec, seed), cfg, model)
     return model, tests
 
 
@@ -339,9 +351,10 @@ def main() -> None:
         f"far-range bench: seeds {args.seeds}, {args.resolution}; load before {load()}", flush=True
     )
     model, tests = prepare(args, cfg)
+    spec = args.features or cfg.classifier.features
     rows, oracle = [], []
     for seed, m in tests.items():
-        out = args.cache / "test" / f"parcels-{seed}"
+        out = test_dir(args.cache, spec, seed)
         pacc = m.get("classification", {}).get("accuracy")
         rows.append((seed, m.get("far_range", {}), pacc))
         oracle.append((seed, with_true_near_labels(out, model), None))
@@ -352,7 +365,7 @@ def main() -> None:
         place[seed] = {fs: placement(sim, cfg, far_stereo=fs) for fs in (False, True)}
 
     print(f"\nload after {load()}")
-    table(rows, "end to end: near-range labels from the colour+proprio patch classifier")
+    table(rows, f"end to end: near-range labels from the {spec} patch classifier")
     table(oracle, "the far-range method alone: the true near-range labels (furrow map)")
     print("\ntile placement against the truth (true poses): 3-D error of the ground centre (m)")
     for fs, name in ((False, "plane beyond 8 m (before)"), (True, "stereo ground surface")):

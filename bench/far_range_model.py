@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from _common import parse_args
-from far_range import QUICK, add_arguments, prepare
+from far_range import QUICK, add_arguments, prepare, test_dir
 
 from furrow.config import FurrowConfig, load_config
 from furrow.farrange import FarRangeModel, tile_run
@@ -29,9 +29,9 @@ from furrow.jobs.map import PosesFromFile, truth_raster
 BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0))
 
 
-def tiles_with_truth(cache: Path, seed: int):
+def tiles_with_truth(cache: Path, spec: str, seed: int):
     sim = cache / "sims" / f"parcels-{seed}"
-    out = cache / "test" / f"parcels-{seed}"
+    out = test_dir(cache, spec, seed)
     cfg = load_config([out / "config.yaml"])
     run = read_run(sim, cfg)
     poses = PosesFromFile(out / "trajectory_tum.txt")
@@ -50,9 +50,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_arguments(ap)
     args = parse_args(ap, {**QUICK, "seeds": "1,2"})  # leave one seed out: two at least
-    prepare(args, FurrowConfig())  # the runs of bench/far_range.py, from its cache
+    cfg = FurrowConfig()
+    prepare(args, cfg)  # the runs of bench/far_range.py, from its cache
+    spec = args.features or cfg.classifier.features
     seeds = [int(s) for s in args.seeds.split(",")]
-    data = {s: tiles_with_truth(args.cache, s) for s in seeds}
+    data = {s: tiles_with_truth(args.cache, spec, s) for s in seeds}
     print(
         "held-out seed  model         "
         + "  ".join(f"{lo:g}-{hi:g} m" for lo, hi in BINS)
