@@ -260,6 +260,50 @@ def test_vo_scale_relative_and_absolute(monkeypatch):
     assert "vo_m" in res.legs
 
 
+def test_vo_scale_counts_only_the_travel_the_vo_measured(monkeypatch):
+    """A VO that loses the images for 1.2 s in each straight leg starts a new segment at its
+    last pose (furrow.estimation.vo), so its path lacks the lost frames' travel. The ratio is
+    taken over what each segment measured; the wheels' travel over the gaps made the VO look
+    1.6 % short on furrow.sim's reference seed 6 (lambda +1.23 % against the true -0.12 %,
+    sigma 0.04 %)."""
+    import furrow.estimation.vo as vo_mod
+
+    run = reference_run()
+    lam_true = 0.004
+    t_ns, xy = run.metadata["t_ns"], run.metadata["xy"]
+    t = (t_ns - t_ns[0]) * 1e-9
+    lost = np.zeros(t.size, bool)
+    for k in range(4):  # the middle of each 50 s leg (legs and 18.8 s turns from t = 2 s)
+        mid = 2.0 + k * (50.0 + math.pi * 3.0 / 0.5) + 25.0
+        lost |= (t >= mid) & (t < mid + 1.2)
+    keep = ~lost
+    restart = np.flatnonzero(np.diff(lost.astype(int)) == -1) + 1  # first frame after a gap
+    seg = np.cumsum(np.isin(np.arange(t.size), restart))
+    pos = xy / (1 + lam_true)
+    for i in restart:  # each new segment starts at the last pose before its gap
+        last = np.flatnonzero(keep[:i])[-1]
+        pos[i:] -= pos[i] - pos[last]
+
+    class FakeVO:
+        def __init__(self, segment):
+            self.t_ns, self._T = t_ns[keep], np.tile(np.eye(4), (int(keep.sum()), 1, 1))
+            self._T[:, :2, 3] = pos[keep]
+            if segment:
+                self.segment = seg[keep]
+
+        def T_world_body(self, T_bc):
+            return self._T
+
+    lams = {}
+    for segment in (False, True):
+        monkeypatch.setattr(vo_mod, "run_vo", lambda stereo, cfg, s=segment: FakeVO(s))
+        res = calibrate([replace(run, stereo=(t_ns, xy))], FurrowConfig())
+        lams[segment] = res.calibration.vo_scale
+        sd = float(np.sqrt(np.asarray(res.calibration.covariance)[2, 2]))
+    assert lams[False] - lam_true > 0.004  # the gaps' 4 x 0.6 m of 100 m counted as VO's
+    assert lams[True] == pytest.approx(lam_true, abs=max(3 * sd, 5e-4))
+
+
 def test_real_vulpi_concrete_runs_are_refused_with_what_to_add(data_root):
     """The six real Vulpi CONCRETE runs are a natural reference, but they log no GNSS and no
     camera: calibrate says what an absolute reference would take."""

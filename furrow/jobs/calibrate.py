@@ -97,6 +97,7 @@ class _RunData:
     t0_ns: int = 0
     vo_t_s: np.ndarray | None = None
     vo_xyz_m: np.ndarray | None = None
+    vo_segment: np.ndarray | None = None  # (M,) the VO's segment per keyframe
     surface: str | None = None
 
 
@@ -346,6 +347,8 @@ def _prepare(
         T = vo.T_world_body(cfg.sensors.T_body_cam())
         d.vo_t_s = (vo.t_ns - t0) * 1e-9
         d.vo_xyz_m = T[:, :3, 3]
+        seg = getattr(vo, "segment", None)
+        d.vo_segment = np.zeros(len(d.vo_t_s), int) if seg is None else np.asarray(seg, int)
     return d
 
 
@@ -596,22 +599,28 @@ def _vo_ratio(
 ) -> tuple[float | None, float | None, float | None]:
     """q = (1 + lambda) / (1 + rho_bar): the counted travel over the VO's on the straight
     legs (length-weighted), its variance (leg scatter over sqrt(n), floored) and the spread
-    of the per-run ratios (the VO scale's run-to-run spread) when there are several runs."""
+    of the per-run ratios (the VO scale's run-to-run spread) when there are several runs.
+
+    Each leg counts only where the VO measured it (:func:`_vo_spans`): a VO that lost the
+    images starts a new segment at the last pose, with no motion for the frames it lost, and
+    the wheels' travel over them would make the VO look short (by 1.6 % on furrow.sim's
+    reference seed 6, three losses of 1.2 s)."""
     rows = []
     for d in data:
         if d.vo_t_s is None or d.vo_xyz_m is None or len(d.vo_t_s) < 2:
             continue
+        count = d.count_side_m.mean(axis=1)
         for j, (a, b) in enumerate(d.legs):
             ta, tb = d.t_s[a], d.t_s[b]
             if ta < d.vo_t_s[0] or tb > d.vo_t_s[-1]:
                 continue
-            p = np.column_stack([np.interp([ta, tb], d.vo_t_s, d.vo_xyz_m[:, k]) for k in range(3)])
-            # the VO's path length over the leg (its steps, not the chord: undulation)
-            m = (d.vo_t_s > ta) & (d.vo_t_s < tb)
-            pts = np.vstack([p[:1], d.vo_xyz_m[m], p[1:]])
-            L = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
-            c = float(d.count_side_m[b].mean() - d.count_side_m[a].mean())
-            rows.append((d.name, j, L, c))
+            L = c = 0.0
+            for t, xyz in _vo_spans(d, ta, tb):
+                # the VO's path length over the span (its steps, not the chord: undulation)
+                L += float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())
+                c += float(np.diff(np.interp([t[0], t[-1]], d.t_s, count))[0])
+            if L > 0.0:
+                rows.append((d.name, j, L, c))
     if not rows:
         return None, None, None
     for name, j, L, _ in rows:
@@ -631,6 +640,24 @@ def _vo_ratio(
         qr = [c[[r[0] == n for r in rows]].sum() / L[[r[0] == n for r in rows]].sum() for n in runs]
         run_sd = float(np.std(qr, ddof=1))
     return q, var_q, run_sd
+
+
+def _vo_spans(d: _RunData, ta: float, tb: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The parts of [ta, tb] (s) inside one VO segment each: their times (the ends and the
+    VO keyframes between) and the VO's positions at them (interpolated at the ends)."""
+    seg = d.vo_segment if d.vo_segment is not None else np.zeros(len(d.vo_t_s), int)
+    out = []
+    for s in np.unique(seg):
+        i = np.flatnonzero(seg == s)
+        lo, hi = max(ta, d.vo_t_s[i[0]]), min(tb, d.vo_t_s[i[-1]])
+        if hi <= lo:
+            continue
+        ts, xs = d.vo_t_s[i], d.vo_xyz_m[i]
+        inner = (ts > lo) & (ts < hi)
+        t = np.concatenate([[lo], ts[inner], [hi]])
+        xyz = np.column_stack([np.interp(t, ts, xs[:, k]) for k in range(3)])
+        out.append((t, xyz))
+    return out
 
 
 def _drivetrain_loss(
