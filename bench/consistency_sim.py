@@ -314,17 +314,27 @@ CALIBRATIONS = ("rtk", "rtk+vo", "none")
 
 def _vo_path(vo: RelativeMotions) -> Any:
     """The cached RelativeMotions as the VOResult furrow's calibrate job reads (keyframe
-    times and poses, one segment): the valid steps chained (a failed step is left out, so the
-    pose before it stands for it)."""
+    times, poses and segments): the valid steps chained. Where no step links two keyframes (the
+    VO lost the images, or a step failed) a new segment starts at the last pose, as
+    furrow.estimation.vo starts one, so that the calibration counts only measured travel."""
     from furrow.estimation.vo import VOResult
     from furrow.graph.lie import compose_chain
 
     v = vo.subset(vo.valid)
     if len(v) == 0:
-        t, T = np.zeros(0, np.int64), np.zeros((0, 4, 4))
-    else:
-        t, T = np.r_[v.t0_ns[:1], v.t1_ns].astype(np.int64), compose_chain(np.eye(4), v.T_rel)
-    return VOResult(t, T, np.zeros(len(t), int), np.arange(len(t)), [], [])
+        return VOResult(np.zeros(0, np.int64), np.zeros((0, 4, 4)), np.zeros(0, int), [], [], [])
+    T1 = compose_chain(np.eye(4), v.T_rel)  # (n + 1): the start, then each step's end
+    breaks = np.r_[False, v.t0_ns[1:] != v.t1_ns[:-1]]  # step k starts a segment
+    t, T, seg = [int(v.t0_ns[0])], [T1[0]], [0]
+    for k in range(len(v)):
+        if breaks[k]:
+            t.append(int(v.t0_ns[k]))
+            T.append(T1[k])
+            seg.append(seg[-1] + 1)
+        t.append(int(v.t1_ns[k]))
+        T.append(T1[k + 1])
+        seg.append(seg[-1])
+    return VOResult(np.array(t, np.int64), np.stack(T), np.array(seg), np.arange(len(t)), [], [])
 
 
 def calibration(
