@@ -323,18 +323,18 @@ def _vo_path(vo: RelativeMotions) -> Any:
     v = vo.subset(vo.valid)
     if len(v) == 0:
         return VOResult(np.zeros(0, np.int64), np.zeros((0, 4, 4)), np.zeros(0, int), [], [], [])
-    T1 = compose_chain(np.eye(4), v.T_rel)  # (n + 1): the start, then each step's end
-    breaks = np.r_[False, v.t0_ns[1:] != v.t1_ns[:-1]]  # step k starts a segment
-    t, T, seg = [int(v.t0_ns[0])], [T1[0]], [0]
-    for k in range(len(v)):
-        if breaks[k]:
-            t.append(int(v.t0_ns[k]))
-            T.append(T1[k])
-            seg.append(seg[-1] + 1)
-        t.append(int(v.t1_ns[k]))
-        T.append(T1[k + 1])
-        seg.append(seg[-1])
-    return VOResult(np.array(t, np.int64), np.stack(T), np.array(seg), np.arange(len(t)), [], [])
+    T = compose_chain(np.eye(4), v.T_rel)  # (n + 1): the start, then each step's end
+    t = np.r_[v.t0_ns[:1], v.t1_ns].astype(np.int64)
+    starts = np.r_[False, v.t0_ns[1:] != v.t1_ns[:-1]]  # step k starts a segment
+    seg = np.r_[0, np.cumsum(starts)]
+    k = np.flatnonzero(starts)  # each new segment's first keyframe: the last pose, at t0
+    at = k + 1
+    t, T, seg = (
+        np.insert(t, at, v.t0_ns[k]),
+        np.insert(T, at, T[k], axis=0),
+        np.insert(seg, at, seg[at]),
+    )
+    return VOResult(t, T, seg, np.arange(len(t)), [], [])
 
 
 def calibration(

@@ -81,6 +81,11 @@ def simulated(route_name: str, seed: int, duration_s, resolution, cache: Path, r
     return folder
 
 
+def feature_spec(args: argparse.Namespace, cfg: FurrowConfig) -> str:
+    """The patch classifier's sets: ``--features``, else the config's (as furrow demo trains)."""
+    return args.features or cfg.classifier.features
+
+
 def test_dir(cache: Path, spec: str, seed: int) -> Path:
     """The output of the parcels run ``seed`` labelled by the ``spec`` patch classifier."""
     return cache / "test" / spec / f"parcels-{seed}"
@@ -322,7 +327,7 @@ def prepare(args: argparse.Namespace, cfg: FurrowConfig) -> tuple[Path, dict[int
         sim = simulated(name, 100 + i, args.train_duration, res, cache, route)
         processed(sim, cache / "runs" / name, cfg)
         runs.append(cache / "runs" / name)
-    spec = args.features or cfg.classifier.features
+    spec = feature_spec(args, cfg)
     model = cache / f"model-{spec}"
     stamp = model / "model.json"
     if not stamp.is_file() or any(
@@ -351,7 +356,7 @@ def main() -> None:
         f"far-range bench: seeds {args.seeds}, {args.resolution}; load before {load()}", flush=True
     )
     model, tests = prepare(args, cfg)
-    spec = args.features or cfg.classifier.features
+    spec = feature_spec(args, cfg)
     rows, oracle = [], []
     for seed, m in tests.items():
         out = test_dir(args.cache, spec, seed)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from _common import parse_args
-from far_range import QUICK, add_arguments, prepare, test_dir
+from far_range import QUICK, add_arguments, feature_spec, prepare, test_dir
 
 from furrow.config import FurrowConfig, load_config
 from furrow.farrange import FarRangeModel, tile_run
@@ -52,7 +52,7 @@ def main() -> None:
     args = parse_args(ap, {**QUICK, "seeds": "1,2"})  # leave one seed out: two at least
     cfg = FurrowConfig()
     prepare(args, cfg)  # the runs of bench/far_range.py, from its cache
-    spec = args.features or cfg.classifier.features
+    spec = feature_spec(args, cfg)
     seeds = [int(s) for s in args.seeds.split(",")]
     data = {s: tiles_with_truth(args.cache, spec, s) for s in seeds}
     print(

@@ -960,21 +960,19 @@ def smooth(problem: GraphProblem, config: FurrowConfig | None = None) -> Smoothe
     if cfg.graph.slip_process == "random_walk":
         return once(problem, cfg)
     t0 = time.perf_counter()
-    first_cfg = cfg.model_copy(deep=True)
-    first_cfg.graph.covariances = "none"
-    # the level needs no converged optimum: on the simulated runs two iterations give the same
-    # second-pass slip as thirty; the second pass then iterates to convergence
-    first_cfg.graph.max_iterations = min(cfg.graph.max_iterations, 2)
-    first = once(problem, first_cfg)
-    res = first
+    # a pass whose slip only gives the next pass its level needs no converged optimum and no
+    # covariances: on the simulated runs two iterations give the same next-pass slip as
+    # thirty; the reported (last) pass iterates to convergence
+    level_cfg = cfg.model_copy(deep=True)
+    level_cfg.graph.covariances = "none"
+    level_cfg.graph.max_iterations = min(cfg.graph.max_iterations, 2)
+    first = res = once(problem, level_cfg)
     for i in range(cfg.graph.slip_level_passes):
         sig = level_adaptive_slip_sigmas(problem, res.slip, cfg)
         level = problem.with_slip_walk(sig, cfg.graph.slip_random_walk_kernel)
-        # only the reported pass needs the covariances
-        pass_cfg = cfg if i == cfg.graph.slip_level_passes - 1 else first_cfg
         res = once(
             level.warm_started(res.T_world_body, res.latent_z, res.stats.get("vo_scale_departure")),
-            pass_cfg,
+            cfg if i == cfg.graph.slip_level_passes - 1 else level_cfg,
         )
     res.stats["first_pass_s"] = float(first.stats.get("optimise_s", 0.0))
     res.stats["first_pass_iterations"] = first.stats.get("iterations")

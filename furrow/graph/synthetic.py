@@ -45,6 +45,10 @@ class SyntheticRun:
     segments: list[tuple[float, float, float]] = field(default_factory=list)
 
 
+_CONSTANT_SLIP = {"constant": 0.05, "firm": 0.003}
+"""The one-terrain profiles' slip."""
+
+
 def terrain_slip_profile(
     length_m: float, rng: np.random.Generator, kind: str = "mixed"
 ) -> list[tuple[float, float, float]]:
@@ -54,8 +58,8 @@ def terrain_slip_profile(
     (0.16); ``high_slip``: alternating 10 m segments of 0.05 and 0.30; ``constant``: 0.05;
     ``firm``: 0.003 (concrete or a dry track, where the VO's noise is as large as the slip).
     """
-    if kind in ("constant", "firm"):
-        return [(0.0, float(length_m), 0.05 if kind == "constant" else 0.003)]
+    if kind in _CONSTANT_SLIP:
+        return [(0.0, float(length_m), _CONSTANT_SLIP[kind])]
     segs = []
     s = 0.0
     i = 0

@@ -645,7 +645,7 @@ def _vo_ratio(
 def _vo_spans(d: _RunData, ta: float, tb: float) -> list[tuple[np.ndarray, np.ndarray]]:
     """The parts of [ta, tb] (s) inside one VO segment each: their times (the ends and the
     VO keyframes between) and the VO's positions at them (interpolated at the ends)."""
-    seg = d.vo_segment if d.vo_segment is not None else np.zeros(len(d.vo_t_s), int)
+    seg = d.vo_segment
     out = []
     for s in np.unique(seg):
         i = np.flatnonzero(seg == s)
