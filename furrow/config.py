@@ -425,6 +425,15 @@ class VOConfig(_Model):
             "noisy one moved the whole run; KITTI drift 0.664 % vs 0.641 % without)"
         ),
     )
+    offset_from_calibration: bool = Field(
+        True,
+        description=(
+            "with a calibration that holds the rig's disparity offset (furrow calibrate on "
+            "reference runs with images), hold the offset fixed at it instead of estimating "
+            "it again (CalibrationConfig.vo_settings): the VO/wheel ratio lambda is calibrated "
+            "for that offset"
+        ),
+    )
     disparity_offset_px: float = Field(0.0, description="known offset, or the estimate's start")
     disparity_offset_prior_sigma_px: float = Field(0.5, gt=0, description="sigma of the start")
     disparity_offset_walk_px: float = Field(
@@ -1019,6 +1028,21 @@ class CalibrationConfig(_Model):
     covariance: list[list[float]] | None = Field(
         None, description="3 x 3 covariance of [rho_left, rho_right, lambda]"
     )
+    disparity_offset_px: float | None = Field(
+        None,
+        description=(
+            "the stereo rig's disparity offset (true = measured + offset, px at "
+            "disparity_offset_width_px), estimated by the VO on the reference runs; lambda is "
+            "the scale of a VO that holds the offset at this value, and so is every field "
+            "run's (VOConfig.offset_from_calibration). None: not calibrated"
+        ),
+    )
+    disparity_offset_sigma_px: float | None = Field(
+        None, ge=0, description="the reference VO's standard deviation of that estimate"
+    )
+    disparity_offset_width_px: int | None = Field(
+        None, gt=0, description="width of the images the offset is in px of"
+    )
     effective_track_m: float | None = Field(
         None, gt=0, description="skid-steer yaw-rate scale: (v_right - v_left) / yaw rate"
     )
@@ -1045,6 +1069,26 @@ class CalibrationConfig(_Model):
     runs: list[CalibrationRunRecord] = Field(default_factory=list)
     furrow_version: str | None = None
     sha256: str | None = Field(None, description="checksum of the calibration's values")
+
+    def vo_settings(self, vo: VOConfig, width_px: int) -> VOConfig:
+        """``vo`` for a run whose images are ``width_px`` wide: with the calibration's
+        disparity offset held fixed (scaled from its images' width: the offset is a shift of
+        the principal points, in px) when the calibration has one and
+        ``vo.offset_from_calibration`` is on, else ``vo`` itself. The offset is a constant of
+        the rig; estimated again on each run it moved with the ground's texture (on
+        furrow.sim's concrete reference 0.05-0.13 px more negative than on the fields), and
+        lambda, calibrated with the reference's estimate, did not carry over."""
+        if not (self.calibrated and vo.offset_from_calibration):
+            return vo
+        if self.disparity_offset_px is None:
+            return vo
+        scale = width_px / (self.disparity_offset_width_px or width_px)
+        return vo.model_copy(
+            update={
+                "estimate_disparity_offset": False,
+                "disparity_offset_px": self.disparity_offset_px * scale,
+            }
+        )
 
     def constants_prior(
         self, vehicle: VehicleConfig, vo_scale_prior_sigma: float

@@ -304,6 +304,84 @@ def test_vo_scale_counts_only_the_travel_the_vo_measured(monkeypatch):
     assert lams[True] == pytest.approx(lam_true, abs=max(3 * sd, 5e-4))
 
 
+class _OffsetVO:
+    """A VO whose scale follows its disparity offset's error, as the stereo VO's does: its path
+    is the truth / (1 + lambda) x (1 + GAIN (offset - the rig's true offset)). Estimated, the
+    offset lands at ``estimate`` (the ground's texture pulls it); held, at the given value."""
+
+    GAIN = 0.02  # scale per px of offset error (furrow.sim's rig at 320 px: 0.9-2.2 %/px)
+    TRUE = -0.05
+
+    def __init__(self, t_ns, xy, lam, offset, estimated, width=320):
+        self.t_ns = t_ns
+        self._T = np.tile(np.eye(4), (t_ns.size, 1, 1))
+        self._T[:, :2, 3] = xy / (1 + lam) * (1 + self.GAIN * (offset - self.TRUE))
+        self.disparity_offset_px = offset
+        self.disparity_offset_sigma_px = 0.004 if estimated else float("nan")
+        self.disparity_offset_estimated = estimated
+        self.image_width_px = width
+
+    def T_world_body(self, T_bc):
+        return self._T
+
+
+def test_the_rigs_disparity_offset_is_calibrated_and_held_in_the_field(monkeypatch):
+    """The disparity offset is a constant of the rig, but the VO's estimate moves with the
+    ground (furrow.sim seeds 1-5: -0.10..-0.18 px on the concrete reference, -0.04..-0.12 on
+    the fields, truth -0.05), and the VO's scale moves with it: lambda calibrated with the
+    reference's estimate did not carry to a field run that estimated its own (seed 2: the
+    concrete VO +0.30 % long, the dirt road's -0.00 %). The calibration keeps the reference's
+    offset, measures lambda on a VO held at it, and the field runs hold it too: lambda then
+    corrects the field VO exactly, whatever the ground would have pulled its estimate to."""
+    import furrow.estimation.vo as vo_mod
+    from furrow.estimation.vo import vo_settings
+
+    run = reference_run()
+    lam_true = 0.004
+    t_ns, xy = run.metadata["t_ns"], run.metadata["xy"]
+    calls = []
+
+    def fake_run_vo(stereo, cfg):
+        calls.append(cfg)
+        if cfg.estimate_disparity_offset:  # concrete pulls the estimate to -0.15 px
+            return _OffsetVO(t_ns, xy, lam_true, -0.15, True)
+        return _OffsetVO(t_ns, xy, lam_true, cfg.disparity_offset_px, False)
+
+    monkeypatch.setattr(vo_mod, "run_vo", fake_run_vo)
+    res = calibrate([replace(run, stereo=(t_ns, xy))], FurrowConfig())
+    c = res.calibration
+    assert [k.estimate_disparity_offset for k in calls] == [True, False]
+    assert calls[1].disparity_offset_px == pytest.approx(-0.15)
+    assert c.disparity_offset_px == pytest.approx(-0.15)
+    assert c.disparity_offset_width_px == 320
+    sd = float(np.sqrt(np.asarray(c.covariance)[2, 2]))
+    scale_held = 1 + _OffsetVO.GAIN * (-0.15 - _OffsetVO.TRUE)  # the held VO's scale error
+    assert (1 + c.vo_scale) * scale_held == pytest.approx(1 + lam_true, abs=max(3 * sd, 5e-4))
+
+    # a field run at the same width holds the offset; at half the width, half of it in px
+    cfg = FurrowConfig()
+    cfg.calibration = c
+
+    class Stereo:
+        def __init__(self, w):
+            self.calibration = type("K", (), {"width": w})()
+
+    held = vo_settings(Stereo(320), cfg)
+    assert not held.estimate_disparity_offset and held.disparity_offset_px == pytest.approx(-0.15)
+    assert vo_settings(Stereo(160), cfg).disparity_offset_px == pytest.approx(-0.075)
+    # the field VO held at it is corrected by lambda exactly; one that re-estimated its offset
+    # on a field (-0.05 px there) comes out 0.2 % long
+    field_held = (1 + c.vo_scale) * scale_held
+    field_own = (1 + c.vo_scale) * (1 + _OffsetVO.GAIN * (-0.05 - _OffsetVO.TRUE))
+    assert field_held == pytest.approx(1 + lam_true, abs=5e-4)
+    assert field_own - (1 + lam_true) > 1.5e-3
+    # off: the config's own settings
+    cfg.vo.offset_from_calibration = False
+    assert vo_settings(Stereo(320), cfg).estimate_disparity_offset
+    # uncalibrated: unchanged
+    assert vo_settings(Stereo(320), FurrowConfig()).estimate_disparity_offset
+
+
 def test_real_vulpi_concrete_runs_are_refused_with_what_to_add(data_root):
     """The six real Vulpi CONCRETE runs are a natural reference, but they log no GNSS and no
     camera: calibrate says what an absolute reference would take."""

@@ -89,6 +89,7 @@ __all__ = [
     "VOResult",
     "run_vo",
     "vo_of_run",
+    "vo_settings",
 ]
 
 log = logging.getLogger(__name__)
@@ -161,7 +162,11 @@ class VOResult:
     starts after ``max_lost_frames`` failures; its first pose repeats the last pose of the
     previous segment and no motion links the two); ``frame_index`` (N,) index of each keyframe
     in the sequence; ``motions`` the relative motions between consecutive keyframes;
-    ``quality`` one record per stereo pair; ``timing_s`` seconds per stage.
+    ``quality`` one record per stereo pair; ``timing_s`` seconds per stage;
+    ``disparity_offset_px`` the stereo disparity offset at the end of the run (the final
+    estimate with ``disparity_offset_estimated``, else the fixed value; NaN when not known),
+    its standard deviation ``disparity_offset_sigma_px`` (NaN when fixed) and
+    ``image_width_px`` the width of the images it is in px of.
     """
 
     t_ns: np.ndarray
@@ -171,6 +176,10 @@ class VOResult:
     motions: list[RelativeMotion]
     quality: list[FrameQuality]
     timing_s: dict[str, float] = field(default_factory=dict)
+    disparity_offset_px: float = float("nan")
+    disparity_offset_sigma_px: float = float("nan")
+    disparity_offset_estimated: bool = False
+    image_width_px: int = 0
 
     def __len__(self) -> int:
         return int(self.t_ns.size)
@@ -201,6 +210,7 @@ class StereoVO:
     def __init__(self, calibration: StereoCalibration, config: VOConfig | None = None) -> None:
         self.cfg = config or VOConfig()
         self.rect = Rectifier.from_calibration(calibration)
+        self.width_px = int(calibration.width)
         self.K = self.rect.intrinsics
         A = np.eye(4)
         A[:3, :3] = self.rect.R_cam_rect
@@ -629,6 +639,12 @@ class StereoVO:
             motions=motions,
             quality=list(self._quality),
             timing_s=dict(self.timing),
+            disparity_offset_px=float(self._delta),
+            disparity_offset_sigma_px=(
+                math.sqrt(self._delta_var) if c.estimate_disparity_offset else float("nan")
+            ),
+            disparity_offset_estimated=bool(c.estimate_disparity_offset),
+            image_width_px=self.width_px,
         )
 
     def _backcorrected(
@@ -795,4 +811,11 @@ def vo_of_run(run, config) -> VOResult | None:
     if run.stereo is None or not config.graph.use_vo:
         return None
     log.info("stereo VO on %d pairs", len(run.stereo))
-    return run_vo(run.stereo, config.vo)
+    return run_vo(run.stereo, vo_settings(run.stereo, config))
+
+
+def vo_settings(stereo: StereoSequence, config) -> VOConfig:
+    """The VO settings for ``stereo`` under ``config`` (a FurrowConfig): ``config.vo`` with
+    the calibration's disparity offset held fixed when it has one
+    (:meth:`furrow.config.CalibrationConfig.vo_settings`)."""
+    return config.calibration.vo_settings(config.vo, int(stereo.calibration.width))

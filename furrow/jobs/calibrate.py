@@ -17,6 +17,10 @@ module estimates, with a joint covariance:
 - lambda: the VO's scale, true camera translation = (1 + lambda) x the VO's: the ratio of
   VO to wheel travel on the legs (relative), made absolute by rho when the reference is.
   Without an absolute reference but with stereo, only the ratio (the file says so).
+- the stereo rig's disparity offset: the VO's estimate on the reference runs (combined by
+  inverse variance), after which each run's VO runs again with the offset held at it, so that
+  lambda is the scale of the VO every field run uses (``CalibrationConfig.vo_settings``: the
+  offset held fixed, not estimated again on each ground, where it moved with the texture).
 - the drivetrain's loss current per side against wheel speed: what the motors draw on the
   hard straight legs beyond the rolling resistance of the hard surface
   (``calibration.hard_surface_fr``) and the grade and inertia, so that motion resistance can
@@ -98,6 +102,8 @@ class _RunData:
     vo_t_s: np.ndarray | None = None
     vo_xyz_m: np.ndarray | None = None
     vo_segment: np.ndarray | None = None  # (M,) the VO's segment per keyframe
+    vo: Any = None  # the VOResult the three above come from
+    stereo: Any = None  # the run's StereoSequence, for the VO's second pass
     surface: str | None = None
 
 
@@ -174,14 +180,15 @@ def calibrate(
     _check_leg_ratios(legs)
     # --- side difference and effective track from 1-s windows
     delta, var_delta, track, track_sd = _side_fit(data, rho_bar)
-    # --- the VO's scale against the wheels
+    # --- the rig's disparity offset, each VO held at it; then the VO's scale against the wheels
+    offset, offset_sd, offset_w, offset_notes = _rig_disparity_offset(data, cfg, say)
     lam, var_lam, cov_lr = None, None, 0.0
     q, var_q, run_sd = _vo_ratio(data, legs)
     if q is not None:
         lam = q * (1.0 + rho_bar) - 1.0
         var_lam = var_q + (q**2) * var_rho
         cov_lr = q * var_rho
-    notes = []
+    notes = list(offset_notes)
     if reference == "vo_only":
         notes.append(
             "no absolute reference (no RTK GNSS, no --distance-m): the rolling radii keep the "
@@ -207,6 +214,9 @@ def calibrate(
         vo_scale=lam,
         vo_scale_run_sigma=run_sd if run_sd is not None else CalibrationConfig().vo_scale_run_sigma,
         covariance=C.tolist(),
+        disparity_offset_px=offset,
+        disparity_offset_sigma_px=offset_sd,
+        disparity_offset_width_px=offset_w,
         effective_track_m=track,
         effective_track_std_m=track_sd,
         loss_current_a=loss0,
@@ -339,17 +349,75 @@ def _prepare(
         surface=found,
         gyro_bias_known=bool(bias_known),
     )
+    d.stereo = run.stereo
     if vo is None and run.stereo is not None:
         from furrow.estimation.vo import run_vo
 
-        vo = run_vo(run.stereo, cfg.vo)
+        vo = run_vo(run.stereo, cfg.vo)  # the config's own settings: the offset estimated
     if vo is not None:
-        T = vo.T_world_body(cfg.sensors.T_body_cam())
-        d.vo_t_s = (vo.t_ns - t0) * 1e-9
-        d.vo_xyz_m = T[:, :3, 3]
-        seg = getattr(vo, "segment", None)
-        d.vo_segment = np.zeros(len(d.vo_t_s), int) if seg is None else np.asarray(seg, int)
+        _attach_vo(d, vo, cfg)
     return d
+
+
+def _attach_vo(d: _RunData, vo: Any, cfg: FurrowConfig) -> None:
+    """``d``'s VO keyframe positions (body frame), times and segments from ``vo``."""
+    T = vo.T_world_body(cfg.sensors.T_body_cam())
+    d.vo = vo
+    d.vo_t_s = (vo.t_ns - d.t0_ns) * 1e-9
+    d.vo_xyz_m = T[:, :3, 3]
+    seg = getattr(vo, "segment", None)
+    d.vo_segment = np.zeros(len(d.vo_t_s), int) if seg is None else np.asarray(seg, int)
+
+
+def _rig_disparity_offset(
+    data: list[_RunData], cfg: FurrowConfig, say: Callable[[str], None]
+) -> tuple[float | None, float | None, int | None, list[str]]:
+    """The rig's disparity offset from the reference runs' VO: (offset px, its sigma, the
+    images' width, notes). Runs whose VO estimated the offset give their final estimates,
+    combined by inverse variance; each of them whose images are at hand runs its VO again
+    with the offset held there (its ``d.vo`` replaced), so that lambda is measured with the
+    offset the field runs hold. A VO given without images keeps its running estimate (noted).
+    A VO that held a fixed offset (the config's) gives that value. None without VO."""
+    with_vo = [
+        d
+        for d in data
+        if d.vo is not None and math.isfinite(getattr(d.vo, "disparity_offset_px", math.nan))
+    ]
+    if not with_vo:  # no VO, or VO results that do not say their offset
+        return None, None, None, []
+    widths = {int(d.vo.image_width_px) for d in with_vo}
+    if len(widths) > 1:
+        raise CalibrationError(
+            f"calibrate: the reference runs' images differ in width ({sorted(widths)} px): "
+            "calibrate each camera setting from its own runs"
+        )
+    width = widths.pop() or None
+    est = [
+        d
+        for d in with_vo
+        if d.vo.disparity_offset_estimated and math.isfinite(d.vo.disparity_offset_sigma_px)
+    ]
+    if not est:
+        return float(with_vo[0].vo.disparity_offset_px), None, width, []
+    w = np.array([d.vo.disparity_offset_sigma_px**-2.0 for d in est])
+    x = np.array([d.vo.disparity_offset_px for d in est])
+    offset, sigma = float(w @ x / w.sum()), float(w.sum() ** -0.5)
+    notes = []
+    from furrow.estimation.vo import run_vo
+
+    held = cfg.vo.model_copy(
+        update={"estimate_disparity_offset": False, "disparity_offset_px": offset}
+    )
+    for d in est:
+        if d.stereo is None:
+            notes.append(
+                f"{d.name}: its VO was given without the images, so lambda comes from a VO that "
+                "estimated the disparity offset as it went, not one held at the rig's"
+            )
+            continue
+        say(f"VO again on {d.name}, the disparity offset held at {offset:+.4f} px")
+        _attach_vo(d, run_vo(d.stereo, held), cfg)
+    return offset, sigma, width, notes
 
 
 def _in_memory_origin(run) -> str:
@@ -747,6 +815,10 @@ def _write_html(result: CalibrationResult, path: Path) -> Path:
         "VO scale lambda (%)": "not calibrated (no stereo)"
         if c.vo_scale is None
         else f"{100 * c.vo_scale:+.3f} +- {100 * sd[2]:.3f}",
+        "stereo disparity offset (px)": "not calibrated (no stereo)"
+        if c.disparity_offset_px is None
+        else f"{c.disparity_offset_px:+.4f} at {c.disparity_offset_width_px} px width, held "
+        "fixed in the field runs' VO",
         "effective track (m)": "no turns"
         if c.effective_track_m is None
         else f"{c.effective_track_m:.3f} +- {c.effective_track_std_m:.3f}",

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from furrow.config import FurrowConfig, dump_config
 from furrow.errors import ConfigError, DataError, WriterError
-from furrow.estimation.vo import VOResult, run_vo
+from furrow.estimation.vo import VOResult, run_vo, vo_settings
 from furrow.io.atomic import atomic_write_text
 from furrow.io.trajectory import Trajectory, write_tum
 
@@ -183,5 +183,5 @@ def vo_from_run(
     if frame == "auto":
         gt_frame = run.metadata.get("ground_truth_frame", "")
         frame = "camera" if gt_frame == "left_camera_optical" else "body"
-    result = run_vo(run.stereo, cfg.vo)
+    result = run_vo(run.stereo, vo_settings(run.stereo, cfg))
     return write_vo_outputs(result, out_dir, cfg, frame)
