@@ -20,7 +20,24 @@ import numpy as np
 from furrow.estimation.stereo_frontend import to_grey
 from furrow.streams import StereoSequence
 
-__all__ = ["cached_stereo", "render_key"]
+__all__ = ["VO_SOURCES", "cached_stereo", "render_key", "vo_code_key"]
+
+
+VO_SOURCES = ("vo.py", "vo_refine.py", "vo_pnp.py", "stereo_frontend.py", "affine_track.py")
+"""The files of furrow.estimation whose code makes the VO output (part of its cache key)."""
+
+
+def vo_code_key(vo_config) -> str:
+    """Hash of the VO's settings and of its source files (VO_SOURCES): a cached VO result is
+    reused only while both are unchanged (the renders are kept apart, :func:`cached_stereo`)."""
+    import json
+
+    import furrow.estimation as est
+
+    h = hashlib.sha256(json.dumps(vo_config.model_dump(), sort_keys=True).encode())
+    for name in VO_SOURCES:
+        h.update((Path(est.__file__).parent / name).read_bytes())
+    return h.hexdigest()[:12]
 
 
 def render_key(route, seed: int, resolution: tuple[int, int], duration_s: float | None) -> str:

@@ -11,7 +11,11 @@ GNSS) and uncalibrated. Figures, against the simulator's truth (sim_truth.json, 
 truth's travel_reduction):
 
 - calibration with RTK: r0 per side minus the truth (% of r), |error| < 2 sigma on how many
-  seeds; from VO alone: the wheel/VO ratio (1 + lambda) / (1 + rho) minus the truth's;
+  seeds; from VO alone: the wheel/VO ratio (1 + lambda) / (1 + rho) minus the truth's; the
+  rig's disparity offset (furrow calibrate's two VO passes: estimated, then held for lambda);
+- the VO scale error per terrain: (1 + lambda) x the field VO's path over the truth's - 1,
+  with the VO holding the calibration's offset (as the calibrated runs do) and estimating
+  its own (as before it was calibrated);
 - travel reduction per terrain (each train run is one terrain: its travel-weighted mean),
   mean absolute error in percentage points: calibrated with RTK, calibrated without GNSS,
   uncalibrated (with its bias: about the radius error) and whether its 2-sigma covers the
@@ -76,19 +80,6 @@ def shortened(route: str, leg_m: float | None):
     return r.model_copy(update={"segments": segs, "speed_m_s": speed})
 
 
-def vo_code_key(vo_config) -> str:
-    """Hash of the VO's settings and of its source files: a cached VO result is reused only
-    while both are unchanged (the renders are kept apart, :mod:`_render_cache`)."""
-    import hashlib
-
-    import furrow.estimation as est
-
-    h = hashlib.sha1(vo_config.model_dump_json().encode())
-    for name in ("stereo_frontend.py", "vo.py", "vo_refine.py", "vo_pnp.py"):
-        h.update((Path(est.__file__).parent / name).read_bytes())
-    return h.hexdigest()[:10]
-
-
 def simulated(
     route: str,
     seed: int,
@@ -96,14 +87,15 @@ def simulated(
     resolution: tuple[int, int],
     leg_m: float | None = None,
     duration_s: float | None = None,
+    vo_config: Any = None,
 ) -> dict[str, Any]:
     """A run's streams (images dropped), its VO and the simulator's truth. The rendered frames
     are cached (``cache/renders``, :func:`_render_cache.cached_stereo`) and so is the VO, keyed
     by its settings and code (:func:`vo_code_key`); the other streams and the truth are made
     again without images (seconds), so a change of the simulator's wheel or current models
     does not need a new rendering. ``leg_m``: see :func:`shortened`; ``duration_s`` cuts the
-    run."""
-    from _render_cache import cached_stereo, render_key
+    run; ``vo_config``: other VO settings than the simulator's config (a held offset)."""
+    from _render_cache import cached_stereo, render_key, vo_code_key
 
     from furrow.estimation.vo import run_vo
     from furrow.sim.simulate import build_run
@@ -116,7 +108,8 @@ def simulated(
         "truth": sim.truth,
         "config": sim.config,
     }
-    path = cache / "vo" / f"{key}_vo{vo_code_key(sim.config.vo)}.pkl"
+    vo_cfg = sim.config.vo if vo_config is None else vo_config
+    path = cache / "vo" / f"{key}_vo{vo_code_key(vo_cfg)}.pkl"
     if path.is_file():
         with open(path, "rb") as f:
             out.update(pickle.load(f))
@@ -124,7 +117,7 @@ def simulated(
     t0 = time.perf_counter()
     sim_img = build_run(route, seed, duration_s, resolution, images=True)
     stereo = cached_stereo(sim_img, route, seed, resolution, duration_s, cache)
-    vo = run_vo(stereo, sim.config.vo)
+    vo = run_vo(stereo, vo_cfg)
     got = {
         "vo_result": vo,
         "vo": RelativeMotions.from_vo_result(vo),
@@ -182,6 +175,39 @@ def fr_net_figures(d: dict[str, Any], res, cfg: FurrowConfig) -> tuple[float, fl
     return net, float(np.nanmean(tab.loc[ok, "fr"])), fr_true
 
 
+def print_order(g, train, seeds, what: str) -> None:
+    """The paper's class order pooled over the seeds, each neighbouring pair's separation in
+    sigmas of the difference (statistical: the calibration's share cancels between runs
+    calibrated the same way), and how many seeds have every pair in order and > 2 sigma."""
+    means = [g[g["route"] == r]["tr"].mean() for r in train]
+    stats = [
+        np.sqrt((g[g["route"] == r]["stat"] ** 2).sum()) / max(len(g[g["route"] == r]), 1)
+        for r in train
+    ]
+    order = all(means[i] < means[i + 1] for i in range(len(train) - 1))
+    print(
+        f"\npaper's order (pooled over {len(seeds)} seeds, calibrated, {what}): "
+        f"{'yes' if order else 'NO'}"
+    )
+    for i in range(len(train) - 1):
+        diff = means[i + 1] - means[i]
+        sig = math.hypot(stats[i], stats[i + 1])
+        print(
+            f"  {train[i]} -> {train[i + 1]}: {100 * diff:+.3f} pp = {diff / sig:.1f} sigma of the "
+            "difference (target > 2)"
+        )
+    per_seed_ok = 0
+    for seed in seeds:
+        gs = g[g["seed"] == seed].set_index("route").loc[list(train)]
+        per_seed_ok += all(
+            gs["tr"].iloc[i + 1] - gs["tr"].iloc[i]
+            > 2 * math.hypot(gs["stat"].iloc[i], gs["stat"].iloc[i + 1])
+            for i in range(len(train) - 1)
+        )
+    n_pairs = len(train) - 1
+    print(f"  per seed, all {n_pairs} pairs in order and > 2 sigma: {per_seed_ok} of {len(seeds)}")
+
+
 def parse_seeds(text: str) -> list[int]:
     if "-" in text:
         a, b = text.split("-")
@@ -215,9 +241,17 @@ def main() -> None:
     rows: list[dict[str, Any]] = []
     cal_rows = []
     kf_cover = []
+    vo_rows: list[dict[str, Any]] = []
     for seed in seeds:
         t0 = time.perf_counter()
-        ref = simulated("reference", seed, cache, res_px, leg_m=args.leg_m)
+        # furrow calibrate's two VO passes (jobs.calibrate._rig_disparity_offset), each cached:
+        # the offset estimated, then held at the estimate for lambda
+        ref_est = simulated("reference", seed, cache, res_px, leg_m=args.leg_m)
+        offset = float(ref_est["vo_result"].disparity_offset_px)
+        held = ref_est["config"].vo.model_copy(
+            update={"estimate_disparity_offset": False, "disparity_offset_px": offset}
+        )
+        ref = simulated("reference", seed, cache, res_px, leg_m=args.leg_m, vo_config=held)
         cfg0 = sim_graph_config(ref["config"])
         truth = ref["truth"]
         r = truth.r_undeformed_m
@@ -248,6 +282,8 @@ def main() -> None:
                 "lambda": cal.vo_scale,
                 "lambda_true": lam_true,
                 "lambda_sd": sd[2],
+                "offset": cal.disparity_offset_px,
+                "offset_true": -truth.disparity_offset_px,
                 "ratio_err_vo_only": q_vo / q_true - 1.0,
                 "track": cal.effective_track_m,
             }
@@ -256,7 +292,8 @@ def main() -> None:
             f"seed {seed}: r0 error left {100 * e_l:+.4f} % (sigma {100 * sd[0]:.4f} %), right "
             f"{100 * e_r:+.4f} % ({100 * sd[1]:.4f} %); lambda {100 * (cal.vo_scale or 0):+.3f} % "
             f"(true {100 * lam_true:+.3f} %, sigma {100 * sd[2]:.3f} %); VO-alone ratio error "
-            f"{100 * (q_vo / q_true - 1):+.4f} %; track {cal.effective_track_m}",
+            f"{100 * (q_vo / q_true - 1):+.4f} %; track {cal.effective_track_m}; disparity "
+            f"offset {offset:+.4f} px (true {-truth.disparity_offset_px:+.4f})",
             flush=True,
         )
         cfg_cal = cfg0.model_copy(deep=True)
@@ -264,12 +301,26 @@ def main() -> None:
         cfg_unc = cfg0.model_copy(deep=True)
         cfg_unc.calibration = CalibrationConfig()
         for route in train:
-            d = simulated(route, seed, cache, res_px, duration_s=args.train_duration)
-            for name, cfg, gnss in (
-                ("cal_rtk", cfg_cal, True),
-                ("cal_nognss", cfg_cal, False),
-                ("uncal_rtk", cfg_unc, True),
-                ("uncal_nognss", cfg_unc, False),
+            # the uncalibrated runs' VO estimates its offset; the calibrated ones' holds the
+            # calibration's (CalibrationConfig.vo_settings, as furrow run does)
+            d_unc = simulated(route, seed, cache, res_px, duration_s=args.train_duration)
+            vo_cal = cal.vo_settings(d_unc["config"].vo, res_px[0])
+            d_cal = simulated(
+                route, seed, cache, res_px, duration_s=args.train_duration, vo_config=vo_cal
+            )
+            vo_rows.append(
+                {
+                    "seed": seed,
+                    "route": route,
+                    "err": (1 + cal.vo_scale) / (1 + true_vo_scale(d_cal)) - 1.0,
+                    "err_own_offset": (1 + cal.vo_scale) / (1 + true_vo_scale(d_unc)) - 1.0,
+                }
+            )
+            for name, cfg, gnss, d in (
+                ("cal_rtk", cfg_cal, True, d_cal),
+                ("cal_nognss", cfg_cal, False, d_cal),
+                ("uncal_rtk", cfg_unc, True, d_unc),
+                ("uncal_nognss", cfg_unc, False, d_unc),
             ):
                 c = cfg.model_copy(deep=True)
                 c.sensors = d["config"].sensors
@@ -320,6 +371,26 @@ def main() -> None:
         f"{100 * (cr['lambda'] - cr['lambda_true']).abs().max():.4f} "
         f"% max (sigma {100 * cr['lambda_sd'].mean():.4f} %)"
     )
+    print(
+        "disparity offset: calibrated "
+        + " ".join(f"{x:+.3f}" for x in cr["offset"])
+        + f" px (true {cr['offset_true'].iloc[0]:+.3f})"
+    )
+    vr = pd.DataFrame(vo_rows)
+    print(
+        "\n== VO scale error per terrain: (1 + lambda with RTK) x the VO's path over the truth's "
+        "- 1, mean over the seeds (target |error| <= 0.1 %, spread <= 0.1 %) =="
+    )
+    for col, what in (("err", "offset held at the calibration's"), ("err_own_offset", "own")):
+        per = vr.groupby("route")[col].agg(["mean", "min", "max"]).loc[list(train)]
+        print(
+            f"  {what:>33}: "
+            + "  ".join(
+                f"{r.removeprefix('train-')} {100 * m:+.3f} % ({100 * lo:+.3f}..{100 * hi:+.3f})"
+                for r, (m, lo, hi) in per.iterrows()
+            )
+            + f"; spread {100 * (per['mean'].max() - per['mean'].min()):.3f} %"
+        )
     print("\n== travel reduction per terrain (each train run's travel-weighted mean) ==")
     df["err"] = df["tr"] - df["tr_true"]
     for mode, target in (
@@ -346,33 +417,9 @@ def main() -> None:
                 f"true {100 * gr['tr_true'].mean():.3f} %"
                 f"  MAE {100 * gr['err'].abs().mean():.3f} pp"
             )
+    for mode, what in (("cal_rtk", "with RTK"), ("cal_nognss", "without GNSS")):
+        print_order(df[df["mode"] == mode], train, seeds, what)
     g = df[df["mode"] == "cal_rtk"]
-    means = [g[g["route"] == r]["tr"].mean() for r in train]
-    stats = [
-        np.sqrt((g[g["route"] == r]["stat"] ** 2).sum()) / max(len(g[g["route"] == r]), 1)
-        for r in train
-    ]
-    order = all(means[i] < means[i + 1] for i in range(len(train) - 1))
-    print(
-        f"\npaper's order (pooled over {n} seeds, calibrated with RTK): {'yes' if order else 'NO'}"
-    )
-    for i in range(len(train) - 1):
-        diff = means[i + 1] - means[i]
-        sig = math.hypot(stats[i], stats[i + 1])
-        print(
-            f"  {train[i]} -> {train[i + 1]}: {100 * diff:+.3f} pp = {diff / sig:.1f} sigma of the "
-            "difference (target > 2)"
-        )
-    per_seed_ok = 0
-    for seed in seeds:
-        gs = g[g["seed"] == seed].set_index("route").loc[list(train)]
-        ok = all(
-            gs["tr"].iloc[i + 1] - gs["tr"].iloc[i]
-            > 2 * math.hypot(gs["stat"].iloc[i], gs["stat"].iloc[i + 1])
-            for i in range(len(train) - 1)
-        )
-        per_seed_ok += ok
-    print(f"  per seed, all {len(train) - 1} pairs in order and > 2 sigma: {per_seed_ok} of {n}")
     print(
         "\nper keyframe, calibrated with RTK: truth within 2 sigma for "
         f"{100 * np.mean(kf_cover):.1f} % "

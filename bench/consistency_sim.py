@@ -43,8 +43,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
-import json
 import os
 import pickle
 import sys
@@ -57,6 +55,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import cache_dir, parse_args  # noqa: E402
+from _render_cache import vo_code_key  # noqa: E402
 
 from furrow.config import FurrowConfig  # noqa: E402
 from furrow.graph import RelativeMotions  # noqa: E402
@@ -69,8 +68,6 @@ TARGETS = {
     "slip_within_2sigma": (0.90, 0.99),
     "attitude_bias_deg": 0.15,  # parcels
 }
-VO_SOURCES = ("vo.py", "vo_refine.py", "vo_pnp.py", "stereo_frontend.py")
-"""The files of furrow.estimation whose code makes the VO output (part of its cache key)."""
 
 
 def _tag(route: str, seed: int, resolution: tuple[int, int], duration_s: float | None) -> str:
@@ -139,30 +136,35 @@ def sim_config(rendered_run: dict[str, Any]) -> FurrowConfig:
     return cfg
 
 
-def _vo_key(vo_config: Any) -> str:
-    """Hash of the VO's settings and of the code that computes it (VO_SOURCES)."""
-    import furrow.estimation as est
-
-    h = hashlib.sha256(json.dumps(vo_config.model_dump(), sort_keys=True).encode())
-    for name in VO_SOURCES:
-        h.update((Path(est.__file__).parent / name).read_bytes())
-    return h.hexdigest()[:12]
-
-
 def vo_steps(
-    route: str, seed: int, cache: Path, resolution: tuple[int, int], duration_s: float | None
+    route: str,
+    seed: int,
+    cache: Path,
+    resolution: tuple[int, int],
+    duration_s: float | None,
+    calib: Any = None,
+    offset_px: float | None = None,
 ) -> dict[str, Any]:
-    """furrow's stereo VO (the simulator's config) on the cached frames: RelativeMotions and
-    its counts, cached under ``cache/vo`` keyed by the VO settings and code."""
-    from furrow.estimation.vo import run_vo
+    """furrow's stereo VO (the simulator's config; with ``calib``, a CalibrationConfig, the
+    settings it gives, as furrow run uses them: its disparity offset held; with
+    ``offset_px``, the offset held there) on the cached frames: RelativeMotions, its counts
+    and final disparity offset, cached under ``cache/vo`` keyed by the VO settings and code."""
+    from furrow.estimation.vo import run_vo, vo_settings
 
     r = rendered(route, seed, cache, resolution, duration_s)
     cfg = sim_config(r)
-    path = cache / "vo" / f"{_tag(route, seed, resolution, duration_s)}_{_vo_key(cfg.vo)}.pkl"
+    calib_st: StereoCalibration = r["calibration"]
+    frames = r["frames"]
+    st = StereoSequence(r["t_ns"], calib_st, lambda i: (frames[i, 0], frames[i, 1]))
+    if calib is not None:
+        cfg.calibration = calib
+        cfg.vo = vo_settings(st, cfg)
+    if offset_px is not None:
+        cfg.vo = cfg.vo.model_copy(
+            update={"estimate_disparity_offset": False, "disparity_offset_px": offset_px}
+        )
+    path = cache / "vo" / f"{_tag(route, seed, resolution, duration_s)}_{vo_code_key(cfg.vo)}.pkl"
     if not path.is_file():
-        frames = r["frames"]
-        calib: StereoCalibration = r["calibration"]
-        st = StereoSequence(r["t_ns"], calib, lambda i: (frames[i, 0], frames[i, 1]))
         t0 = time.perf_counter()
         res = run_vo(st, cfg.vo)
         out = {
@@ -172,6 +174,9 @@ def vo_steps(
             "failed": res.n_failed,
             "pairs": len(st),
             "vo_s": time.perf_counter() - t0,
+            "offset": (res.disparity_offset_px, res.disparity_offset_sigma_px),
+            "estimated": res.disparity_offset_estimated,
+            "width": res.image_width_px,
         }
         path.parent.mkdir(parents=True, exist_ok=True)
         _write_atomic(path, lambda p: p.write_bytes(pickle.dumps(out)))
@@ -312,11 +317,12 @@ def slip_sigma_parts(res: Any, run: Run) -> dict[str, float]:
 CALIBRATIONS = ("rtk", "rtk+vo", "none")
 
 
-def _vo_path(vo: RelativeMotions) -> Any:
+def _vo_path(vo: RelativeMotions, data: dict[str, Any] | None = None) -> Any:
     """The cached RelativeMotions as the VOResult furrow's calibrate job reads (keyframe
     times, poses and segments): the valid steps chained. Where no step links two keyframes (the
     VO lost the images, or a step failed) a new segment starts at the last pose, as
-    furrow.estimation.vo starts one, so that the calibration counts only measured travel."""
+    furrow.estimation.vo starts one, so that the calibration counts only measured travel.
+    ``data`` (vo_steps' output): the VO's disparity offset, as the VOResult says it."""
     from furrow.estimation.vo import VOResult
     from furrow.graph.lie import compose_chain
 
@@ -334,7 +340,11 @@ def _vo_path(vo: RelativeMotions) -> Any:
         np.insert(T, at, T[k], axis=0),
         np.insert(seg, at, seg[at]),
     )
-    return VOResult(t, T, seg, np.arange(len(t)), [], [])
+    res = VOResult(t, T, seg, np.arange(len(t)), [], [])
+    if data is not None and "offset" in data:
+        res.disparity_offset_px, res.disparity_offset_sigma_px = data["offset"]
+        res.disparity_offset_estimated, res.image_width_px = data["estimated"], data["width"]
+    return res
 
 
 def calibration(
@@ -355,10 +365,13 @@ def calibration(
     sim = build_run("reference", seed=seed, images=False, config=cfg)
     vo = None
     if kind == "rtk+vo":
-        data = vo_steps("reference", seed, cache, resolution, None)
+        # furrow calibrate's two VO passes (jobs.calibrate._rig_disparity_offset), each
+        # cached: the offset estimated, then held at the estimate for lambda
+        est = vo_steps("reference", seed, cache, resolution, None)
+        data = vo_steps("reference", seed, cache, resolution, None, offset_px=est["offset"][0])
         if not _same_streams(sim.run, data["render"]["run"]):
             raise SystemExit(f"reference seed {seed}: the image-free run differs from the render")
-        vo = _vo_path(data["vo"])
+        vo = _vo_path(data["vo"], data)
     return calibrate([sim.run], cfg, vo_results=[vo]).calibration
 
 
@@ -374,7 +387,7 @@ def evaluate_cell(
 ) -> dict[str, Any]:
     """metrics.json["truth"] figures of one run with one receiver (``calib``: the
     CalibrationConfig the run is smoothed with, None for the uncalibrated priors)."""
-    data = vo_steps(route, seed, cache, resolution, duration_s)
+    data = vo_steps(route, seed, cache, resolution, duration_s, calib)
     rr = data["render"]
     cfg = apply_overrides(sim_config(rr), overrides)
     if calib is not None:

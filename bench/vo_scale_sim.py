@@ -193,20 +193,26 @@ def matcher_figures(sim, res, caps, truth, K, n_samples: int) -> dict[str, np.nd
     return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
 
 
-def substitution_figures(sim, res, caps, truth, K, n_samples: int) -> dict[str, float]:
+def substitution_figures(
+    sim, res, caps, truth, K, n_samples: int
+) -> tuple[dict[str, float], dict[str, float]]:
     """Which measurement carries the scale error: at a sample of keyframe steps, the
     refinement solved again on its inliers with the offset fixed at its truth and one kind of
     observation replaced by its truth from the renderer's depth map (``tracks``: the frame's
     left positions, keeping each point's measured disparity; ``ref disparity``: the
     keyframe's; ``cur disparity``: the frame's), and with all of them (``all true``, which
     must give 0); returns the scale error (summed step lengths over the truth's, over the
-    baseline's ratio, minus 1) per variant."""
+    baseline's ratio, minus 1) per variant, and per variant the offset each step estimates
+    when it is left free (a 1 px prior at 0), combined over the steps by inverse variance:
+    the measurement whose truth brings the offset to its truth is the one that pulls it."""
     T_bc = sim.config.sensors.T_body_cam()
     fxb = K.fx * truth.baseline_true_m
     off = truth.disparity_offset_px
     base = truth.baseline_nominal_m / truth.baseline_true_m
     names = ("measured", "tracks", "ref disparity", "cur disparity", "all true")
     num = dict.fromkeys(names, 0.0)
+    off_num = dict.fromkeys(names, 0.0)
+    off_den = dict.fromkeys(names, 0.0)
     den = 0.0
     for fr, fc, cap in _sampled_steps(res, caps, n_samples):
         r = cap.result
@@ -243,10 +249,19 @@ def substitution_figures(sim, res, caps, truth, K, n_samples: int) -> dict[str, 
         )
         X0 = r.points_ref[a][ok]
         den += float(np.linalg.norm(T[:3, 3]))
+        kw_free = dict(kw, estimate_disparity_offset=True, disparity_offset_px=0.0)
+        kw_free["disparity_offset_prior_sigma_px"] = 1.0
         for name, (zr, zc) in variants.items():
             rb = refine_two_view(zr, zc, X0, r.T_ref_cur, K, **kw)
             num[name] += float(np.linalg.norm(rb.T_ref_cur[:3, 3]))
-    return {n: (num[n] / den / base - 1.0 if den > 0 else float("nan")) for n in names}
+            rf = refine_two_view(zr, zc, X0, r.T_ref_cur, K, **kw_free)
+            if np.isfinite(rf.disparity_offset_sigma_px) and rf.disparity_offset_sigma_px > 0:
+                w = rf.disparity_offset_sigma_px**-2
+                off_num[name] += w * rf.disparity_offset_px
+                off_den[name] += w
+    scale = {n: (num[n] / den / base - 1.0 if den > 0 else float("nan")) for n in names}
+    offset = {n: (off_num[n] / off_den[n] if off_den[n] > 0 else float("nan")) for n in names}
+    return scale, offset
 
 
 def print_matcher(f: dict[str, np.ndarray], bands) -> None:
@@ -408,11 +423,15 @@ def main() -> None:
                 )
             f = matcher_figures(sim, res, caps, truth, K, args.depth_samples)
             print_matcher(f, bands)
-            sub = substitution_figures(sim, res, caps, truth, K, args.depth_samples)
+            sub, sub_off = substitution_figures(sim, res, caps, truth, K, args.depth_samples)
             print(
                 "    scale error with one kind of observation from the truth (offset at its "
                 "truth, sampled steps): "
                 + ", ".join(f"{k} {100 * v:+.3f} %" for k, v in sub.items())
+            )
+            print(
+                f"    offset left free at the same steps (truth {-truth.disparity_offset_px:+.4f} "
+                "px): " + ", ".join(f"{k} {v:+.4f} px" for k, v in sub_off.items())
             )
             print(
                 f"    ({time.perf_counter() - t0:.0f} s, VO {t_vo:.0f} s incl. rendering when not "

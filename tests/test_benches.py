@@ -52,6 +52,8 @@ FIGURES: dict[str, tuple[bool, tuple[str, ...]]] = {
         False,
         (
             rf"r0 left: \|error\| max {NUM} %",
+            rf"disparity offset: calibrated [+-]{NUM} px",
+            rf"offset held at the calibration's: dirt-road [+-]{NUM} %",
             rf"cal_rtk: MAE {NUM} pp",
             rf"truth within 2 sigma for {NUM} %",
             rf"train-ploughed\s+fr_net {NUM}",
