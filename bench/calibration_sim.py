@@ -389,7 +389,8 @@ def main() -> None:
                 f"{r.removeprefix('train-')} {100 * m:+.3f} % ({100 * lo:+.3f}..{100 * hi:+.3f})"
                 for r, (m, lo, hi) in per.iterrows()
             )
-            + f"; spread {100 * (per['mean'].max() - per['mean'].min()):.3f} %"
+            + f"; spread {100 * (per['mean'].max() - per['mean'].min()):.3f} %; rms over the "
+            f"runs {100 * float(np.sqrt(np.mean(vr[col] ** 2))):.3f} %"
         )
     print("\n== travel reduction per terrain (each train run's travel-weighted mean) ==")
     df["err"] = df["tr"] - df["tr_true"]

@@ -340,11 +340,16 @@ def _vo_path(vo: RelativeMotions, data: dict[str, Any] | None = None) -> Any:
         np.insert(T, at, T[k], axis=0),
         np.insert(seg, at, seg[at]),
     )
-    res = VOResult(t, T, seg, np.arange(len(t)), [], [])
+    said = {}
     if data is not None and "offset" in data:
-        res.disparity_offset_px, res.disparity_offset_sigma_px = data["offset"]
-        res.disparity_offset_estimated, res.image_width_px = data["estimated"], data["width"]
-    return res
+        off, sd = data["offset"]
+        said = {
+            "disparity_offset_px": off,
+            "disparity_offset_sigma_px": sd,
+            "disparity_offset_estimated": data["estimated"],
+            "image_width_px": data["width"],
+        }
+    return VOResult(t, T, seg, np.arange(len(t)), [], [], **said)
 
 
 def calibration(

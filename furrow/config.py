@@ -1014,15 +1014,18 @@ class CalibrationConfig(_Model):
     rolling_radius_right_m: float | None = Field(None, gt=0)
     vo_scale: float | None = Field(None, description="lambda (fraction); None: not calibrated")
     vo_scale_run_sigma: float = Field(
-        0.003,
+        0.001,
         ge=0,
         description=(
             "run-to-run spread of the VO's scale beyond the calibration (fraction): added to "
             "lambda's variance in every run; measured by the calibration when it has three or "
             "more runs, else this default. The VO's scale depends on the scene as well as on "
-            "the rig: on furrow.sim's runs with one rig its path came out 0.02-0.72 %% short "
-            "(ploughed furrows the worst), and bench/calibration_sim.py's no-GNSS errors after "
-            "a calibration were 0.05-0.84 %% (seed 1)"
+            "the rig: on furrow.sim's four train-* terrains (seeds 1-10, 320x240, the VO "
+            "holding the calibration's disparity offset), (1 + lambda) x the VO's path over the "
+            "truth's came out within -0.02..+0.23 %%, rms 0.09 %% (ploughed furrows the worst, "
+            "+0.17 %% on average; bench/calibration_sim.py). Simulated only: no real log here "
+            "has a calibration run with a camera. 0.003 before the offset was held (the VO "
+            "re-estimating it on each ground: rms 0.2 %%)"
         ).replace("%%", "%"),
     )
     covariance: list[list[float]] | None = Field(

@@ -47,6 +47,9 @@ def test_kitti_run_writes_the_outputs_with_notes(kitti_run):
     assert key["keyframes"] == 51 and 59.0 < key["distance_m"] < 61.0
     # the VO-only ATE against KITTI's poses: a few cm over 60 m (0.034 m when written)
     assert key["ate_fused_m"] < 0.1, key
+    # uncalibrated: the VO estimated the rig's disparity offset itself (0.19 px on KITTI)
+    assert m["vo"]["disparity_offset"] == "estimated on this run"
+    assert 0.1 < m["vo"]["disparity_offset_px"] < 0.3
     head = (out / "report.html").read_text().split("<h2", 2)[:2]
     assert "nan" not in " ".join(head).lower()
     assert "Slip scale calibrated" not in (out / "report.html").read_text()

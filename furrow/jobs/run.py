@@ -458,6 +458,10 @@ def _far_range_metrics(far, run, smoothed, vo, timing, cfg) -> dict[str, Any]:
     return {"far_range": {"written": True, **out}}
 
 
+def _finite_or_none(x) -> float | None:
+    return float(x) if x is not None and np.isfinite(x) else None
+
+
 def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
     """Every figure the run computed, and against the ground truth where there is one."""
     from furrow import __version__
@@ -494,7 +498,19 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
         if smoothed.stats.get(k) is not None
     }
     if vo is not None:
-        m["vo"] = {"keyframes": len(vo), "failed_pairs": vo.n_failed, "pairs": len(vo.quality)}
+        if vo.disparity_offset_estimated:
+            offset_how = "estimated on this run"
+        elif cfg.calibration.vo_settings(cfg.vo, vo.image_width_px) is not cfg.vo:
+            offset_how = "held at the calibration's (furrow calibrate)"
+        else:
+            offset_how = "held at vo.disparity_offset_px"
+        m["vo"] = {
+            "keyframes": len(vo),
+            "failed_pairs": vo.n_failed,
+            "pairs": len(vo.quality),
+            "disparity_offset_px": _finite_or_none(vo.disparity_offset_px),
+            "disparity_offset": offset_how,
+        }
     m.update(smoothed.noted_stats())  # the receiver class, the orientation's sigma
     truth = evaluate_against_truth(smoothed, run)
     from furrow.graph.api import nees_blocks
