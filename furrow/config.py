@@ -1025,7 +1025,7 @@ class CalibrationConfig(_Model):
             "truth's came out within -0.02..+0.23 %%, rms 0.09 %% (ploughed furrows the worst, "
             "+0.17 %% on average; bench/calibration_sim.py). Simulated only: no real log here "
             "has a calibration run with a camera. 0.003 before the offset was held (the VO "
-            "re-estimating it on each ground: rms 0.2 %%)"
+            "re-estimating it on each ground: rms 0.17 %%)"
         ).replace("%%", "%"),
     )
     covariance: list[list[float]] | None = Field(
