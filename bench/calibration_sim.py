@@ -83,33 +83,41 @@ def shortened(route: str, leg_m: float | None):
 def simulated(
     route: str,
     seed: int,
-    cache: Path,
     resolution: tuple[int, int],
     leg_m: float | None = None,
     duration_s: float | None = None,
-    vo_config: Any = None,
 ) -> dict[str, Any]:
-    """A run's streams (images dropped), its VO and the simulator's truth. The rendered frames
-    are cached (``cache/renders``, :func:`_render_cache.cached_stereo`) and so is the VO, keyed
-    by its settings and code (:func:`vo_code_key`); the other streams and the truth are made
-    again without images (seconds), so a change of the simulator's wheel or current models
-    does not need a new rendering. ``leg_m``: see :func:`shortened`; ``duration_s`` cuts the
-    run; ``vo_config``: other VO settings than the simulator's config (a held offset)."""
+    """A run's streams (images dropped) and the simulator's truth, made without images
+    (seconds), so a change of the simulator's wheel or current models does not need a new
+    rendering; :func:`with_vo` adds its VO. ``leg_m``: see :func:`shortened`; ``duration_s``
+    cuts the run."""
+    from furrow.sim.simulate import build_run
+
+    route = shortened(route, leg_m)
+    sim = build_run(route, seed, duration_s, resolution, images=False)
+    return {
+        "run": dataclasses.replace(sim.run, stereo=None),  # the images are not kept
+        "truth": sim.truth,
+        "config": sim.config,
+        "built": (route, seed, duration_s, resolution),
+    }
+
+
+def with_vo(d: dict[str, Any], cache: Path, vo_config: Any = None) -> dict[str, Any]:
+    """``d`` (:func:`simulated`) with its VO under ``vo_config`` (default the simulator's
+    config; a held offset, say). The rendered frames are cached (``cache/renders``,
+    :func:`_render_cache.cached_stereo`) and so is the VO, keyed by its settings and code
+    (:func:`_render_cache.vo_code_key`)."""
     from _render_cache import cached_stereo, render_key, vo_code_key
 
     from furrow.estimation.vo import run_vo
     from furrow.sim.simulate import build_run
 
-    route = shortened(route, leg_m)
+    route, seed, duration_s, resolution = d["built"]
+    vo_cfg = d["config"].vo if vo_config is None else vo_config
     key = render_key(route, seed, resolution, duration_s)
-    sim = build_run(route, seed, duration_s, resolution, images=False)
-    out: dict[str, Any] = {
-        "run": dataclasses.replace(sim.run, stereo=None),  # the images are not kept
-        "truth": sim.truth,
-        "config": sim.config,
-    }
-    vo_cfg = sim.config.vo if vo_config is None else vo_config
     path = cache / "vo" / f"{key}_vo{vo_code_key(vo_cfg)}.pkl"
+    out = dict(d)
     if path.is_file():
         with open(path, "rb") as f:
             out.update(pickle.load(f))
@@ -246,12 +254,10 @@ def main() -> None:
         t0 = time.perf_counter()
         # furrow calibrate's two VO passes (jobs.calibrate._rig_disparity_offset), each cached:
         # the offset estimated, then held at the estimate for lambda
-        ref_est = simulated("reference", seed, cache, res_px, leg_m=args.leg_m)
+        ref_run = simulated("reference", seed, res_px, leg_m=args.leg_m)
+        ref_est = with_vo(ref_run, cache)
         offset = float(ref_est["vo_result"].disparity_offset_px)
-        held = ref_est["config"].vo.model_copy(
-            update={"estimate_disparity_offset": False, "disparity_offset_px": offset}
-        )
-        ref = simulated("reference", seed, cache, res_px, leg_m=args.leg_m, vo_config=held)
+        ref = with_vo(ref_run, cache, ref_run["config"].vo.held_at(offset))
         cfg0 = sim_graph_config(ref["config"])
         truth = ref["truth"]
         r = truth.r_undeformed_m
@@ -303,11 +309,9 @@ def main() -> None:
         for route in train:
             # the uncalibrated runs' VO estimates its offset; the calibrated ones' holds the
             # calibration's (CalibrationConfig.vo_settings, as furrow run does)
-            d_unc = simulated(route, seed, cache, res_px, duration_s=args.train_duration)
-            vo_cal = cal.vo_settings(d_unc["config"].vo, res_px[0])
-            d_cal = simulated(
-                route, seed, cache, res_px, duration_s=args.train_duration, vo_config=vo_cal
-            )
+            d_run = simulated(route, seed, res_px, duration_s=args.train_duration)
+            d_unc = with_vo(d_run, cache)
+            d_cal = with_vo(d_run, cache, cal.vo_settings(d_run["config"].vo, res_px[0]))
             vo_rows.append(
                 {
                     "seed": seed,

@@ -160,9 +160,7 @@ def vo_steps(
         cfg.calibration = calib
         cfg.vo = vo_settings(st, cfg)
     if offset_px is not None:
-        cfg.vo = cfg.vo.model_copy(
-            update={"estimate_disparity_offset": False, "disparity_offset_px": offset_px}
-        )
+        cfg.vo = cfg.vo.held_at(offset_px)
     path = cache / "vo" / f"{_tag(route, seed, resolution, duration_s)}_{vo_code_key(cfg.vo)}.pkl"
     if not path.is_file():
         t0 = time.perf_counter()

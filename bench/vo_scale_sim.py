@@ -249,8 +249,12 @@ def substitution_figures(
         )
         X0 = r.points_ref[a][ok]
         den += float(np.linalg.norm(T[:3, 3]))
-        kw_free = dict(kw, estimate_disparity_offset=True, disparity_offset_px=0.0)
-        kw_free["disparity_offset_prior_sigma_px"] = 1.0
+        kw_free = dict(
+            kw,
+            estimate_disparity_offset=True,
+            disparity_offset_px=0.0,
+            disparity_offset_prior_sigma_px=1.0,
+        )
         for name, (zr, zc) in variants.items():
             rb = refine_two_view(zr, zc, X0, r.T_ref_cur, K, **kw)
             num[name] += float(np.linalg.norm(rb.T_ref_cur[:3, 3]))

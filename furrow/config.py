@@ -455,6 +455,13 @@ class VOConfig(_Model):
     max_keyframe_interval_s: float = Field(1.0, gt=0)
     keyframe_min_tracked_fraction: float = Field(0.5, ge=0, le=1)
 
+    def held_at(self, offset_px: float) -> VOConfig:
+        """These settings with the disparity offset held fixed at ``offset_px`` (px of the
+        images it runs on), not estimated: how a calibrated rig's VO runs."""
+        return self.model_copy(
+            update={"estimate_disparity_offset": False, "disparity_offset_px": float(offset_px)}
+        )
+
 
 GNSS_BIAS_PROFILES: dict[str, tuple[float, float, float]] = {
     # (sigma horizontal m, sigma vertical m, time constant s): the Gauss-Markov parts of
@@ -1081,16 +1088,10 @@ class CalibrationConfig(_Model):
         the rig; estimated again on each run it moved with the ground's texture (on
         furrow.sim's concrete reference 0.05-0.13 px more negative than on the fields), and
         lambda, calibrated with the reference's estimate, did not carry over."""
-        if not (self.calibrated and vo.offset_from_calibration):
+        if not (self.calibrated and vo.offset_from_calibration) or self.disparity_offset_px is None:
             return vo
-        if self.disparity_offset_px is None:
-            return vo
-        scale = width_px / (self.disparity_offset_width_px or width_px)
-        return vo.model_copy(
-            update={
-                "estimate_disparity_offset": False,
-                "disparity_offset_px": self.disparity_offset_px * scale,
-            }
+        return vo.held_at(
+            self.disparity_offset_px * width_px / (self.disparity_offset_width_px or width_px)
         )
 
     def constants_prior(

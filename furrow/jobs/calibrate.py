@@ -405,9 +405,7 @@ def _rig_disparity_offset(
     notes = []
     from furrow.estimation.vo import run_vo
 
-    held = cfg.vo.model_copy(
-        update={"estimate_disparity_offset": False, "disparity_offset_px": offset}
-    )
+    held = cfg.vo.held_at(offset)
     for d in est:
         if d.stereo is None:
             notes.append(

@@ -458,10 +458,6 @@ def _far_range_metrics(far, run, smoothed, vo, timing, cfg) -> dict[str, Any]:
     return {"far_range": {"written": True, **out}}
 
 
-def _finite_or_none(x) -> float | None:
-    return float(x) if x is not None and np.isfinite(x) else None
-
-
 def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
     """Every figure the run computed, and against the ground truth where there is one."""
     from furrow import __version__
@@ -508,7 +504,7 @@ def _metrics(run, smoothed, vo, patches, model, cfg, timing) -> dict[str, Any]:
             "keyframes": len(vo),
             "failed_pairs": vo.n_failed,
             "pairs": len(vo.quality),
-            "disparity_offset_px": _finite_or_none(vo.disparity_offset_px),
+            "disparity_offset_px": float(vo.disparity_offset_px),
             "disparity_offset": offset_how,
         }
     m.update(smoothed.noted_stats())  # the receiver class, the orientation's sigma
